@@ -1,0 +1,25 @@
+//! Petrel core: the D-SafeMPC algorithm with no networking.
+//!
+//! Scenarios and their seeded trials, the simulator, the safety functions of
+//! DESIGN §1 (clearance, log-sum-exp `h`, discrete-time CBF/CLF conditions and
+//! their analytic control gradients), obstacle prediction, the Clarabel MPC
+//! projection (paper eq. 2), the planners and the evaluation harness.
+
+pub mod eval;
+pub mod geometry;
+pub mod planner;
+pub mod prediction;
+pub mod problem;
+pub mod projection;
+pub mod rng;
+pub mod safety;
+pub mod scenario;
+pub mod sim;
+pub mod trajectory;
+
+pub use planner::{Plan, Planner, PlannerError};
+pub use prediction::{ObstacleForecast, ObstaclePredictor, PredictedObstacle};
+pub use problem::{Keepout, PlanningProblem};
+pub use projection::{ProjectionReport, ProjectionStatus, Projector};
+pub use scenario::{Scenario, ScenarioError};
+pub use trajectory::Trajectory;

@@ -1,0 +1,282 @@
+//! Obstacle prediction for planning: each obstacle's predicted centre over the
+//! horizon, from noisy measurements only. A Kalman filter per obstacle
+//! (constant-velocity model, per axis) estimates position and velocity; the
+//! forecast carries the position uncertainty, which the planner adds to its
+//! margin. The tracker service runs this same code.
+
+use crate::sim::Measurement;
+use serde::{Deserialize, Serialize};
+
+/// One obstacle's forecast: centres `(H+1) x dim` (step 0 is now) and the
+/// position standard deviation at each step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PredictedObstacle {
+    pub id: usize,
+    pub radius: f64,
+    pub centers: Vec<f64>,
+    pub sigma: Vec<f64>,
+}
+
+/// The forecast of every tracked obstacle over the planning horizon.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObstacleForecast {
+    pub dim: usize,
+    pub horizon: usize,
+    pub dt: f64,
+    pub obstacles: Vec<PredictedObstacle>,
+}
+
+/// The interface every predictor implements (the constant-velocity Kalman
+/// tracker here; better motion models plug in behind it).
+pub trait ObstaclePredictor: Send {
+    /// Takes the measurements made at `time`.
+    fn observe(&mut self, time: f64, measurements: &[Measurement]);
+    /// Predicts every tracked obstacle over `horizon` steps of `dt` from `time`.
+    fn forecast(&self, time: f64, horizon: usize, dt: f64) -> ObstacleForecast;
+    /// Forgets every track.
+    fn reset(&mut self);
+}
+
+/// Settings of the Kalman tracker.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackerSettings {
+    /// White-acceleration spectral density q, (m/s^2)^2 s.
+    pub accel_noise: f64,
+    /// Measurement standard deviation assumed by the filter (m); at least
+    /// the sensor's noise. A small floor keeps the filter well conditioned.
+    pub measurement_noise: f64,
+    /// Initial velocity standard deviation of a new track (m/s).
+    pub initial_velocity_std: f64,
+}
+
+impl Default for TrackerSettings {
+    fn default() -> Self {
+        TrackerSettings {
+            accel_noise: 0.5,
+            measurement_noise: 0.01,
+            initial_velocity_std: 1.0,
+        }
+    }
+}
+
+/// A per-axis `[position, velocity]` Kalman filter.
+#[derive(Clone, Debug)]
+struct AxisFilter {
+    x: [f64; 2],
+    /// Covariance `[[pp, pv], [pv, vv]]`.
+    p: [f64; 3],
+}
+
+impl AxisFilter {
+    fn predict(&mut self, dt: f64, q: f64) {
+        let [pp, pv, vv] = self.p;
+        self.x[0] += dt * self.x[1];
+        self.p = [
+            pp + 2.0 * dt * pv + dt * dt * vv + q * dt.powi(3) / 3.0,
+            pv + dt * vv + q * dt * dt / 2.0,
+            vv + q * dt,
+        ];
+    }
+
+    fn update(&mut self, z: f64, r: f64) {
+        let [pp, pv, vv] = self.p;
+        let s = pp + r;
+        let (k0, k1) = (pp / s, pv / s);
+        let innovation = z - self.x[0];
+        self.x[0] += k0 * innovation;
+        self.x[1] += k1 * innovation;
+        self.p = [(1.0 - k0) * pp, (1.0 - k0) * pv, vv - k1 * pv];
+    }
+
+    /// Position variance `tau` seconds ahead under the constant-velocity model.
+    fn position_variance(&self, tau: f64, q: f64) -> f64 {
+        let [pp, pv, vv] = self.p;
+        pp + 2.0 * tau * pv + tau * tau * vv + q * tau.powi(3) / 3.0
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Track {
+    id: usize,
+    radius: f64,
+    time: f64,
+    axes: Vec<AxisFilter>,
+}
+
+/// The constant-velocity Kalman tracker (one filter per obstacle id).
+#[derive(Clone, Debug)]
+pub struct KalmanTracker {
+    settings: TrackerSettings,
+    /// Measurement variance used by the filter.
+    r: f64,
+    tracks: Vec<Track>,
+}
+
+impl KalmanTracker {
+    /// A tracker for a sensor of the given noise standard deviation.
+    pub fn new(settings: TrackerSettings, sensor_noise: f64) -> Self {
+        let std = settings.measurement_noise.max(sensor_noise);
+        KalmanTracker {
+            settings,
+            r: std * std,
+            tracks: Vec::new(),
+        }
+    }
+
+    /// The current estimate `(position, velocity)` of obstacle `id`.
+    pub fn estimate(&self, id: usize) -> Option<(Vec<f64>, Vec<f64>)> {
+        self.tracks.iter().find(|t| t.id == id).map(|t| {
+            (
+                t.axes.iter().map(|a| a.x[0]).collect(),
+                t.axes.iter().map(|a| a.x[1]).collect(),
+            )
+        })
+    }
+}
+
+impl ObstaclePredictor for KalmanTracker {
+    fn observe(&mut self, time: f64, measurements: &[Measurement]) {
+        let q = self.settings.accel_noise;
+        for m in measurements {
+            match self.tracks.iter_mut().find(|t| t.id == m.id) {
+                Some(track) => {
+                    let dt = (time - track.time).max(0.0);
+                    for (axis, z) in track.axes.iter_mut().zip(&m.position) {
+                        axis.predict(dt, q);
+                        axis.update(*z, self.r);
+                    }
+                    track.time = time;
+                    track.radius = m.radius;
+                }
+                None => {
+                    let v0 = self.settings.initial_velocity_std.powi(2);
+                    self.tracks.push(Track {
+                        id: m.id,
+                        radius: m.radius,
+                        time,
+                        axes: m
+                            .position
+                            .iter()
+                            .map(|z| AxisFilter {
+                                x: [*z, 0.0],
+                                p: [self.r, 0.0, v0],
+                            })
+                            .collect(),
+                    });
+                }
+            }
+        }
+    }
+
+    fn forecast(&self, time: f64, horizon: usize, dt: f64) -> ObstacleForecast {
+        let q = self.settings.accel_noise;
+        let dim = self.tracks.first().map(|t| t.axes.len()).unwrap_or(0);
+        let obstacles = self
+            .tracks
+            .iter()
+            .map(|t| {
+                let mut centers = Vec::with_capacity((horizon + 1) * t.axes.len());
+                let mut sigma = Vec::with_capacity(horizon + 1);
+                for k in 0..=horizon {
+                    let tau = (time - t.time) + k as f64 * dt;
+                    let mut var = 0.0f64;
+                    for a in &t.axes {
+                        centers.push(a.x[0] + tau * a.x[1]);
+                        var = var.max(a.position_variance(tau, q));
+                    }
+                    sigma.push(var.sqrt());
+                }
+                PredictedObstacle {
+                    id: t.id,
+                    radius: t.radius,
+                    centers,
+                    sigma,
+                }
+            })
+            .collect();
+        ObstacleForecast {
+            dim,
+            horizon,
+            dt,
+            obstacles,
+        }
+    }
+
+    fn reset(&mut self) {
+        self.tracks.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn filter_recovers_constant_velocity_from_noise() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let noise = Normal::new(0.0, 0.05).unwrap();
+        // A truly constant velocity: a filter with little process noise.
+        let settings = TrackerSettings {
+            accel_noise: 0.002,
+            ..TrackerSettings::default()
+        };
+        let mut kf = KalmanTracker::new(settings, 0.05);
+        let v = [0.4, -0.3];
+        for i in 0..100 {
+            let t = i as f64 * 0.1;
+            let z = vec![
+                1.0 + v[0] * t + noise.sample(&mut rng),
+                2.0 + v[1] * t + noise.sample(&mut rng),
+            ];
+            kf.observe(
+                t,
+                &[Measurement {
+                    id: 3,
+                    position: z,
+                    radius: 0.5,
+                }],
+            );
+        }
+        let (p, vel) = kf.estimate(3).unwrap();
+        assert!(
+            (vel[0] - v[0]).abs() < 0.08 && (vel[1] - v[1]).abs() < 0.08,
+            "{vel:?}"
+        );
+        assert!((p[0] - (1.0 + v[0] * 9.9)).abs() < 0.05, "{p:?}");
+        let f = kf.forecast(9.9, 10, 0.1);
+        assert_eq!(f.obstacles[0].centers.len(), 22);
+        // Uncertainty grows along the horizon.
+        assert!(f.obstacles[0].sigma[10] > f.obstacles[0].sigma[0]);
+    }
+
+    #[test]
+    fn differentiating_noise_is_worse_than_filtering() {
+        // The finite-difference velocity of 0.05 m noise at 10 Hz has a std of ~0.7 m/s.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let noise = Normal::new(0.0, 0.05).unwrap();
+        let mut kf = KalmanTracker::new(TrackerSettings::default(), 0.05);
+        let (mut err_fd, mut err_kf, mut last) = (0.0, 0.0, None::<f64>);
+        for i in 0..200 {
+            let z = 3.0 + noise.sample(&mut rng);
+            kf.observe(
+                i as f64 * 0.1,
+                &[Measurement {
+                    id: 0,
+                    position: vec![z, 0.0],
+                    radius: 0.5,
+                }],
+            );
+            if let Some(l) = last {
+                if i > 20 {
+                    err_fd += ((z - l) / 0.1f64).powi(2);
+                    err_kf += kf.estimate(0).unwrap().1[0].powi(2);
+                }
+            }
+            last = Some(z);
+        }
+        assert!(err_kf * 10.0 < err_fd, "kf {err_kf} fd {err_fd}");
+    }
+}

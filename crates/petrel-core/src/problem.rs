@@ -1,0 +1,149 @@
+//! One planning problem: the drone, its goal, the workspace box and, for every
+//! predicted obstacle, a keep-out over the horizon (DESIGN §1: the clearance
+//! `d_j(p, k) = |p - c_j(k)| - (r_robot + r_j + m)`).
+
+use crate::prediction::ObstacleForecast;
+use crate::scenario::Scenario;
+use serde::{Deserialize, Serialize};
+
+/// What a planner knows of the mission besides the obstacles: the vehicle,
+/// the required margin and the workspace.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MissionSpec {
+    pub dim: usize,
+    pub dt: f64,
+    pub u_max: f64,
+    pub robot_radius: f64,
+    pub safety_margin: f64,
+    pub bounds_min: Vec<f64>,
+    pub bounds_max: Vec<f64>,
+    pub goal_tolerance: f64,
+}
+
+impl From<&Scenario> for MissionSpec {
+    fn from(s: &Scenario) -> Self {
+        MissionSpec {
+            dim: s.dim,
+            dt: s.dt,
+            u_max: s.robot.u_max,
+            robot_radius: s.robot.radius,
+            safety_margin: s.safety.margin,
+            bounds_min: s.safety.bounds_min.clone(),
+            bounds_max: s.safety.bounds_max.clone(),
+            goal_tolerance: s.task.goal_tolerance,
+        }
+    }
+}
+
+/// How the planning margin is built from the scenario's margin.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MarginSettings {
+    /// Added to the scenario margin for every planner: the plan is checked at
+    /// the knot points only, and obstacles move within a control period.
+    pub extra: f64,
+    /// The tightening `delta` of the `*-tight` variants (success is still
+    /// judged on the nominal radii).
+    pub tightening: f64,
+    /// The prediction's position uncertainty enters the margin as
+    /// `min(cap, sigmas * sigma_j(k))`.
+    pub uncertainty_sigmas: f64,
+    pub uncertainty_cap: f64,
+    /// The workspace box is shrunk by this much while planning.
+    pub bounds_inset: f64,
+}
+
+impl Default for MarginSettings {
+    fn default() -> Self {
+        MarginSettings {
+            extra: 0.03,
+            tightening: 0.0,
+            uncertainty_sigmas: 2.0,
+            uncertainty_cap: 0.25,
+            bounds_inset: 0.02,
+        }
+    }
+}
+
+/// One obstacle's keep-out: its predicted centre at every horizon step and the
+/// smallest allowed distance from it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Keepout {
+    /// `(H+1) x dim`, step 0 is now.
+    pub centers: Vec<f64>,
+    /// `H+1` required distances `r_robot + r_j + m(k)`.
+    pub required: Vec<f64>,
+}
+
+impl Keepout {
+    pub fn center(&self, k: usize) -> &[f64] {
+        let dim = self.centers.len() / self.required.len();
+        &self.centers[k * dim..(k + 1) * dim]
+    }
+}
+
+/// Everything the projection and the guidance need for one planning call.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanningProblem {
+    pub dim: usize,
+    pub horizon: usize,
+    pub dt: f64,
+    pub u_max: f64,
+    pub p0: Vec<f64>,
+    pub goal: Vec<f64>,
+    pub bounds_min: Vec<f64>,
+    pub bounds_max: Vec<f64>,
+    pub keepouts: Vec<Keepout>,
+}
+
+impl PlanningProblem {
+    /// Builds the problem from the mission, the measured position, the goal and
+    /// the obstacle forecast (whose horizon sets `H`).
+    pub fn new(
+        mission: &MissionSpec,
+        p0: &[f64],
+        goal: &[f64],
+        forecast: &ObstacleForecast,
+        margins: &MarginSettings,
+    ) -> Self {
+        let keepouts = forecast
+            .obstacles
+            .iter()
+            .map(|o| Keepout {
+                centers: o.centers.clone(),
+                required: o
+                    .sigma
+                    .iter()
+                    .map(|s| {
+                        mission.robot_radius
+                            + o.radius
+                            + mission.safety_margin
+                            + margins.extra
+                            + margins.tightening
+                            + (margins.uncertainty_sigmas * s).min(margins.uncertainty_cap)
+                    })
+                    .collect(),
+            })
+            .collect();
+        let inset = margins.bounds_inset;
+        PlanningProblem {
+            dim: mission.dim,
+            horizon: forecast.horizon,
+            dt: mission.dt,
+            u_max: mission.u_max,
+            p0: p0.to_vec(),
+            goal: goal.to_vec(),
+            bounds_min: mission.bounds_min.iter().map(|b| b + inset).collect(),
+            bounds_max: mission.bounds_max.iter().map(|b| b - inset).collect(),
+            keepouts,
+        }
+    }
+
+    /// `d_j(p, k)` for every keep-out.
+    pub fn clearances(&self, p: &[f64], k: usize) -> impl Iterator<Item = f64> + '_ {
+        let p = p.to_vec();
+        self.keepouts
+            .iter()
+            .map(move |o| crate::geometry::dist(&p, o.center(k)) - o.required[k])
+    }
+}

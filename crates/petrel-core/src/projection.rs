@@ -1,0 +1,635 @@
+//! The MPC projection of paper eq. (2):
+//! `min ||tau - tau~||_Q^2` s.t. the dynamics `p_{k+1} = p_k + dt u_k`, `p_0` fixed,
+//! `|u_i| <= u_max`, the workspace box, and `h >= 0` at every horizon step.
+//!
+//! Each obstacle constraint is linearised at the current iterate into the
+//! tangent half-space `n^T (p_k - c_j(k)) >= r_jk`, which lies outside the
+//! sphere (an inner approximation: every QP solution is collision-free at the
+//! knot points). A run of consecutive knot points inside one obstacle shares
+//! one sideways normal (radial normals there push neighbours opposite ways,
+//! which the velocity bound cannot follow: DESIGN §5). Sequential convex
+//! programming re-linearises at the solution. Clarabel solves each sparse QP
+//! with the states as variables; a solver is kept and updated in place while
+//! the sparsity pattern is unchanged.
+//!
+//! Outcomes are data: an infeasible QP is reported, and the fallback is a
+//! least-violation solve (obstacle rows relaxed by slacks with an L1 penalty)
+//! flagged unsafe. `safe` is only set when the returned trajectory satisfies
+//! the true nonlinear constraints.
+
+use crate::geometry::{dist, dot, norm, perpendicular};
+use crate::problem::PlanningProblem;
+use crate::trajectory::Trajectory;
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
+    SolverStatus, SupportedConeT, ZeroConeT,
+};
+use serde::{Deserialize, Serialize};
+
+/// Tunables of the projection, with their defaults.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProjectionSettings {
+    /// Maximum SCP iterations (re-linearisations).
+    pub scp_iterations: usize,
+    /// Obstacle-step pairs whose clearance at the linearisation point exceeds
+    /// this (m) are left out of the QP; the final check covers every pair.
+    pub neighbourhood: f64,
+    /// Weights of `Q` on positions and controls.
+    pub position_weight: f64,
+    pub control_weight: f64,
+    /// `false` drops the dynamics rows (the `model-free` baseline).
+    pub with_dynamics: bool,
+    /// L1 penalty on the slacks of the least-violation fallback.
+    pub slack_penalty: f64,
+    /// A trajectory is feasible when every true constraint holds to this.
+    pub feasibility_tolerance: f64,
+    /// SCP stops once no knot point moves more than this (m).
+    pub convergence_tolerance: f64,
+    /// Obstacle rows ask for this much more than the required distance, so
+    /// that the interior-point solver's tolerance cannot leave a point inside.
+    pub row_backoff: f64,
+    /// Clarabel's iteration limit per QP.
+    pub max_solver_iterations: u32,
+}
+
+impl Default for ProjectionSettings {
+    fn default() -> Self {
+        ProjectionSettings {
+            scp_iterations: 4,
+            neighbourhood: 1.5,
+            position_weight: 1.0,
+            control_weight: 0.1,
+            with_dynamics: true,
+            slack_penalty: 1e3,
+            feasibility_tolerance: 1e-6,
+            convergence_tolerance: 1e-3,
+            row_backoff: 1e-6,
+            max_solver_iterations: 100,
+        }
+    }
+}
+
+/// How a projection ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProjectionStatus {
+    /// The trajectory satisfies every true constraint.
+    Solved,
+    /// The linearised problem had no solution; the trajectory is the
+    /// least-violation fallback.
+    Infeasible,
+    /// SCP or the solver ran out of iterations before a feasible trajectory.
+    IterationLimit,
+    /// The solver failed numerically; the trajectory is the last iterate.
+    NumericalError,
+}
+
+/// The result of one projection.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ProjectionReport {
+    pub trajectory: Trajectory,
+    pub status: ProjectionStatus,
+    /// True only when `status == Solved`.
+    pub safe: bool,
+    pub scp_iterations: u32,
+    pub solver_iterations: u32,
+    /// Largest violation of the true constraints (dynamics, control bound,
+    /// workspace box, clearance), >= 0.
+    pub max_violation: f64,
+    /// `||tau - tau~||_Q^2`.
+    pub distance: f64,
+    /// Whether the last QP was the slack fallback.
+    pub used_fallback: bool,
+}
+
+/// Errors of a projector that is not local (a remote one can time out).
+#[derive(Debug, thiserror::Error)]
+pub enum ProjectionError {
+    #[error("projection request failed: {0}")]
+    Transport(String),
+    #[error("projection input is invalid: {0}")]
+    InvalidInput(String),
+}
+
+/// Anything that projects candidates: the local Clarabel projector, or a
+/// remote one over the bus (services).
+pub trait Projector: Send {
+    /// Projects `target` (tau~); `warm` is the linearisation point (defaults
+    /// to the target).
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        warm: Option<&Trajectory>,
+    ) -> ProjectionReport;
+
+    /// Projects a batch; a remote projector shards it.
+    fn project_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+    ) -> Result<Vec<ProjectionReport>, ProjectionError> {
+        Ok(targets
+            .iter()
+            .map(|t| self.project(problem, settings, t, None))
+            .collect())
+    }
+}
+
+/// One linearised obstacle row `n^T p_k >= rhs`.
+#[derive(Clone, Debug, PartialEq)]
+struct Row {
+    obstacle: usize,
+    step: usize,
+    normal: Vec<f64>,
+    rhs: f64,
+}
+
+/// The QP data in Clarabel's form `min 1/2 x'Px + q'x, Ax + s = b, s in K`.
+struct Qp {
+    p: CscMatrix<f64>,
+    q: Vec<f64>,
+    a: CscMatrix<f64>,
+    b: Vec<f64>,
+    cones: Vec<SupportedConeT<f64>>,
+}
+
+struct CachedSolver {
+    key: (usize, usize, Vec<usize>, Vec<usize>, usize),
+    solver: DefaultSolver<f64>,
+}
+
+/// The local projector: Clarabel, sparse, states as variables.
+#[derive(Default)]
+pub struct ClarabelProjector {
+    hard: Option<CachedSolver>,
+    slack: Option<CachedSolver>,
+    /// Counters for benchmarks: QPs solved and solvers built.
+    pub qp_solves: u64,
+    pub solver_builds: u64,
+}
+
+impl ClarabelProjector {
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+fn clarabel_settings(max_iter: u32) -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .max_iter(max_iter)
+        .build()
+        .expect("static Clarabel settings are valid")
+}
+
+/// Variable layout: `p_1..p_H` then `u_0..u_{H-1}` then the slacks.
+fn p_index(dim: usize, k: usize, a: usize) -> usize {
+    (k - 1) * dim + a
+}
+fn u_index(dim: usize, horizon: usize, k: usize, a: usize) -> usize {
+    horizon * dim + k * dim + a
+}
+
+/// Linearises every obstacle near `lin` (DESIGN §1, §5).
+fn linearise(
+    problem: &PlanningProblem,
+    settings: &ProjectionSettings,
+    lin: &Trajectory,
+) -> Vec<Row> {
+    let (dim, horizon) = (problem.dim, problem.horizon);
+    let mut rows = Vec::new();
+    for (j, o) in problem.keepouts.iter().enumerate() {
+        let offsets: Vec<Vec<f64>> = (0..=horizon)
+            .map(|k| {
+                lin.position(k)
+                    .iter()
+                    .zip(o.center(k))
+                    .map(|(p, c)| p - c)
+                    .collect()
+            })
+            .collect();
+        let d: Vec<f64> = (0..=horizon)
+            .map(|k| norm(&offsets[k]) - o.required[k])
+            .collect();
+        let mut k = 1;
+        while k <= horizon {
+            if d[k] >= 0.0 {
+                if d[k] < settings.neighbourhood {
+                    let n: Vec<f64> = offsets[k]
+                        .iter()
+                        .map(|x| x / (d[k] + o.required[k]))
+                        .collect();
+                    rows.push(row(
+                        j,
+                        k,
+                        n,
+                        o.center(k),
+                        o.required[k],
+                        settings.row_backoff,
+                    ));
+                }
+                k += 1;
+                continue;
+            }
+            // A run of knot points inside the keep-out: one sideways normal.
+            let start = k;
+            while k <= horizon && d[k] < 0.0 {
+                k += 1;
+            }
+            let end = k - 1;
+            let normal = run_normal(&offsets[start - 1..=end.min(horizon)], dim);
+            for s in start..=end {
+                let n = if start == end && norm(&offsets[s]) > 1e-9 {
+                    offsets[s].iter().map(|x| x / norm(&offsets[s])).collect()
+                } else {
+                    normal.clone()
+                };
+                rows.push(row(
+                    j,
+                    s,
+                    n,
+                    o.center(s),
+                    o.required[s],
+                    settings.row_backoff,
+                ));
+            }
+        }
+    }
+    rows
+}
+
+fn row(
+    obstacle: usize,
+    step: usize,
+    normal: Vec<f64>,
+    center: &[f64],
+    required: f64,
+    backoff: f64,
+) -> Row {
+    let rhs = dot(&normal, center) + required + backoff;
+    Row {
+        obstacle,
+        step,
+        normal,
+        rhs,
+    }
+}
+
+/// The shared normal of a run of offsets from the centre (the first one is the
+/// point before the run): the run's mean offset with its component along the
+/// relative direction of travel removed.
+fn run_normal(offsets: &[Vec<f64>], dim: usize) -> Vec<f64> {
+    let first = &offsets[0];
+    let last = &offsets[offsets.len() - 1];
+    let travel: Vec<f64> = last.iter().zip(first).map(|(a, b)| a - b).collect();
+    let tn = norm(&travel);
+    let mut mean = vec![0.0; dim];
+    for o in offsets {
+        for a in 0..dim {
+            mean[a] += o[a] / offsets.len() as f64;
+        }
+    }
+    if tn < 1e-9 {
+        let mn = norm(&mean);
+        if mn < 1e-9 {
+            let mut e = vec![0.0; dim];
+            e[0] = 1.0;
+            return e;
+        }
+        return mean.iter().map(|x| x / mn).collect();
+    }
+    let t: Vec<f64> = travel.iter().map(|x| x / tn).collect();
+    let along = dot(&mean, &t);
+    let side: Vec<f64> = mean.iter().zip(&t).map(|(m, ti)| m - along * ti).collect();
+    let sn = norm(&side);
+    if sn < 1e-6 {
+        perpendicular(&t)
+    } else {
+        side.iter().map(|x| x / sn).collect()
+    }
+}
+
+fn build_qp(
+    problem: &PlanningProblem,
+    settings: &ProjectionSettings,
+    target: &Trajectory,
+    rows: &[Row],
+    with_slack: bool,
+) -> Qp {
+    let (dim, horizon) = (problem.dim, problem.horizon);
+    let nx = 2 * horizon * dim;
+    let ns = if with_slack { rows.len() } else { 0 };
+    let n = nx + ns;
+
+    // Objective 1/2 (x - x~)' W (x - x~).
+    let mut pi = Vec::with_capacity(nx);
+    let mut pv = Vec::with_capacity(nx);
+    let mut q = vec![0.0; n];
+    for k in 1..=horizon {
+        for a in 0..dim {
+            let i = p_index(dim, k, a);
+            pi.push(i);
+            pv.push(settings.position_weight);
+            q[i] = -settings.position_weight * target.position(k)[a];
+        }
+    }
+    for k in 0..horizon {
+        for a in 0..dim {
+            let i = u_index(dim, horizon, k, a);
+            pi.push(i);
+            pv.push(settings.control_weight);
+            q[i] = -settings.control_weight * target.control(k)[a];
+        }
+    }
+    for qs in q.iter_mut().skip(nx) {
+        *qs = settings.slack_penalty;
+    }
+    let p = CscMatrix::new_from_triplets(n, n, pi.clone(), pi, pv);
+
+    let (mut ai, mut aj, mut av, mut b) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut m = 0;
+    let mut push = |row: usize, col: usize, val: f64| {
+        ai.push(row);
+        aj.push(col);
+        av.push(val);
+    };
+    let mut cones = Vec::new();
+    if settings.with_dynamics {
+        // p_{k+1} - p_k - dt u_k = 0, with p_0 moved to the right-hand side.
+        for k in 0..horizon {
+            for a in 0..dim {
+                push(m, p_index(dim, k + 1, a), 1.0);
+                if k > 0 {
+                    push(m, p_index(dim, k, a), -1.0);
+                }
+                push(m, u_index(dim, horizon, k, a), -problem.dt);
+                b.push(if k == 0 { problem.p0[a] } else { 0.0 });
+                m += 1;
+            }
+        }
+        cones.push(ZeroConeT(m));
+    }
+    let first_ineq = m;
+    for k in 0..horizon {
+        for a in 0..dim {
+            let i = u_index(dim, horizon, k, a);
+            push(m, i, 1.0);
+            b.push(problem.u_max);
+            push(m + 1, i, -1.0);
+            b.push(problem.u_max);
+            m += 2;
+        }
+    }
+    for k in 1..=horizon {
+        for a in 0..dim {
+            let i = p_index(dim, k, a);
+            push(m, i, 1.0);
+            b.push(problem.bounds_max[a]);
+            push(m + 1, i, -1.0);
+            b.push(-problem.bounds_min[a]);
+            m += 2;
+        }
+    }
+    // -n'p_k (- s) <= -rhs
+    for (r, rw) in rows.iter().enumerate() {
+        for a in 0..dim {
+            push(m, p_index(dim, rw.step, a), -rw.normal[a]);
+        }
+        if with_slack {
+            push(m, nx + r, -1.0);
+        }
+        b.push(-rw.rhs);
+        m += 1;
+    }
+    for r in 0..ns {
+        push(m, nx + r, -1.0);
+        b.push(0.0);
+        m += 1;
+    }
+    cones.push(NonnegativeConeT(m - first_ineq));
+    let a = CscMatrix::new_from_triplets(m, n, ai, aj, av);
+    Qp { p, q, a, b, cones }
+}
+
+/// Solves with a cached solver when the pattern allows, otherwise builds one.
+fn solve(
+    cache: &mut Option<CachedSolver>,
+    qp: Qp,
+    max_iter: u32,
+    builds: &mut u64,
+) -> (SolverStatus, Vec<f64>, u32) {
+    let key = (
+        qp.a.m,
+        qp.a.n,
+        qp.a.colptr.clone(),
+        qp.a.rowval.clone(),
+        qp.cones.len(),
+    );
+    let reusable = cache.as_ref().is_some_and(|c| c.key == key);
+    if reusable {
+        let c = cache.as_mut().expect("checked");
+        let ok = c.solver.update_q(&qp.q).is_ok()
+            && c.solver.update_A(&qp.a.nzval).is_ok()
+            && c.solver.update_b(&qp.b).is_ok();
+        if !ok {
+            *cache = None;
+        }
+    } else {
+        *cache = None;
+    }
+    if cache.is_none() {
+        match DefaultSolver::new(
+            &qp.p,
+            &qp.q,
+            &qp.a,
+            &qp.b,
+            &qp.cones,
+            clarabel_settings(max_iter),
+        ) {
+            Ok(solver) => {
+                *builds += 1;
+                *cache = Some(CachedSolver { key, solver });
+            }
+            Err(_) => return (SolverStatus::NumericalError, Vec::new(), 0),
+        }
+    }
+    let c = cache.as_mut().expect("built above");
+    c.solver.solve();
+    (
+        c.solver.solution.status,
+        c.solver.solution.x.clone(),
+        c.solver.solution.iterations,
+    )
+}
+
+/// The trajectory of a QP solution `x`.
+fn decode(problem: &PlanningProblem, x: &[f64]) -> Trajectory {
+    let (dim, horizon) = (problem.dim, problem.horizon);
+    let mut positions = problem.p0.clone();
+    positions.extend_from_slice(&x[..horizon * dim]);
+    Trajectory {
+        dim,
+        horizon,
+        dt: problem.dt,
+        positions,
+        controls: x[horizon * dim..2 * horizon * dim].to_vec(),
+    }
+}
+
+/// Largest violation of the true constraints; dynamics only when required.
+pub fn true_violation(problem: &PlanningProblem, t: &Trajectory, with_dynamics: bool) -> f64 {
+    let mut worst = 0.0f64;
+    if with_dynamics {
+        worst = worst.max(t.dynamics_residual());
+        for a in 0..problem.dim {
+            worst = worst.max((t.position(0)[a] - problem.p0[a]).abs());
+        }
+    }
+    worst = worst.max(t.max_control() - problem.u_max);
+    for k in 1..=problem.horizon {
+        let p = t.position(k);
+        for a in 0..problem.dim {
+            worst = worst
+                .max(problem.bounds_min[a] - p[a])
+                .max(p[a] - problem.bounds_max[a]);
+        }
+        for o in &problem.keepouts {
+            worst = worst.max(o.required[k] - dist(p, o.center(k)));
+        }
+    }
+    worst.max(0.0)
+}
+
+impl Projector for ClarabelProjector {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        warm: Option<&Trajectory>,
+    ) -> ProjectionReport {
+        let mut lin = warm.unwrap_or(target).clone();
+        let mut status = ProjectionStatus::IterationLimit;
+        let mut used_fallback = false;
+        let (mut scp, mut iters) = (0u32, 0u32);
+        let mut violation = f64::INFINITY;
+        let mut best: Option<(Trajectory, f64)> = None;
+        for _ in 0..settings.scp_iterations.max(1) {
+            scp += 1;
+            let rows = linearise(problem, settings, &lin);
+            let qp = build_qp(problem, settings, target, &rows, false);
+            self.qp_solves += 1;
+            let (st, x, it) = solve(
+                &mut self.hard,
+                qp,
+                settings.max_solver_iterations,
+                &mut self.solver_builds,
+            );
+            iters += it;
+            let hard_ok = matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved);
+            let next = if hard_ok {
+                used_fallback = false;
+                decode(problem, &x)
+            } else {
+                // Least-violation fallback at the same linearisation.
+                let qp = build_qp(problem, settings, target, &rows, true);
+                self.qp_solves += 1;
+                let (st2, x2, it2) = solve(
+                    &mut self.slack,
+                    qp,
+                    settings.max_solver_iterations,
+                    &mut self.solver_builds,
+                );
+                iters += it2;
+                used_fallback = true;
+                if x2.is_empty()
+                    || !matches!(st2, SolverStatus::Solved | SolverStatus::AlmostSolved)
+                {
+                    status = ProjectionStatus::NumericalError;
+                    break;
+                }
+                status = if st.is_infeasible_status() {
+                    ProjectionStatus::Infeasible
+                } else if matches!(st, SolverStatus::MaxIterations | SolverStatus::MaxTime) {
+                    ProjectionStatus::IterationLimit
+                } else {
+                    ProjectionStatus::Infeasible
+                };
+                decode(problem, &x2)
+            };
+            let moved = (0..=problem.horizon)
+                .map(|k| dist(next.position(k), lin.position(k)))
+                .fold(0.0, f64::max);
+            violation = true_violation(problem, &next, settings.with_dynamics);
+            let feasible = !used_fallback && violation <= settings.feasibility_tolerance;
+            if feasible {
+                status = ProjectionStatus::Solved;
+                best = Some((next.clone(), violation));
+            } else if best
+                .as_ref()
+                .is_none_or(|(_, v)| *v > settings.feasibility_tolerance)
+            {
+                // No feasible iterate yet: keep the least violation.
+                if best.as_ref().is_none_or(|(_, v)| violation < *v) {
+                    best = Some((next.clone(), violation));
+                }
+                if !used_fallback {
+                    status = ProjectionStatus::IterationLimit;
+                }
+            }
+            lin = next;
+            if feasible && moved < settings.convergence_tolerance {
+                break;
+            }
+        }
+        // Never return an infeasible iterate when a feasible one was found.
+        let (trajectory, max_violation) = match best {
+            Some((t, v)) => (t, v),
+            None => (lin, violation),
+        };
+        let safe = max_violation <= settings.feasibility_tolerance && trajectory.is_finite();
+        if safe {
+            status = ProjectionStatus::Solved;
+        } else if status == ProjectionStatus::Solved {
+            status = ProjectionStatus::IterationLimit;
+        }
+        let distance = trajectory.weighted_distance2(
+            target,
+            settings.position_weight,
+            settings.control_weight,
+        );
+        ProjectionReport {
+            used_fallback: used_fallback && !safe,
+            trajectory,
+            status,
+            safe,
+            scp_iterations: scp,
+            solver_iterations: iters,
+            max_violation,
+            distance,
+        }
+    }
+}
+
+trait InfeasibleStatus {
+    fn is_infeasible_status(&self) -> bool;
+}
+
+impl InfeasibleStatus for SolverStatus {
+    fn is_infeasible_status(&self) -> bool {
+        matches!(
+            self,
+            SolverStatus::PrimalInfeasible
+                | SolverStatus::AlmostPrimalInfeasible
+                | SolverStatus::DualInfeasible
+                | SolverStatus::AlmostDualInfeasible
+        )
+    }
+}

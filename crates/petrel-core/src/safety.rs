@@ -1,0 +1,325 @@
+//! Safety functions of DESIGN §1: the log-sum-exp safety function
+//! `h(p, k) = -(1/kappa) ln sum_j exp(-kappa d_j(p, k))`, the discrete-time
+//! CBF condition `psi_h(k) = h(p_{k+1}, k+1) - (1 - gamma) h(p_k, k)`, the
+//! discrete-time CLF condition `Phi_V(k) = V(p_{k+1}) - (1 - alpha) V(p_k)` with
+//! `V(p) = |p - g|^2`, and their analytic gradients with respect to the controls
+//! through the cumulative-sum dynamics `p_k = p_0 + dt sum_{i<k} u_i`.
+
+use crate::geometry::dist;
+use crate::problem::PlanningProblem;
+use crate::trajectory::Trajectory;
+
+/// `d(p) = |p - c| - required`.
+pub fn clearance(p: &[f64], center: &[f64], required: f64) -> f64 {
+    dist(p, center) - required
+}
+
+/// `h(p, k)` and its gradient with respect to `p`. With no obstacles `h` is
+/// `+inf` and the gradient zero.
+pub fn safety_function_with_gradient(
+    problem: &PlanningProblem,
+    p: &[f64],
+    k: usize,
+    kappa: f64,
+) -> (f64, Vec<f64>) {
+    let dim = p.len();
+    let mut grad = vec![0.0; dim];
+    if problem.keepouts.is_empty() {
+        return (f64::INFINITY, grad);
+    }
+    let ds: Vec<f64> = problem.clearances(p, k).collect();
+    // Stable log-sum-exp around the smallest clearance.
+    let m = ds.iter().cloned().fold(f64::INFINITY, f64::min);
+    let weights: Vec<f64> = ds.iter().map(|d| (-kappa * (d - m)).exp()).collect();
+    let total: f64 = weights.iter().sum();
+    let h = m - total.ln() / kappa;
+    for (o, w) in problem.keepouts.iter().zip(&weights) {
+        let c = o.center(k);
+        let r = dist(p, c).max(1e-12);
+        for a in 0..dim {
+            grad[a] += (w / total) * (p[a] - c[a]) / r;
+        }
+    }
+    (h, grad)
+}
+
+/// `h(p, k)`.
+pub fn safety_function(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64) -> f64 {
+    safety_function_with_gradient(problem, p, k, kappa).0
+}
+
+/// The positions `p_0..p_H` rolled out from `p_0` and the controls (the
+/// guidance acts on the controls; the sample's own positions are ignored).
+fn rollout(problem: &PlanningProblem, controls: &[f64]) -> Trajectory {
+    Trajectory::from_controls(&problem.p0, controls.to_vec(), problem.dt)
+}
+
+/// `psi_h(k)` for `k = 0..H-1`; all zero when there is no obstacle.
+pub fn cbf_condition(
+    problem: &PlanningProblem,
+    controls: &[f64],
+    gamma: f64,
+    kappa: f64,
+) -> Vec<f64> {
+    let t = rollout(problem, controls);
+    if problem.keepouts.is_empty() {
+        return vec![0.0; t.horizon];
+    }
+    let h: Vec<f64> = (0..=t.horizon)
+        .map(|k| safety_function(problem, t.position(k), k, kappa))
+        .collect();
+    (0..t.horizon)
+        .map(|k| h[k + 1] - (1.0 - gamma) * h[k])
+        .collect()
+}
+
+/// `Phi_V(k)` for `k = 0..H-1`.
+pub fn clf_condition(problem: &PlanningProblem, controls: &[f64], alpha: f64) -> Vec<f64> {
+    let t = rollout(problem, controls);
+    let v: Vec<f64> = (0..=t.horizon)
+        .map(|k| dist(t.position(k), &problem.goal).powi(2))
+        .collect();
+    (0..t.horizon)
+        .map(|k| v[k + 1] - (1.0 - alpha) * v[k])
+        .collect()
+}
+
+/// Maps per-position gradients `g_m = dF/dp_m` (m = 0..H) to `dF/du_i` by the
+/// chain rule through `p_m = p_0 + dt sum_{i<m} u_i`: `dF/du_i = dt sum_{m>i} g_m`.
+fn positions_to_controls(gpos: &[f64], dim: usize, horizon: usize, dt: f64) -> Vec<f64> {
+    let mut out = vec![0.0; horizon * dim];
+    let mut acc = vec![0.0; dim];
+    for i in (0..horizon).rev() {
+        for a in 0..dim {
+            acc[a] += gpos[(i + 1) * dim + a];
+            out[i * dim + a] = dt * acc[a];
+        }
+    }
+    out
+}
+
+/// `d/du sum_k w_k psi_h(k)`.
+pub fn cbf_gradient(
+    problem: &PlanningProblem,
+    controls: &[f64],
+    gamma: f64,
+    kappa: f64,
+    weights: &[f64],
+) -> Vec<f64> {
+    let dim = problem.dim;
+    let t = rollout(problem, controls);
+    let mut gpos = vec![0.0; (t.horizon + 1) * dim];
+    if problem.keepouts.is_empty() {
+        return vec![0.0; t.horizon * dim];
+    }
+    let grads: Vec<Vec<f64>> = (0..=t.horizon)
+        .map(|k| safety_function_with_gradient(problem, t.position(k), k, kappa).1)
+        .collect();
+    for k in 0..t.horizon {
+        let w = weights[k];
+        if w == 0.0 {
+            continue;
+        }
+        for a in 0..dim {
+            gpos[(k + 1) * dim + a] += w * grads[k + 1][a];
+            gpos[k * dim + a] -= w * (1.0 - gamma) * grads[k][a];
+        }
+    }
+    positions_to_controls(&gpos, dim, t.horizon, problem.dt)
+}
+
+/// `d/du sum_k w_k Phi_V(k)`.
+pub fn clf_gradient(
+    problem: &PlanningProblem,
+    controls: &[f64],
+    alpha: f64,
+    weights: &[f64],
+) -> Vec<f64> {
+    let dim = problem.dim;
+    let t = rollout(problem, controls);
+    let mut gpos = vec![0.0; (t.horizon + 1) * dim];
+    for k in 0..t.horizon {
+        let w = weights[k];
+        if w == 0.0 {
+            continue;
+        }
+        for a in 0..dim {
+            let next = 2.0 * (t.position(k + 1)[a] - problem.goal[a]);
+            let now = 2.0 * (t.position(k)[a] - problem.goal[a]);
+            gpos[(k + 1) * dim + a] += w * next;
+            gpos[k * dim + a] -= w * (1.0 - alpha) * now;
+        }
+    }
+    positions_to_controls(&gpos, dim, t.horizon, problem.dt)
+}
+
+/// The guidance terms of paper eq. (1): the summed violations
+/// `sum_k min(0, psi_h(k))` and `sum_k max(0, Phi_V(k))` and their control gradients.
+#[derive(Clone, Debug)]
+pub struct GuidanceTerms {
+    pub cbf_violation: f64,
+    pub clf_violation: f64,
+    pub cbf_grad: Vec<f64>,
+    pub clf_grad: Vec<f64>,
+}
+
+pub fn guidance_terms(
+    problem: &PlanningProblem,
+    controls: &[f64],
+    gamma: f64,
+    alpha: f64,
+    kappa: f64,
+) -> GuidanceTerms {
+    let psi = cbf_condition(problem, controls, gamma, kappa);
+    let phi = clf_condition(problem, controls, alpha);
+    let wc: Vec<f64> = psi
+        .iter()
+        .map(|p| if *p < 0.0 { 1.0 } else { 0.0 })
+        .collect();
+    let wl: Vec<f64> = phi
+        .iter()
+        .map(|p| if *p > 0.0 { 1.0 } else { 0.0 })
+        .collect();
+    GuidanceTerms {
+        cbf_violation: psi.iter().map(|p| p.min(0.0)).sum(),
+        clf_violation: phi.iter().map(|p| p.max(0.0)).sum(),
+        cbf_grad: cbf_gradient(problem, controls, gamma, kappa, &wc),
+        clf_grad: clf_gradient(problem, controls, alpha, &wl),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::problem::Keepout;
+    use rand::{Rng, SeedableRng};
+
+    /// A problem with several obstacles, some moving, in `dim` dimensions.
+    fn fixture(dim: usize, seed: u64) -> (PlanningProblem, Vec<f64>, Vec<f64>) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let horizon = 12;
+        let mut keepouts = Vec::new();
+        for _ in 0..4 {
+            let c0: Vec<f64> = (0..dim).map(|_| rng.random_range(0.5..2.5)).collect();
+            let v: Vec<f64> = (0..dim).map(|_| rng.random_range(-0.5..0.5)).collect();
+            let mut centers = Vec::new();
+            for k in 0..=horizon {
+                for a in 0..dim {
+                    centers.push(c0[a] + v[a] * 0.1 * k as f64);
+                }
+            }
+            keepouts.push(Keepout {
+                centers,
+                required: (0..=horizon).map(|k| 0.5 + 0.01 * k as f64).collect(),
+            });
+        }
+        let problem = PlanningProblem {
+            dim,
+            horizon,
+            dt: 0.1,
+            u_max: 1.0,
+            p0: vec![0.0; dim],
+            goal: vec![3.0; dim],
+            bounds_min: vec![-10.0; dim],
+            bounds_max: vec![10.0; dim],
+            keepouts,
+        };
+        let controls: Vec<f64> = (0..horizon * dim)
+            .map(|_| rng.random_range(-1.0..1.5))
+            .collect();
+        let weights: Vec<f64> = (0..horizon).map(|_| rng.random_range(-1.0..1.0)).collect();
+        (problem, controls, weights)
+    }
+
+    fn check_gradient(f: impl Fn(&[f64]) -> f64, grad: &[f64], x: &[f64]) {
+        let eps = 1e-6;
+        for i in 0..x.len() {
+            let mut xp = x.to_vec();
+            let mut xm = x.to_vec();
+            xp[i] += eps;
+            xm[i] -= eps;
+            let fd = (f(&xp) - f(&xm)) / (2.0 * eps);
+            assert!(
+                (fd - grad[i]).abs() <= 1e-5 * (1.0 + fd.abs()),
+                "component {i}: analytic {} vs finite difference {fd}",
+                grad[i]
+            );
+        }
+    }
+
+    #[test]
+    fn cbf_gradient_matches_finite_differences_2d_and_3d() {
+        for dim in [2, 3] {
+            for seed in 0..5 {
+                let (p, u, w) = fixture(dim, seed);
+                for kappa in [2.0, 10.0] {
+                    let g = cbf_gradient(&p, &u, 0.3, kappa, &w);
+                    let f = |u: &[f64]| -> f64 {
+                        cbf_condition(&p, u, 0.3, kappa)
+                            .iter()
+                            .zip(&w)
+                            .map(|(a, b)| a * b)
+                            .sum()
+                    };
+                    check_gradient(f, &g, &u);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn clf_gradient_matches_finite_differences_2d_and_3d() {
+        for dim in [2, 3] {
+            for seed in 0..5 {
+                let (p, u, w) = fixture(dim, seed);
+                let g = clf_gradient(&p, &u, 0.1, &w);
+                let f = |u: &[f64]| -> f64 {
+                    clf_condition(&p, u, 0.1)
+                        .iter()
+                        .zip(&w)
+                        .map(|(a, b)| a * b)
+                        .sum()
+                };
+                check_gradient(f, &g, &u);
+            }
+        }
+    }
+
+    #[test]
+    fn safety_gradient_matches_finite_differences() {
+        for dim in [2, 3] {
+            let (p, _, _) = fixture(dim, 11);
+            let x: Vec<f64> = (0..dim).map(|a| 1.0 + 0.3 * a as f64).collect();
+            let (_, g) = safety_function_with_gradient(&p, &x, 4, 5.0);
+            check_gradient(|y| safety_function(&p, y, 4, 5.0), &g, &x);
+        }
+    }
+
+    #[test]
+    fn safety_function_under_approximates_min_clearance() {
+        let (p, _, _) = fixture(2, 3);
+        let x = [1.2, 0.7];
+        let min = p.clearances(&x, 2).fold(f64::INFINITY, f64::min);
+        for kappa in [1.0, 5.0, 50.0] {
+            let h = safety_function(&p, &x, 2, kappa);
+            assert!(h <= min + 1e-12);
+            // ln(n)/kappa is the largest gap.
+            assert!(min - h <= (4.0f64).ln() / kappa + 1e-12);
+        }
+    }
+
+    #[test]
+    fn guidance_violations_have_the_right_sign() {
+        let (p, u, _) = fixture(2, 2);
+        let g = guidance_terms(&p, &u, 0.3, 0.1, 5.0);
+        assert!(g.cbf_violation <= 0.0 && g.clf_violation >= 0.0);
+        // A step along +grad psi (CBF) reduces the violation to first order.
+        let step: Vec<f64> = u
+            .iter()
+            .zip(&g.cbf_grad)
+            .map(|(a, b)| a + 1e-4 * b)
+            .collect();
+        let after = guidance_terms(&p, &step, 0.3, 0.1, 5.0);
+        assert!(after.cbf_violation >= g.cbf_violation - 1e-12);
+    }
+}

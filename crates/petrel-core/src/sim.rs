@@ -1,0 +1,216 @@
+//! The simulator: the drone integrates the commanded velocity as sent (a
+//! command beyond `u_max` is recorded by the outcome checks, never clipped),
+//! orbit obstacles are double integrators tracking their reference with the PD
+//! law, and obstacle measurements carry the scenario's noise. Every draw comes
+//! from the trial's one generator.
+
+use crate::geometry::dist;
+use crate::scenario::{Motion, Scenario, TrialWorld};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+/// Integration sub-steps per control period for the obstacles' PD dynamics.
+const OBSTACLE_SUBSTEPS: usize = 20;
+
+/// One noisy measurement of an obstacle's centre (ids are the scenario's
+/// obstacle indices; the tracker service does its own association).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Measurement {
+    pub id: usize,
+    pub position: Vec<f64>,
+    pub radius: f64,
+}
+
+#[derive(Clone, Debug)]
+struct ObstacleState {
+    p: Vec<f64>,
+    v: Vec<f64>,
+}
+
+/// A running trial.
+pub struct Simulator {
+    pub world: TrialWorld,
+    dim: usize,
+    dt: f64,
+    time: f64,
+    steps: usize,
+    drone: Vec<f64>,
+    obstacles: Vec<ObstacleState>,
+    rng: ChaCha8Rng,
+    noise: Option<Normal<f64>>,
+}
+
+impl Simulator {
+    /// Starts trial `(seed, trial)` of the scenario at t = 0.
+    pub fn new(scenario: &Scenario, seed: u64, trial: u64) -> Self {
+        let (world, rng) = scenario.draw_trial(seed, trial);
+        Self::from_world(scenario, world, rng)
+    }
+
+    /// Starts from an already drawn world.
+    pub fn from_world(scenario: &Scenario, world: TrialWorld, rng: ChaCha8Rng) -> Self {
+        // An orbit obstacle starts on its reference, at the reference's velocity.
+        let obstacles = world
+            .obstacles
+            .iter()
+            .map(|o| {
+                let (p, v) = o.motion.reference(0.0);
+                ObstacleState { p, v }
+            })
+            .collect();
+        let noise = (scenario.sensing.position_noise > 0.0)
+            .then(|| Normal::new(0.0, scenario.sensing.position_noise).expect("validated noise"));
+        Simulator {
+            drone: world.start.clone(),
+            world,
+            dim: scenario.dim,
+            dt: scenario.dt,
+            time: 0.0,
+            steps: 0,
+            obstacles,
+            rng,
+            noise,
+        }
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    pub fn drone_position(&self) -> &[f64] {
+        &self.drone
+    }
+
+    /// The obstacles' true centres (for outcome checks and plots only: a
+    /// planner sees [`Simulator::measure`]).
+    pub fn obstacle_positions(&self) -> Vec<Vec<f64>> {
+        self.obstacles.iter().map(|o| o.p.clone()).collect()
+    }
+
+    /// Noisy measurements of every obstacle's centre.
+    pub fn measure(&mut self) -> Vec<Measurement> {
+        let mut out = Vec::with_capacity(self.obstacles.len());
+        for (id, (o, inst)) in self.obstacles.iter().zip(&self.world.obstacles).enumerate() {
+            let position = match &self.noise {
+                Some(n) => o.p.iter().map(|x| x + n.sample(&mut self.rng)).collect(),
+                None => o.p.clone(),
+            };
+            out.push(Measurement {
+                id,
+                position,
+                radius: inst.radius,
+            });
+        }
+        out
+    }
+
+    /// Applies the velocity command for one control period.
+    pub fn step(&mut self, command: &[f64]) {
+        assert_eq!(command.len(), self.dim, "command has the wrong dimension");
+        for (p, u) in self.drone.iter_mut().zip(command) {
+            *p += self.dt * u;
+        }
+        let h = self.dt / OBSTACLE_SUBSTEPS as f64;
+        for (o, inst) in self.obstacles.iter_mut().zip(&self.world.obstacles) {
+            if let Motion::Orbit { kp, kd, .. } = inst.motion {
+                for s in 0..OBSTACLE_SUBSTEPS {
+                    let t = self.time + s as f64 * h;
+                    let (r, rv) = inst.motion.reference(t);
+                    // Semi-implicit Euler on the PD-controlled double integrator.
+                    for a in 0..self.dim {
+                        let acc = kp * (r[a] - o.p[a]) + kd * (rv[a] - o.v[a]);
+                        o.v[a] += h * acc;
+                        o.p[a] += h * o.v[a];
+                    }
+                }
+            }
+        }
+        self.time += self.dt;
+        self.steps += 1;
+    }
+
+    /// Clearance `|p - c_j| - (r_robot + r_j)` to each obstacle now.
+    pub fn clearances(&self, robot_radius: f64) -> Vec<f64> {
+        self.obstacles
+            .iter()
+            .zip(&self.world.obstacles)
+            .map(|(o, inst)| dist(&self.drone, &o.p) - robot_radius - inst.radius)
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scenario() -> Scenario {
+        Scenario::load(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../scenarios/dynamic-3.toml"
+        ))
+        .unwrap()
+    }
+
+    #[test]
+    fn trials_reproduce_to_the_bit() {
+        let s = scenario();
+        let run = |seed, trial| {
+            let mut sim = Simulator::new(&s, seed, trial);
+            let mut log = Vec::new();
+            for _ in 0..50 {
+                sim.step(&[0.5, 0.1]);
+                log.push(sim.measure());
+            }
+            (sim.obstacle_positions(), log)
+        };
+        assert_eq!(run(3, 1), run(3, 1));
+        assert_ne!(run(3, 1), run(3, 2));
+    }
+
+    #[test]
+    fn orbit_obstacles_track_their_reference() {
+        let s = scenario();
+        let mut sim = Simulator::new(&s, 0, 0);
+        for _ in 0..100 {
+            sim.step(&[0.0, 0.0]);
+        }
+        for (o, inst) in sim.obstacle_positions().iter().zip(&sim.world.obstacles) {
+            let (r, _) = inst.motion.reference(sim.time());
+            // The PD law lags a circular reference by the steady-state error
+            // R w^2 / |kp - w^2 + i kd w| (no acceleration feed-forward).
+            let bound = match inst.motion {
+                Motion::Orbit {
+                    orbit_radius,
+                    omega,
+                    kp,
+                    kd,
+                    ..
+                } => {
+                    let w2 = omega * omega;
+                    orbit_radius * w2 / ((kp - w2).powi(2) + kd * kd * w2).sqrt()
+                }
+                Motion::Static { .. } => 0.0,
+            };
+            let err = dist(o, &r);
+            assert!(
+                (err - bound).abs() < 0.01,
+                "tracking error {err} m, expected {bound} m"
+            );
+        }
+    }
+
+    #[test]
+    fn commands_are_integrated_as_sent() {
+        let s = scenario();
+        let mut sim = Simulator::new(&s, 0, 0);
+        let p0 = sim.drone_position().to_vec();
+        sim.step(&[3.0, -2.0]); // beyond u_max: not clipped
+        let p = sim.drone_position();
+        assert!((p[0] - p0[0] - 0.3).abs() < 1e-12 && (p[1] - p0[1] + 0.2).abs() < 1e-12);
+    }
+}
