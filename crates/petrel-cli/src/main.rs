@@ -1,1 +1,252 @@
-fn main() {}
+//! `petrel`: evaluate planners on scenarios, plot trials, check scenario files.
+
+mod plot;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use petrel_core::eval::{run_trial, EvalResult, TrialOptions};
+use petrel_core::planner::{self, PlannerConfig, PLANNERS};
+use petrel_core::scenario::{Scenario, ScenarioError};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "petrel",
+    version,
+    about = "Petrel: safe trajectory planning for inspection drones (D-SafeMPC)",
+    long_about = "Petrel plans strictly collision-free trajectories for inspection drones.\n\n\
+        Scenario files are TOML (see scenarios/FORMAT.md); the public ones are in scenarios/.\n\
+        Exit codes: 0 success, 1 runtime failure, 2 invalid input (scenario, settings, arguments)."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a planner on seeds 0..N-1 x trials 0..M-1 of a scenario and write the result JSON.
+    Eval(EvalArgs),
+    /// Draw one trial of a planner on a scenario as a PNG.
+    Plot(PlotArgs),
+    /// Validate scenario files and print what they contain.
+    Check(CheckArgs),
+}
+
+#[derive(Args)]
+struct PlannerArgs {
+    /// Scenario file (TOML).
+    #[arg(long, short)]
+    scenario: PathBuf,
+    /// Planner name.
+    #[arg(long, short, default_value = "mpc-only", value_parser = clap::builder::PossibleValuesParser::new(PLANNERS))]
+    planner: String,
+    /// Planner settings (TOML, one table per planner, e.g. [mpc-only] horizon = 24).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    /// Number of seeds (0..N-1).
+    #[arg(long, default_value_t = 10)]
+    seeds: u64,
+    /// Trials per seed (0..M-1).
+    #[arg(long, default_value_t = 4)]
+    trials: u64,
+    /// Where to write the result JSON.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 0)]
+    trial: u64,
+    /// Where to write the PNG.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Also draw the candidates of this planning step faintly.
+    #[arg(long)]
+    candidates_at: Option<usize>,
+}
+
+#[derive(Args)]
+struct CheckArgs {
+    /// Scenario files.
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+}
+
+/// An error that is the user's input: exit code 2.
+fn is_input_error(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<ScenarioError>().is_some()
+            || matches!(
+                c.downcast_ref::<planner::PlannerError>(),
+                Some(planner::PlannerError::Unknown { .. } | planner::PlannerError::InvalidSettings(_))
+            )
+            || c.downcast_ref::<toml::de::Error>().is_some()
+    })
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Eval(a) => eval(a),
+        Command::Plot(a) => plot_cmd(a),
+        Command::Check(a) => check(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if is_input_error(&e) {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+fn load_config(path: Option<&Path>) -> Result<PlannerConfig> {
+    let Some(path) = path else {
+        return Ok(PlannerConfig::default());
+    };
+    let text = std::fs::read_to_string(path).with_context(|| format!("while reading {}", path.display()))?;
+    let config: PlannerConfig = toml::from_str(&text).with_context(|| format!("while parsing {}", path.display()))?;
+    Ok(config)
+}
+
+fn eval(a: EvalArgs) -> Result<()> {
+    let scenario = Scenario::load(&a.planner.scenario)?;
+    let config = load_config(a.planner.config.as_deref())?;
+    let mut planner = planner::build(&a.planner.planner, &config)?;
+    let total = a.seeds * a.trials;
+    let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} trials, eta {eta} {msg}")
+            .expect("static template"),
+    );
+    bar.set_prefix(format!("{} on {}", a.planner.planner, scenario.name));
+    let options = TrialOptions::default();
+    let mut trials = Vec::with_capacity(total as usize);
+    let (mut gr, mut done) = (0, 0);
+    for seed in 0..a.seeds {
+        for trial in 0..a.trials {
+            let r = run_trial(&scenario, planner.as_mut(), seed, trial, &options)
+                .with_context(|| format!("while running seed {seed} trial {trial}"))?;
+            done += 1;
+            gr += r.summary.goal_reached as usize;
+            bar.set_message(format!("GR so far {gr}/{done}"));
+            bar.inc(1);
+            trials.push(r.summary);
+        }
+    }
+    bar.finish_and_clear();
+    let result = EvalResult::aggregate(&scenario.name, &a.planner.planner, a.seeds, a.trials, trials);
+    let json = serde_json::to_string_pretty(&result)?;
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
+    }
+    std::fs::write(&a.out, json).with_context(|| format!("while writing {}", a.out.display()))?;
+    eprintln!(
+        "{} on {}: GR {:.2} ± {:.2}, SCGR {:.2} ± {:.2}, collisions {}, safety violations {}, time per action median {:.2} ms (p95 {:.2}) -> {}",
+        result.planner,
+        result.scenario,
+        result.gr.mean,
+        result.gr.std,
+        result.scgr.mean,
+        result.scgr.std,
+        result.collisions,
+        result.safety_violations,
+        result.time_per_action_ms.median,
+        result.time_per_action_ms.p95,
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn plot_cmd(a: PlotArgs) -> Result<()> {
+    let scenario = Scenario::load(&a.planner.scenario)?;
+    let config = load_config(a.planner.config.as_deref())?;
+    let mut planner = planner::build(&a.planner.planner, &config)?;
+    let options = TrialOptions {
+        record_plans: a.candidates_at.is_some(),
+        ..TrialOptions::default()
+    };
+    let r = run_trial(&scenario, planner.as_mut(), a.seed, a.trial, &options)?;
+    let s = &r.summary;
+    let title = format!(
+        "{} · {} · seed {} trial {} — {}{}, {} steps, min clearance {:.3} m",
+        scenario.name,
+        a.planner.planner,
+        a.seed,
+        a.trial,
+        if s.goal_reached { "goal reached" } else { "goal NOT reached" },
+        if s.collision {
+            ", COLLISION"
+        } else if s.safety_violation {
+            ", safety violation"
+        } else {
+            ""
+        },
+        s.steps,
+        s.min_clearance
+    );
+    let mut extras = plot::Extras::default();
+    if let Some(step) = a.candidates_at {
+        let idx = step.min(r.log.plans.len().saturating_sub(1));
+        if let Some((cands, sel)) = r.log.plans.get(idx) {
+            extras.candidates = Some((idx, cands.as_slice(), sel));
+        }
+    }
+    plot::plot_trial(&scenario, &r.log, &title, &extras, &a.out)?;
+    eprintln!("{title}\nwrote {}", a.out.display());
+    Ok(())
+}
+
+fn check(a: CheckArgs) -> Result<()> {
+    let mut failed = None;
+    for f in &a.files {
+        match Scenario::load(f) {
+            Ok(s) => {
+                let moving = s
+                    .obstacles
+                    .iter()
+                    .filter(|o| matches!(o.kind, petrel_core::scenario::ObstacleKind::Orbit(_)))
+                    .count();
+                println!(
+                    "{}: ok — \"{}\", {}D, {} obstacles ({} moving), dt {} s, max {} steps",
+                    f.display(),
+                    s.name,
+                    s.dim,
+                    s.obstacles.len(),
+                    moving,
+                    s.dt,
+                    s.max_steps
+                );
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                failed = Some(e);
+            }
+        }
+    }
+    match failed {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
+}

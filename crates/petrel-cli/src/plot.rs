@@ -1,0 +1,199 @@
+//! Trajectory plots (the paper's Fig. 1 style): obstacles (moving ones with
+//! their paths), the drone's path coloured by time, start, goal, collisions
+//! and violations. In 3D, two projections side by side.
+
+use anyhow::{Context, Result};
+use petrel_core::eval::{Event, TrialLog};
+use petrel_core::scenario::Scenario;
+use petrel_core::trajectory::Trajectory;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+static FONT: Once = Once::new();
+
+/// Registers the bundled DejaVu Sans (plotters' ab_glyph backend has no system fonts).
+pub fn register_font() {
+    FONT.call_once(|| {
+        let bytes: &'static [u8] = include_bytes!("../assets/DejaVuSans.ttf");
+        // The font is bundled and known to parse.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, bytes);
+    });
+}
+
+/// A perceptually ordered colour ramp (viridis, 5 stops).
+pub fn viridis(t: f64) -> RGBColor {
+    const STOPS: [(f64, f64, f64); 5] = [
+        (68.0, 1.0, 84.0),
+        (59.0, 82.0, 139.0),
+        (33.0, 145.0, 140.0),
+        (94.0, 201.0, 98.0),
+        (253.0, 231.0, 37.0),
+    ];
+    let t = t.clamp(0.0, 1.0) * 4.0;
+    let i = (t.floor() as usize).min(3);
+    let f = t - i as f64;
+    let (a, b) = (STOPS[i], STOPS[i + 1]);
+    let l = |x: f64, y: f64| (x + (y - x) * f).round() as u8;
+    RGBColor(l(a.0, b.0), l(a.1, b.1), l(a.2, b.2))
+}
+
+fn circle_points(cx: f64, cy: f64, r: f64) -> Vec<(f64, f64)> {
+    (0..=48)
+        .map(|i| {
+            let th = std::f64::consts::TAU * i as f64 / 48.0;
+            (cx + r * th.cos(), cy + r * th.sin())
+        })
+        .collect()
+}
+
+/// What to draw besides the trial itself.
+#[derive(Default)]
+pub struct Extras<'a> {
+    /// Candidates drawn faintly and the selected plan, at the step they were made.
+    pub candidates: Option<(usize, &'a [Trajectory], &'a Trajectory)>,
+}
+
+/// Draws a trial to a PNG.
+pub fn plot_trial(scenario: &Scenario, log: &TrialLog, title: &str, extras: &Extras, out: &Path) -> Result<()> {
+    register_font();
+    let planes: Vec<(usize, usize)> = if scenario.dim == 3 { vec![(0, 1), (0, 2)] } else { vec![(0, 1)] };
+    let (w, h) = if scenario.dim == 3 { (1600, 860) } else { (900, 960) };
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
+    }
+    let root = BitMapBackend::new(out, (w, h)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (header, body) = root.split_vertically(60);
+    header.draw(&Text::new(title.to_string(), (20, 12), ("sans-serif", 22).into_font()))?;
+    let steps = log.positions.len().saturating_sub(1);
+    let legend = format!(
+        "path colour: time 0 → {:.1} s   ●start  ✚goal  ✖collision  •margin violation   grey: static; moving: dotted path, past positions tinted by time, last one blue; rings: contact + margin",
+        steps as f64 * scenario.dt
+    );
+    header.draw(&Text::new(legend, (20, 40), ("sans-serif", 14).into_font().color(&RGBColor(80, 80, 80))))?;
+    let panels = body.split_evenly((1, planes.len()));
+    for (panel, &(ax, ay)) in panels.iter().zip(&planes) {
+        draw_panel(panel, scenario, log, extras, ax, ay)?;
+    }
+    root.present().with_context(|| format!("while writing {}", out.display()))?;
+    Ok(())
+}
+
+fn draw_panel(
+    area: &DrawingArea<BitMapBackend, Shift>,
+    scenario: &Scenario,
+    log: &TrialLog,
+    extras: &Extras,
+    ax: usize,
+    ay: usize,
+) -> Result<()> {
+    let names = ["x", "y", "z"];
+    let (x0, x1) = (scenario.safety.bounds_min[ax], scenario.safety.bounds_max[ax]);
+    let (y0, y1) = (scenario.safety.bounds_min[ay], scenario.safety.bounds_max[ay]);
+    let mut chart = ChartBuilder::on(area)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(45)
+        .caption(format!("{}–{} plane", names[ax], names[ay]), ("sans-serif", 18))
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc(format!("{} (m)", names[ax]))
+        .y_desc(format!("{} (m)", names[ay]))
+        .light_line_style(RGBColor(240, 240, 240))
+        .max_light_lines(2)
+        .label_style(("sans-serif", 14))
+        .draw()?;
+
+    let steps = log.positions.len().saturating_sub(1).max(1);
+    let grey = RGBColor(120, 120, 120);
+    let blue = RGBColor(40, 110, 200);
+    for (j, &r) in log.radii.iter().enumerate() {
+        let moving = log
+            .obstacles
+            .iter()
+            .any(|o| (o[j][ax] - log.obstacles[0][j][ax]).abs() + (o[j][ay] - log.obstacles[0][j][ay]).abs() > 1e-6);
+        let contact = r + scenario.robot.radius;
+        if moving {
+            let path: Vec<(f64, f64)> = log.obstacles.iter().map(|o| (o[j][ax], o[j][ay])).collect();
+            chart.draw_series(
+                path.iter()
+                    .step_by(3)
+                    .map(|p| Circle::new(*p, 1, blue.mix(0.5).filled())),
+            )?;
+            let every = (log.obstacles.len() / 6).max(1);
+            for (i, o) in log.obstacles.iter().enumerate().step_by(every) {
+                let t = i as f64 / steps as f64;
+                chart.draw_series(std::iter::once(Polygon::new(
+                    circle_points(o[j][ax], o[j][ay], r),
+                    viridis(t).mix(0.18).filled(),
+                )))?;
+            }
+            let last = log.obstacles.last().expect("at least the initial step");
+            chart.draw_series(std::iter::once(Polygon::new(
+                circle_points(last[j][ax], last[j][ay], r),
+                blue.mix(0.55).filled(),
+            )))?;
+            chart.draw_series(std::iter::once(PathElement::new(
+                circle_points(last[j][ax], last[j][ay], contact + scenario.safety.margin),
+                blue.mix(0.5).stroke_width(1),
+            )))?;
+        } else {
+            let c = &log.obstacles[0][j];
+            chart.draw_series(std::iter::once(Polygon::new(circle_points(c[ax], c[ay], r), grey.mix(0.7).filled())))?;
+            chart.draw_series(std::iter::once(PathElement::new(
+                circle_points(c[ax], c[ay], contact + scenario.safety.margin),
+                grey.mix(0.6).stroke_width(1),
+            )))?;
+        }
+    }
+
+    if let Some((step, candidates, selected)) = extras.candidates {
+        for c in candidates {
+            let pts: Vec<(f64, f64)> = (0..=c.horizon).map(|k| (c.position(k)[ax], c.position(k)[ay])).collect();
+            chart.draw_series(std::iter::once(PathElement::new(pts, RGBColor(230, 80, 40).mix(0.25).stroke_width(1))))?;
+        }
+        let pts: Vec<(f64, f64)> = (0..=selected.horizon)
+            .map(|k| (selected.position(k)[ax], selected.position(k)[ay]))
+            .collect();
+        chart.draw_series(std::iter::once(PathElement::new(pts, RGBColor(230, 80, 40).stroke_width(3))))?;
+        let p = &log.positions[step.min(log.positions.len() - 1)];
+        chart.draw_series(std::iter::once(Circle::new((p[ax], p[ay]), 5, RGBColor(230, 80, 40).filled())))?;
+    }
+
+    // The drone's path, coloured by time.
+    for (i, pair) in log.positions.windows(2).enumerate() {
+        let c = viridis(i as f64 / steps as f64);
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(pair[0][ax], pair[0][ay]), (pair[1][ax], pair[1][ay])],
+            c.stroke_width(3),
+        )))?;
+    }
+    let tol = scenario.task.goal_tolerance;
+    chart.draw_series(std::iter::once(PathElement::new(
+        circle_points(log.goal[ax], log.goal[ay], tol),
+        RED.stroke_width(1),
+    )))?;
+    chart.draw_series(std::iter::once(Cross::new((log.goal[ax], log.goal[ay]), 8, RED.stroke_width(3))))?;
+    chart.draw_series(std::iter::once(Circle::new(
+        (log.start[ax], log.start[ay]),
+        7,
+        RGBColor(20, 160, 60).filled(),
+    )))?;
+    for e in &log.events {
+        match e {
+            Event::Collision { step, .. } => {
+                let p = &log.positions[*step];
+                chart.draw_series(std::iter::once(Cross::new((p[ax], p[ay]), 12, RED.stroke_width(4))))?;
+            }
+            Event::MarginViolation { step, .. } | Event::OutOfBounds { step, .. } | Event::ControlBound { step, .. } => {
+                let p = &log.positions[(*step).min(log.positions.len() - 1)];
+                chart.draw_series(std::iter::once(Circle::new((p[ax], p[ay]), 4, RGBColor(255, 140, 0).filled())))?;
+            }
+            Event::UnsafePlan { .. } => {}
+        }
+    }
+    Ok(())
+}
