@@ -135,7 +135,11 @@ fn eval(a: EvalArgs) -> Result<()> {
     let config = load_config(a.planner.config.as_deref())?;
     let mut planner = planner::build(&a.planner.planner, &config)?;
     let total = a.seeds * a.trials;
-    let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total)
+    };
     bar.set_style(
         ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} trials, eta {eta} {msg}")
             .expect("static template"),
@@ -195,7 +199,11 @@ fn plot_cmd(a: PlotArgs) -> Result<()> {
         a.planner.planner,
         a.seed,
         a.trial,
-        if s.goal_reached { "goal reached" } else { "goal NOT reached" },
+        if s.goal_reached {
+            "goal reached"
+        } else {
+            "goal NOT reached"
+        },
         if s.collision {
             ", COLLISION"
         } else if s.safety_violation {

@@ -58,7 +58,11 @@ pub struct Extras<'a> {
 /// Draws a trial to a PNG.
 pub fn plot_trial(scenario: &Scenario, log: &TrialLog, title: &str, extras: &Extras, out: &Path) -> Result<()> {
     register_font();
-    let planes: Vec<(usize, usize)> = if scenario.dim == 3 { vec![(0, 1), (0, 2)] } else { vec![(0, 1)] };
+    let planes: Vec<(usize, usize)> = if scenario.dim == 3 {
+        vec![(0, 1), (0, 2)]
+    } else {
+        vec![(0, 1)]
+    };
     let (w, h) = if scenario.dim == 3 { (1600, 860) } else { (900, 960) };
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
@@ -72,12 +76,17 @@ pub fn plot_trial(scenario: &Scenario, log: &TrialLog, title: &str, extras: &Ext
         "path colour: time 0 → {:.1} s   ●start  ✚goal  ✖collision  •margin violation   grey: static; moving: dotted path, past positions tinted by time, last one blue; rings: contact + margin",
         steps as f64 * scenario.dt
     );
-    header.draw(&Text::new(legend, (20, 40), ("sans-serif", 14).into_font().color(&RGBColor(80, 80, 80))))?;
+    header.draw(&Text::new(
+        legend,
+        (20, 40),
+        ("sans-serif", 14).into_font().color(&RGBColor(80, 80, 80)),
+    ))?;
     let panels = body.split_evenly((1, planes.len()));
     for (panel, &(ax, ay)) in panels.iter().zip(&planes) {
         draw_panel(panel, scenario, log, extras, ax, ay)?;
     }
-    root.present().with_context(|| format!("while writing {}", out.display()))?;
+    root.present()
+        .with_context(|| format!("while writing {}", out.display()))?;
     Ok(())
 }
 
@@ -142,7 +151,10 @@ fn draw_panel(
             )))?;
         } else {
             let c = &log.obstacles[0][j];
-            chart.draw_series(std::iter::once(Polygon::new(circle_points(c[ax], c[ay], r), grey.mix(0.7).filled())))?;
+            chart.draw_series(std::iter::once(Polygon::new(
+                circle_points(c[ax], c[ay], r),
+                grey.mix(0.7).filled(),
+            )))?;
             chart.draw_series(std::iter::once(PathElement::new(
                 circle_points(c[ax], c[ay], contact + scenario.safety.margin),
                 grey.mix(0.6).stroke_width(1),
@@ -152,15 +164,27 @@ fn draw_panel(
 
     if let Some((step, candidates, selected)) = extras.candidates {
         for c in candidates {
-            let pts: Vec<(f64, f64)> = (0..=c.horizon).map(|k| (c.position(k)[ax], c.position(k)[ay])).collect();
-            chart.draw_series(std::iter::once(PathElement::new(pts, RGBColor(230, 80, 40).mix(0.25).stroke_width(1))))?;
+            let pts: Vec<(f64, f64)> = (0..=c.horizon)
+                .map(|k| (c.position(k)[ax], c.position(k)[ay]))
+                .collect();
+            chart.draw_series(std::iter::once(PathElement::new(
+                pts,
+                RGBColor(230, 80, 40).mix(0.25).stroke_width(1),
+            )))?;
         }
         let pts: Vec<(f64, f64)> = (0..=selected.horizon)
             .map(|k| (selected.position(k)[ax], selected.position(k)[ay]))
             .collect();
-        chart.draw_series(std::iter::once(PathElement::new(pts, RGBColor(230, 80, 40).stroke_width(3))))?;
+        chart.draw_series(std::iter::once(PathElement::new(
+            pts,
+            RGBColor(230, 80, 40).stroke_width(3),
+        )))?;
         let p = &log.positions[step.min(log.positions.len() - 1)];
-        chart.draw_series(std::iter::once(Circle::new((p[ax], p[ay]), 5, RGBColor(230, 80, 40).filled())))?;
+        chart.draw_series(std::iter::once(Circle::new(
+            (p[ax], p[ay]),
+            5,
+            RGBColor(230, 80, 40).filled(),
+        )))?;
     }
 
     // The drone's path, coloured by time.
@@ -176,7 +200,11 @@ fn draw_panel(
         circle_points(log.goal[ax], log.goal[ay], tol),
         RED.stroke_width(1),
     )))?;
-    chart.draw_series(std::iter::once(Cross::new((log.goal[ax], log.goal[ay]), 8, RED.stroke_width(3))))?;
+    chart.draw_series(std::iter::once(Cross::new(
+        (log.goal[ax], log.goal[ay]),
+        8,
+        RED.stroke_width(3),
+    )))?;
     chart.draw_series(std::iter::once(Circle::new(
         (log.start[ax], log.start[ay]),
         7,
@@ -188,9 +216,15 @@ fn draw_panel(
                 let p = &log.positions[*step];
                 chart.draw_series(std::iter::once(Cross::new((p[ax], p[ay]), 12, RED.stroke_width(4))))?;
             }
-            Event::MarginViolation { step, .. } | Event::OutOfBounds { step, .. } | Event::ControlBound { step, .. } => {
+            Event::MarginViolation { step, .. }
+            | Event::OutOfBounds { step, .. }
+            | Event::ControlBound { step, .. } => {
                 let p = &log.positions[(*step).min(log.positions.len() - 1)];
-                chart.draw_series(std::iter::once(Circle::new((p[ax], p[ay]), 4, RGBColor(255, 140, 0).filled())))?;
+                chart.draw_series(std::iter::once(Circle::new(
+                    (p[ax], p[ay]),
+                    4,
+                    RGBColor(255, 140, 0).filled(),
+                )))?;
             }
             Event::UnsafePlan { .. } => {}
         }

@@ -87,19 +87,9 @@ pub struct TrialOptions {
 }
 
 /// Judges the outcome of the current step; returns whether it was a collision.
-fn judge(
-    scenario: &Scenario,
-    sim: &Simulator,
-    step: usize,
-    events: &mut Vec<Event>,
-    min_clearance: &mut f64,
-) -> bool {
+fn judge(scenario: &Scenario, sim: &Simulator, step: usize, events: &mut Vec<Event>, min_clearance: &mut f64) -> bool {
     let mut collided = false;
-    for (j, d) in sim
-        .clearances(scenario.robot.radius)
-        .into_iter()
-        .enumerate()
-    {
+    for (j, d) in sim.clearances(scenario.robot.radius).into_iter().enumerate() {
         *min_clearance = min_clearance.min(d);
         if d < 0.0 {
             collided = true;
@@ -117,9 +107,7 @@ fn judge(
         }
     }
     let p = sim.drone_position();
-    if (0..scenario.dim)
-        .any(|a| p[a] < scenario.safety.bounds_min[a] || p[a] > scenario.safety.bounds_max[a])
-    {
+    if (0..scenario.dim).any(|a| p[a] < scenario.safety.bounds_min[a] || p[a] > scenario.safety.bounds_max[a]) {
         events.push(Event::OutOfBounds {
             step,
             position: p.to_vec(),
@@ -139,9 +127,7 @@ pub fn run_trial(
     let mission = MissionSpec::from(scenario);
     let mut sim = Simulator::new(scenario, seed, trial);
     let mut tracker = KalmanTracker::new(options.tracker.clone(), scenario.sensing.position_noise);
-    planner.reset(crate::rng::splitmix(
-        seed.wrapping_mul(1_000_003).wrapping_add(trial),
-    ));
+    planner.reset(crate::rng::splitmix(seed.wrapping_mul(1_000_003).wrapping_add(trial)));
     let goal = sim.world.goal.clone();
     let horizon = planner.horizon();
     let mut log = TrialLog {
@@ -201,10 +187,7 @@ pub fn run_trial(
             break;
         }
     }
-    let safety_violation = log
-        .events
-        .iter()
-        .any(|e| !matches!(e, Event::UnsafePlan { .. }));
+    let safety_violation = log.events.iter().any(|e| !matches!(e, Event::UnsafePlan { .. }));
     Ok(TrialResult {
         summary: TrialSummary {
             seed,
@@ -239,10 +222,7 @@ impl MeanStd {
         let n = xs.len() as f64;
         let mean = xs.iter().sum::<f64>() / n;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-        MeanStd {
-            mean,
-            std: var.sqrt(),
-        }
+        MeanStd { mean, std: var.sqrt() }
     }
 }
 
@@ -307,8 +287,7 @@ impl EvalResult {
         let per_seed = |f: &dyn Fn(&TrialSummary) -> bool| -> Vec<f64> {
             (0..seeds)
                 .map(|s| {
-                    let of_seed: Vec<&TrialSummary> =
-                        trials.iter().filter(|t| t.seed == s).collect();
+                    let of_seed: Vec<&TrialSummary> = trials.iter().filter(|t| t.seed == s).collect();
                     of_seed.iter().filter(|t| f(t)).count() as f64 / of_seed.len().max(1) as f64
                 })
                 .collect()

@@ -7,11 +7,7 @@ pub fn norm(v: &[f64]) -> f64 {
 
 /// `|a - b|`.
 pub fn dist(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt()
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
 }
 
 /// Dot product.
@@ -26,9 +22,7 @@ pub fn perpendicular(t: &[f64]) -> Vec<f64> {
         2 => vec![-t[1], t[0]],
         3 => {
             let mut axis = [0.0; 3];
-            let k = (0..3)
-                .min_by(|&a, &b| t[a].abs().total_cmp(&t[b].abs()))
-                .unwrap_or(2);
+            let k = (0..3).min_by(|&a, &b| t[a].abs().total_cmp(&t[b].abs())).unwrap_or(2);
             axis[k] = 1.0;
             let c = [
                 t[1] * axis[2] - t[2] * axis[1],

@@ -62,11 +62,7 @@ pub trait Planner: Send {
 
 /// Checks an observation before planning on it: finite numbers, the right
 /// dimensions, a goal inside the workspace.
-pub fn validate_observation(
-    mission: &MissionSpec,
-    obs: &Observation,
-    horizon: usize,
-) -> Result<(), PlannerError> {
+pub fn validate_observation(mission: &MissionSpec, obs: &Observation, horizon: usize) -> Result<(), PlannerError> {
     let bad = |m: String| Err(PlannerError::InvalidObservation(m));
     if obs.position.len() != mission.dim || obs.goal.len() != mission.dim {
         return bad(format!(
@@ -101,9 +97,7 @@ pub fn validate_observation(
         if o.centers.len() != (f.horizon + 1) * mission.dim || o.sigma.len() != f.horizon + 1 {
             return bad(format!("obstacle {} forecast has the wrong size", o.id));
         }
-        if !o.centers.iter().chain(&o.sigma).all(|x| x.is_finite())
-            || !(o.radius.is_finite() && o.radius > 0.0)
-        {
+        if !o.centers.iter().chain(&o.sigma).all(|x| x.is_finite()) || !(o.radius.is_finite() && o.radius > 0.0) {
             return bad(format!(
                 "obstacle {} forecast has a non-finite number or a bad radius",
                 o.id
@@ -183,24 +177,16 @@ impl Planner for MpcOnly {
         let h = self.settings.horizon;
         validate_observation(mission, obs, h)?;
         let forecast = truncate_forecast(obs.forecast, h);
-        let problem = PlanningProblem::new(
-            mission,
-            obs.position,
-            obs.goal,
-            &forecast,
-            &self.settings.margins,
-        );
+        let problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &self.settings.margins);
         let start = Instant::now();
         let line = Trajectory::straight_line(obs.position, obs.goal, h, mission.dt, mission.u_max);
         let warm = self.previous.as_ref().map(|p| p.shifted(obs.position));
-        let mut report =
-            self.projector
-                .project(&problem, &self.settings.projection, &line, warm.as_ref());
+        let mut report = self
+            .projector
+            .project(&problem, &self.settings.projection, &line, warm.as_ref());
         if !report.safe && warm.is_some() {
             // The shifted plan may have led into a dead end: try the line.
-            let again = self
-                .projector
-                .project(&problem, &self.settings.projection, &line, None);
+            let again = self.projector.project(&problem, &self.settings.projection, &line, None);
             if again.safe || again.max_violation < report.max_violation {
                 report = again;
             }

@@ -241,10 +241,7 @@ mod tests {
             );
         }
         let (p, vel) = kf.estimate(3).unwrap();
-        assert!(
-            (vel[0] - v[0]).abs() < 0.08 && (vel[1] - v[1]).abs() < 0.08,
-            "{vel:?}"
-        );
+        assert!((vel[0] - v[0]).abs() < 0.08 && (vel[1] - v[1]).abs() < 0.08, "{vel:?}");
         assert!((p[0] - (1.0 + v[0] * 9.9)).abs() < 0.05, "{p:?}");
         let f = kf.forecast(9.9, 10, 0.1);
         assert_eq!(f.obstacles[0].centers.len(), 22);

@@ -22,8 +22,8 @@ use crate::problem::PlanningProblem;
 use crate::trajectory::Trajectory;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
-    SolverStatus, SupportedConeT, ZeroConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
+    ZeroConeT,
 };
 use serde::{Deserialize, Serialize};
 
@@ -198,42 +198,20 @@ fn u_index(dim: usize, horizon: usize, k: usize, a: usize) -> usize {
 }
 
 /// Linearises every obstacle near `lin` (DESIGN §1, §5).
-fn linearise(
-    problem: &PlanningProblem,
-    settings: &ProjectionSettings,
-    lin: &Trajectory,
-) -> Vec<Row> {
+fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Trajectory) -> Vec<Row> {
     let (dim, horizon) = (problem.dim, problem.horizon);
     let mut rows = Vec::new();
     for (j, o) in problem.keepouts.iter().enumerate() {
         let offsets: Vec<Vec<f64>> = (0..=horizon)
-            .map(|k| {
-                lin.position(k)
-                    .iter()
-                    .zip(o.center(k))
-                    .map(|(p, c)| p - c)
-                    .collect()
-            })
+            .map(|k| lin.position(k).iter().zip(o.center(k)).map(|(p, c)| p - c).collect())
             .collect();
-        let d: Vec<f64> = (0..=horizon)
-            .map(|k| norm(&offsets[k]) - o.required[k])
-            .collect();
+        let d: Vec<f64> = (0..=horizon).map(|k| norm(&offsets[k]) - o.required[k]).collect();
         let mut k = 1;
         while k <= horizon {
             if d[k] >= 0.0 {
                 if d[k] < settings.neighbourhood {
-                    let n: Vec<f64> = offsets[k]
-                        .iter()
-                        .map(|x| x / (d[k] + o.required[k]))
-                        .collect();
-                    rows.push(row(
-                        j,
-                        k,
-                        n,
-                        o.center(k),
-                        o.required[k],
-                        settings.row_backoff,
-                    ));
+                    let n: Vec<f64> = offsets[k].iter().map(|x| x / (d[k] + o.required[k])).collect();
+                    rows.push(row(j, k, n, o.center(k), o.required[k], settings.row_backoff));
                 }
                 k += 1;
                 continue;
@@ -251,28 +229,14 @@ fn linearise(
                 } else {
                     normal.clone()
                 };
-                rows.push(row(
-                    j,
-                    s,
-                    n,
-                    o.center(s),
-                    o.required[s],
-                    settings.row_backoff,
-                ));
+                rows.push(row(j, s, n, o.center(s), o.required[s], settings.row_backoff));
             }
         }
     }
     rows
 }
 
-fn row(
-    obstacle: usize,
-    step: usize,
-    normal: Vec<f64>,
-    center: &[f64],
-    required: f64,
-    backoff: f64,
-) -> Row {
+fn row(obstacle: usize, step: usize, normal: Vec<f64>, center: &[f64], required: f64, backoff: f64) -> Row {
     let rhs = dot(&normal, center) + required + backoff;
     Row {
         obstacle,
@@ -419,19 +383,8 @@ fn build_qp(
 }
 
 /// Solves with a cached solver when the pattern allows, otherwise builds one.
-fn solve(
-    cache: &mut Option<CachedSolver>,
-    qp: Qp,
-    max_iter: u32,
-    builds: &mut u64,
-) -> (SolverStatus, Vec<f64>, u32) {
-    let key = (
-        qp.a.m,
-        qp.a.n,
-        qp.a.colptr.clone(),
-        qp.a.rowval.clone(),
-        qp.cones.len(),
-    );
+fn solve(cache: &mut Option<CachedSolver>, qp: Qp, max_iter: u32, builds: &mut u64) -> (SolverStatus, Vec<f64>, u32) {
+    let key = (qp.a.m, qp.a.n, qp.a.colptr.clone(), qp.a.rowval.clone(), qp.cones.len());
     let reusable = cache.as_ref().is_some_and(|c| c.key == key);
     if reusable {
         let c = cache.as_mut().expect("checked");
@@ -445,14 +398,7 @@ fn solve(
         *cache = None;
     }
     if cache.is_none() {
-        match DefaultSolver::new(
-            &qp.p,
-            &qp.q,
-            &qp.a,
-            &qp.b,
-            &qp.cones,
-            clarabel_settings(max_iter),
-        ) {
+        match DefaultSolver::new(&qp.p, &qp.q, &qp.a, &qp.b, &qp.cones, clarabel_settings(max_iter)) {
             Ok(solver) => {
                 *builds += 1;
                 *cache = Some(CachedSolver { key, solver });
@@ -521,6 +467,7 @@ impl Projector for ClarabelProjector {
         let (mut scp, mut iters) = (0u32, 0u32);
         let mut violation = f64::INFINITY;
         let mut best: Option<(Trajectory, f64)> = None;
+        let mut tried_hover = false;
         for _ in 0..settings.scp_iterations.max(1) {
             scp += 1;
             let rows = linearise(problem, settings, &lin);
@@ -534,6 +481,16 @@ impl Projector for ClarabelProjector {
             );
             iters += it;
             let hard_ok = matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved);
+            if !hard_ok && !tried_hover && best.is_none() {
+                // Linearised where the iterate cuts through several obstacles,
+                // the half-spaces can contradict each other. Re-linearise at
+                // the hover `p_k = p_0`: its radial half-spaces all contain the
+                // hover, so that QP is feasible whenever hovering is safe, and
+                // SCP goes on from its solution.
+                tried_hover = true;
+                lin = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
+                continue;
+            }
             let next = if hard_ok {
                 used_fallback = false;
                 decode(problem, &x)
@@ -549,9 +506,7 @@ impl Projector for ClarabelProjector {
                 );
                 iters += it2;
                 used_fallback = true;
-                if x2.is_empty()
-                    || !matches!(st2, SolverStatus::Solved | SolverStatus::AlmostSolved)
-                {
+                if x2.is_empty() || !matches!(st2, SolverStatus::Solved | SolverStatus::AlmostSolved) {
                     status = ProjectionStatus::NumericalError;
                     break;
                 }
@@ -572,10 +527,7 @@ impl Projector for ClarabelProjector {
             if feasible {
                 status = ProjectionStatus::Solved;
                 best = Some((next.clone(), violation));
-            } else if best
-                .as_ref()
-                .is_none_or(|(_, v)| *v > settings.feasibility_tolerance)
-            {
+            } else if best.as_ref().is_none_or(|(_, v)| *v > settings.feasibility_tolerance) {
                 // No feasible iterate yet: keep the least violation.
                 if best.as_ref().is_none_or(|(_, v)| violation < *v) {
                     best = Some((next.clone(), violation));
@@ -600,11 +552,7 @@ impl Projector for ClarabelProjector {
         } else if status == ProjectionStatus::Solved {
             status = ProjectionStatus::IterationLimit;
         }
-        let distance = trajectory.weighted_distance2(
-            target,
-            settings.position_weight,
-            settings.control_weight,
-        );
+        let distance = trajectory.weighted_distance2(target, settings.position_weight, settings.control_weight);
         ProjectionReport {
             used_fallback: used_fallback && !safe,
             trajectory,

@@ -16,12 +16,7 @@ pub fn clearance(p: &[f64], center: &[f64], required: f64) -> f64 {
 
 /// `h(p, k)` and its gradient with respect to `p`. With no obstacles `h` is
 /// `+inf` and the gradient zero.
-pub fn safety_function_with_gradient(
-    problem: &PlanningProblem,
-    p: &[f64],
-    k: usize,
-    kappa: f64,
-) -> (f64, Vec<f64>) {
+pub fn safety_function_with_gradient(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64) -> (f64, Vec<f64>) {
     let dim = p.len();
     let mut grad = vec![0.0; dim];
     if problem.keepouts.is_empty() {
@@ -55,12 +50,7 @@ fn rollout(problem: &PlanningProblem, controls: &[f64]) -> Trajectory {
 }
 
 /// `psi_h(k)` for `k = 0..H-1`; all zero when there is no obstacle.
-pub fn cbf_condition(
-    problem: &PlanningProblem,
-    controls: &[f64],
-    gamma: f64,
-    kappa: f64,
-) -> Vec<f64> {
+pub fn cbf_condition(problem: &PlanningProblem, controls: &[f64], gamma: f64, kappa: f64) -> Vec<f64> {
     let t = rollout(problem, controls);
     if problem.keepouts.is_empty() {
         return vec![0.0; t.horizon];
@@ -68,9 +58,7 @@ pub fn cbf_condition(
     let h: Vec<f64> = (0..=t.horizon)
         .map(|k| safety_function(problem, t.position(k), k, kappa))
         .collect();
-    (0..t.horizon)
-        .map(|k| h[k + 1] - (1.0 - gamma) * h[k])
-        .collect()
+    (0..t.horizon).map(|k| h[k + 1] - (1.0 - gamma) * h[k]).collect()
 }
 
 /// `Phi_V(k)` for `k = 0..H-1`.
@@ -79,9 +67,7 @@ pub fn clf_condition(problem: &PlanningProblem, controls: &[f64], alpha: f64) ->
     let v: Vec<f64> = (0..=t.horizon)
         .map(|k| dist(t.position(k), &problem.goal).powi(2))
         .collect();
-    (0..t.horizon)
-        .map(|k| v[k + 1] - (1.0 - alpha) * v[k])
-        .collect()
+    (0..t.horizon).map(|k| v[k + 1] - (1.0 - alpha) * v[k]).collect()
 }
 
 /// Maps per-position gradients `g_m = dF/dp_m` (m = 0..H) to `dF/du_i` by the
@@ -99,13 +85,7 @@ fn positions_to_controls(gpos: &[f64], dim: usize, horizon: usize, dt: f64) -> V
 }
 
 /// `d/du sum_k w_k psi_h(k)`.
-pub fn cbf_gradient(
-    problem: &PlanningProblem,
-    controls: &[f64],
-    gamma: f64,
-    kappa: f64,
-    weights: &[f64],
-) -> Vec<f64> {
+pub fn cbf_gradient(problem: &PlanningProblem, controls: &[f64], gamma: f64, kappa: f64, weights: &[f64]) -> Vec<f64> {
     let dim = problem.dim;
     let t = rollout(problem, controls);
     let mut gpos = vec![0.0; (t.horizon + 1) * dim];
@@ -129,12 +109,7 @@ pub fn cbf_gradient(
 }
 
 /// `d/du sum_k w_k Phi_V(k)`.
-pub fn clf_gradient(
-    problem: &PlanningProblem,
-    controls: &[f64],
-    alpha: f64,
-    weights: &[f64],
-) -> Vec<f64> {
+pub fn clf_gradient(problem: &PlanningProblem, controls: &[f64], alpha: f64, weights: &[f64]) -> Vec<f64> {
     let dim = problem.dim;
     let t = rollout(problem, controls);
     let mut gpos = vec![0.0; (t.horizon + 1) * dim];
@@ -172,14 +147,8 @@ pub fn guidance_terms(
 ) -> GuidanceTerms {
     let psi = cbf_condition(problem, controls, gamma, kappa);
     let phi = clf_condition(problem, controls, alpha);
-    let wc: Vec<f64> = psi
-        .iter()
-        .map(|p| if *p < 0.0 { 1.0 } else { 0.0 })
-        .collect();
-    let wl: Vec<f64> = phi
-        .iter()
-        .map(|p| if *p > 0.0 { 1.0 } else { 0.0 })
-        .collect();
+    let wc: Vec<f64> = psi.iter().map(|p| if *p < 0.0 { 1.0 } else { 0.0 }).collect();
+    let wl: Vec<f64> = phi.iter().map(|p| if *p > 0.0 { 1.0 } else { 0.0 }).collect();
     GuidanceTerms {
         cbf_violation: psi.iter().map(|p| p.min(0.0)).sum(),
         clf_violation: phi.iter().map(|p| p.max(0.0)).sum(),
@@ -224,9 +193,7 @@ mod tests {
             bounds_max: vec![10.0; dim],
             keepouts,
         };
-        let controls: Vec<f64> = (0..horizon * dim)
-            .map(|_| rng.random_range(-1.0..1.5))
-            .collect();
+        let controls: Vec<f64> = (0..horizon * dim).map(|_| rng.random_range(-1.0..1.5)).collect();
         let weights: Vec<f64> = (0..horizon).map(|_| rng.random_range(-1.0..1.0)).collect();
         (problem, controls, weights)
     }
@@ -273,13 +240,7 @@ mod tests {
             for seed in 0..5 {
                 let (p, u, w) = fixture(dim, seed);
                 let g = clf_gradient(&p, &u, 0.1, &w);
-                let f = |u: &[f64]| -> f64 {
-                    clf_condition(&p, u, 0.1)
-                        .iter()
-                        .zip(&w)
-                        .map(|(a, b)| a * b)
-                        .sum()
-                };
+                let f = |u: &[f64]| -> f64 { clf_condition(&p, u, 0.1).iter().zip(&w).map(|(a, b)| a * b).sum() };
                 check_gradient(f, &g, &u);
             }
         }
@@ -314,11 +275,7 @@ mod tests {
         let g = guidance_terms(&p, &u, 0.3, 0.1, 5.0);
         assert!(g.cbf_violation <= 0.0 && g.clf_violation >= 0.0);
         // A step along +grad psi (CBF) reduces the violation to first order.
-        let step: Vec<f64> = u
-            .iter()
-            .zip(&g.cbf_grad)
-            .map(|(a, b)| a + 1e-4 * b)
-            .collect();
+        let step: Vec<f64> = u.iter().zip(&g.cbf_grad).map(|(a, b)| a + 1e-4 * b).collect();
         let after = guidance_terms(&p, &step, 0.3, 0.1, 5.0);
         assert!(after.cbf_violation >= g.cbf_violation - 1e-12);
     }

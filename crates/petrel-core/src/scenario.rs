@@ -31,12 +31,7 @@ pub enum ScenarioError {
 }
 
 impl ScenarioError {
-    fn invalid(
-        file: &str,
-        obstacle: Option<usize>,
-        field: &str,
-        problem: impl Into<String>,
-    ) -> Self {
+    fn invalid(file: &str, obstacle: Option<usize>, field: &str, problem: impl Into<String>) -> Self {
         ScenarioError::Invalid {
             file: file.to_string(),
             obstacle,
@@ -247,8 +242,7 @@ impl ObstacleReader<'_> {
     }
 
     fn req_f64(&self, field: &str) -> Result<f64, ScenarioError> {
-        self.get_f64(field)?
-            .ok_or_else(|| self.err(field, "missing"))
+        self.get_f64(field)?.ok_or_else(|| self.err(field, "missing"))
     }
 
     fn positive(&self, field: &str) -> Result<f64, ScenarioError> {
@@ -260,25 +254,16 @@ impl ObstacleReader<'_> {
     }
 
     fn vector(&self, field: &str) -> Result<Vec<f64>, ScenarioError> {
-        let v = self
-            .table
-            .get(field)
-            .ok_or_else(|| self.err(field, "missing"))?;
-        let arr = v.as_array().ok_or_else(|| {
-            self.err(
-                field,
-                format!("expected a vector of {} numbers, got {v}", self.dim),
-            )
-        })?;
+        let v = self.table.get(field).ok_or_else(|| self.err(field, "missing"))?;
+        let arr = v
+            .as_array()
+            .ok_or_else(|| self.err(field, format!("expected a vector of {} numbers, got {v}", self.dim)))?;
         let out: Option<Vec<f64>> = arr.iter().map(Self::number).collect();
         let out = out
             .filter(|o| o.iter().all(|x| x.is_finite()))
             .ok_or_else(|| self.err(field, format!("expected finite numbers, got {v}")))?;
         if out.len() != self.dim {
-            return Err(self.err(
-                field,
-                format!("has {} entries but dim = {}", out.len(), self.dim),
-            ));
+            return Err(self.err(field, format!("has {} entries but dim = {}", out.len(), self.dim)));
         }
         Ok(out)
     }
@@ -293,12 +278,9 @@ impl ObstacleReader<'_> {
             }
             return Ok(Range::fixed(x));
         }
-        let arr = v.as_array().ok_or_else(|| {
-            self.err(
-                field,
-                format!("expected a number or a range [lo, hi], got {v}"),
-            )
-        })?;
+        let arr = v
+            .as_array()
+            .ok_or_else(|| self.err(field, format!("expected a number or a range [lo, hi], got {v}")))?;
         let nums: Option<Vec<f64>> = arr.iter().map(Self::number).collect();
         match nums.as_deref() {
             Some([lo, hi]) if lo.is_finite() && hi.is_finite() => {
@@ -308,10 +290,7 @@ impl ObstacleReader<'_> {
                     Ok(Range { lo: *lo, hi: *hi })
                 }
             }
-            _ => Err(self.err(
-                field,
-                format!("expected a number or a range [lo, hi], got {v}"),
-            )),
+            _ => Err(self.err(field, format!("expected a number or a range [lo, hi], got {v}"))),
         }
     }
 
@@ -320,10 +299,7 @@ impl ObstacleReader<'_> {
             if !allowed.contains(&key.as_str()) {
                 return Err(self.err(
                     key,
-                    format!(
-                        "unknown field for kind = \"{kind}\" (allowed: {})",
-                        allowed.join(", ")
-                    ),
+                    format!("unknown field for kind = \"{kind}\" (allowed: {})", allowed.join(", ")),
                 ));
             }
         }
@@ -352,54 +328,45 @@ impl ObstacleReader<'_> {
                 let radius = self.positive("radius")?;
                 let orbit_radius = self.range("orbit_radius", None)?;
                 if orbit_radius.lo <= 0.0 {
-                    return Err(self.err(
-                        "orbit_radius",
-                        format!("must be positive, got {}", orbit_radius.lo),
-                    ));
+                    return Err(self.err("orbit_radius", format!("must be positive, got {}", orbit_radius.lo)));
                 }
                 let angular_speed = self.range("angular_speed", None)?;
                 if angular_speed.lo < 0.0 {
                     return Err(self.err(
                         "angular_speed",
-                        format!(
-                            "is a magnitude and must not be negative, got {}",
-                            angular_speed.lo
-                        ),
+                        format!("is a magnitude and must not be negative, got {}", angular_speed.lo),
                     ));
                 }
-                let direction =
-                    match self.table.get("direction") {
-                        None => Direction::Ccw,
-                        Some(toml::Value::String(s)) => match s.as_str() {
-                            "ccw" => Direction::Ccw,
-                            "cw" => Direction::Cw,
-                            "random" => Direction::Random,
-                            other => return Err(self.err(
+                let direction = match self.table.get("direction") {
+                    None => Direction::Ccw,
+                    Some(toml::Value::String(s)) => match s.as_str() {
+                        "ccw" => Direction::Ccw,
+                        "cw" => Direction::Cw,
+                        "random" => Direction::Random,
+                        other => {
+                            return Err(self.err(
                                 "direction",
-                                format!(
-                                    "unknown direction \"{other}\" (\"ccw\", \"cw\" or \"random\")"
-                                ),
-                            )),
-                        },
-                        Some(v) => {
-                            return Err(self.err("direction", format!("expected a string, got {v}")))
+                                format!("unknown direction \"{other}\" (\"ccw\", \"cw\" or \"random\")"),
+                            ))
                         }
-                    };
+                    },
+                    Some(v) => return Err(self.err("direction", format!("expected a string, got {v}"))),
+                };
                 let phase = self.range("phase", Some(Range::fixed(0.0)))?;
                 let plane = match self.table.get("plane") {
                     None => [0, 1],
                     Some(v) => {
-                        let arr = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| {
-                            self.err("plane", format!("expected two axis indices, got {v}"))
-                        })?;
+                        let arr = v
+                            .as_array()
+                            .filter(|a| a.len() == 2)
+                            .ok_or_else(|| self.err("plane", format!("expected two axis indices, got {v}")))?;
                         let mut axes = [0usize; 2];
                         for (i, a) in arr.iter().enumerate() {
                             axes[i] = a
                                 .as_integer()
                                 .filter(|&x| x >= 0 && (x as usize) < self.dim)
-                                .ok_or_else(|| {
-                                    self.err("plane", format!("axis {a} is not in 0..{}", self.dim))
-                                })? as usize;
+                                .ok_or_else(|| self.err("plane", format!("axis {a} is not in 0..{}", self.dim)))?
+                                as usize;
                         }
                         if axes[0] == axes[1] {
                             return Err(self.err("plane", format!("names axis {} twice", axes[0])));
@@ -428,10 +395,7 @@ impl ObstacleReader<'_> {
                     radius,
                 })
             }
-            other => Err(self.err(
-                "kind",
-                format!("unknown kind \"{other}\" (\"static\" or \"orbit\")"),
-            )),
+            other => Err(self.err("kind", format!("unknown kind \"{other}\" (\"static\" or \"orbit\")"))),
         }
     }
 }
@@ -475,10 +439,7 @@ impl Scenario {
         };
         let vector = |field: &str, v: Vec<f64>| {
             if v.len() != dim {
-                Err(inv(
-                    field,
-                    format!("has {} entries but dim = {dim}", v.len()),
-                ))
+                Err(inv(field, format!("has {} entries but dim = {dim}", v.len())))
             } else if v.iter().any(|x| !x.is_finite()) {
                 Err(inv(field, format!("must be finite, got {v:?}")))
             } else {
@@ -487,10 +448,7 @@ impl Scenario {
         };
         let dt = positive("dt", raw.dt)?;
         if raw.max_steps <= 0 {
-            return Err(inv(
-                "max_steps",
-                format!("must be positive, got {}", raw.max_steps),
-            ));
+            return Err(inv("max_steps", format!("must be positive, got {}", raw.max_steps)));
         }
         let robot = Robot {
             radius: positive("robot.radius", raw.robot.radius)?,
@@ -607,13 +565,7 @@ impl Scenario {
         let mut rng = trial_rng(&self.name, seed, trial, 0);
         let jitter = |rng: &mut ChaCha8Rng, c: &[f64], j: f64| -> Vec<f64> {
             c.iter()
-                .map(|x| {
-                    if j > 0.0 {
-                        x + rng.random_range(-j..=j)
-                    } else {
-                        *x
-                    }
-                })
+                .map(|x| if j > 0.0 { x + rng.random_range(-j..=j) } else { *x })
                 .collect()
         };
         let start = jitter(&mut rng, &self.task.start, self.task.start_jitter);
@@ -624,9 +576,7 @@ impl Scenario {
         let mut obstacles = Vec::with_capacity(self.obstacles.len());
         for spec in &self.obstacles {
             let motion = match &spec.kind {
-                ObstacleKind::Static { center } => Motion::Static {
-                    center: center.clone(),
-                },
+                ObstacleKind::Static { center } => Motion::Static { center: center.clone() },
                 ObstacleKind::Orbit(o) => {
                     let orbit_radius = o.orbit_radius.draw(&mut rng);
                     let shared = o
@@ -672,14 +622,7 @@ impl Scenario {
                 motion,
             });
         }
-        (
-            TrialWorld {
-                start,
-                goal,
-                obstacles,
-            },
-            rng,
-        )
+        (TrialWorld { start, goal, obstacles }, rng)
     }
 }
 
@@ -715,8 +658,7 @@ fn box_to_obstacle_distance(centre: &[f64], jitter: f64, obs: &ObstacleSpec) -> 
                     best = best.min(to_box(&p));
                 }
             }
-            let gap =
-                0.5 * (hi * std::f64::consts::TAU / ANGLES as f64).max((hi - lo) / RADII as f64);
+            let gap = 0.5 * (hi * std::f64::consts::TAU / ANGLES as f64).max((hi - lo) / RADII as f64);
             (best - gap).max(0.0)
         }
     }

@@ -149,11 +149,7 @@ mod tests {
     use super::*;
 
     fn scenario() -> Scenario {
-        Scenario::load(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../scenarios/dynamic-3.toml"
-        ))
-        .unwrap()
+        Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/dynamic-3.toml")).unwrap()
     }
 
     #[test]
@@ -197,10 +193,7 @@ mod tests {
                 Motion::Static { .. } => 0.0,
             };
             let err = dist(o, &r);
-            assert!(
-                (err - bound).abs() < 0.01,
-                "tracking error {err} m, expected {bound} m"
-            );
+            assert!((err - bound).abs() < 0.01, "tracking error {err} m, expected {bound} m");
         }
     }
 

@@ -83,9 +83,8 @@ impl Trajectory {
         let mut worst = 0.0f64;
         for k in 0..self.horizon {
             for a in 0..d {
-                let r = self.positions[(k + 1) * d + a]
-                    - self.positions[k * d + a]
-                    - self.dt * self.controls[k * d + a];
+                let r =
+                    self.positions[(k + 1) * d + a] - self.positions[k * d + a] - self.dt * self.controls[k * d + a];
                 worst = worst.max(r.abs());
             }
         }
@@ -116,10 +115,7 @@ impl Trajectory {
 
     /// True when every number is finite.
     pub fn is_finite(&self) -> bool {
-        self.positions
-            .iter()
-            .chain(&self.controls)
-            .all(|x| x.is_finite())
+        self.positions.iter().chain(&self.controls).all(|x| x.is_finite())
     }
 }
 

@@ -42,17 +42,33 @@ fn problem(p0: Vec<f64>, goal: Vec<f64>, keepouts: Vec<Keepout>, horizon: usize,
 
 /// Every true constraint of a trajectory the projection called safe.
 fn assert_feasible(p: &PlanningProblem, t: &Trajectory) {
-    assert!(t.dynamics_residual() <= TOL, "dynamics residual {}", t.dynamics_residual());
+    assert!(
+        t.dynamics_residual() <= TOL,
+        "dynamics residual {}",
+        t.dynamics_residual()
+    );
     assert!(dist(t.position(0), &p.p0) <= TOL, "p_0 moved");
-    assert!(t.max_control() <= p.u_max + TOL, "control {} beyond {}", t.max_control(), p.u_max);
+    assert!(
+        t.max_control() <= p.u_max + TOL,
+        "control {} beyond {}",
+        t.max_control(),
+        p.u_max
+    );
     for k in 1..=p.horizon {
         for (j, o) in p.keepouts.iter().enumerate() {
             let d = dist(t.position(k), o.center(k));
-            assert!(d >= o.required[k] - TOL, "step {k} obstacle {j}: {d} < {}", o.required[k]);
+            assert!(
+                d >= o.required[k] - TOL,
+                "step {k} obstacle {j}: {d} < {}",
+                o.required[k]
+            );
         }
         for a in 0..p.dim {
             let x = t.position(k)[a];
-            assert!(x >= p.bounds_min[a] - TOL && x <= p.bounds_max[a] + TOL, "step {k} out of bounds: {x}");
+            assert!(
+                x >= p.bounds_min[a] - TOL && x <= p.bounds_max[a] + TOL,
+                "step {k} out of bounds: {x}"
+            );
         }
     }
 }
@@ -60,7 +76,13 @@ fn assert_feasible(p: &PlanningProblem, t: &Trajectory) {
 #[test]
 fn line_through_a_static_obstacle_goes_around_it() {
     let h = 32;
-    let p = problem(vec![1.0, 5.0], vec![9.0, 5.0], vec![static_keepout(&[3.0, 5.0], 1.2, h)], h, 1.0);
+    let p = problem(
+        vec![1.0, 5.0],
+        vec![9.0, 5.0],
+        vec![static_keepout(&[3.0, 5.0], 1.2, h)],
+        h,
+        1.0,
+    );
     let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
     let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
     assert_eq!(r.status, ProjectionStatus::Solved, "{r:?}");
@@ -76,7 +98,13 @@ fn infeasible_twin_is_flagged_and_never_safe() {
     // The drone starts inside the keep-out and the velocity bound is too small
     // to leave it in time: no trajectory satisfies the constraints.
     let h = 16;
-    let p = problem(vec![3.0, 5.6], vec![9.0, 5.0], vec![static_keepout(&[3.0, 5.0], 1.2, h)], h, 0.2);
+    let p = problem(
+        vec![3.0, 5.6],
+        vec![9.0, 5.0],
+        vec![static_keepout(&[3.0, 5.0], 1.2, h)],
+        h,
+        0.2,
+    );
     let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
     let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
     assert!(!r.safe);
@@ -119,7 +147,13 @@ fn moving_obstacle_infeasible_twin() {
 #[test]
 fn a_feasible_target_is_returned_unchanged() {
     let h = 16;
-    let p = problem(vec![1.0, 1.0], vec![3.0, 1.0], vec![static_keepout(&[5.0, 5.0], 1.0, h)], h, 1.0);
+    let p = problem(
+        vec![1.0, 1.0],
+        vec![3.0, 1.0],
+        vec![static_keepout(&[5.0, 5.0], 1.0, h)],
+        h,
+        1.0,
+    );
     let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
     let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
     assert!(r.safe);
@@ -145,7 +179,13 @@ fn workspace_bounds_hold_and_their_twin_fails() {
 #[test]
 fn model_free_projection_ignores_dynamics_but_not_obstacles() {
     let h = 16;
-    let p = problem(vec![1.0, 5.0], vec![6.0, 5.0], vec![static_keepout(&[3.0, 5.0], 1.0, h)], h, 1.0);
+    let p = problem(
+        vec![1.0, 5.0],
+        vec![6.0, 5.0],
+        vec![static_keepout(&[3.0, 5.0], 1.0, h)],
+        h,
+        1.0,
+    );
     // A target whose controls do not match its positions.
     let mut target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
     target.controls.iter_mut().for_each(|u| *u = 0.0);
@@ -165,7 +205,13 @@ fn model_free_projection_ignores_dynamics_but_not_obstacles() {
 #[test]
 fn the_sparsity_pattern_is_reused_between_solves() {
     let h = 32;
-    let p = problem(vec![1.0, 5.0], vec![9.0, 5.0], vec![static_keepout(&[3.0, 5.0], 1.2, h)], h, 1.0);
+    let p = problem(
+        vec![1.0, 5.0],
+        vec![9.0, 5.0],
+        vec![static_keepout(&[3.0, 5.0], 1.2, h)],
+        h,
+        1.0,
+    );
     let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
     let settings = ProjectionSettings::default();
     let mut proj = ClarabelProjector::new();
@@ -175,7 +221,10 @@ fn the_sparsity_pattern_is_reused_between_solves() {
     // the solver is updated in place rather than rebuilt.
     let second = proj.project(&p, &settings, &target, Some(&first.trajectory));
     assert!(second.safe);
-    assert_eq!(proj.solver_builds, builds, "a solver was rebuilt for an unchanged pattern");
+    assert_eq!(
+        proj.solver_builds, builds,
+        "a solver was rebuilt for an unchanged pattern"
+    );
     assert!((second.distance - first.distance).abs() < 1e-3 * (1.0 + first.distance));
 }
 

@@ -82,49 +82,144 @@ fn refused(base: &str, edit: impl Fn(String) -> String, obstacle: Option<usize>,
 
 #[test]
 fn wrong_vector_length_for_dim() {
-    refused("static.toml", |t| t.replace("center = [5.2, 3.9]", "center = [5.2, 3.9, 1.0]"), Some(1), "center");
-    refused("static.toml", |t| t.replace("goal = [9.5, 5.0]", "goal = [9.5]"), None, "task.goal");
-    refused("turbine-3d.toml", |t| t.replacen("center = [5.0, 5.0, 0.5]", "center = [5.0, 5.0]", 1), Some(0), "center");
+    refused(
+        "static.toml",
+        |t| t.replace("center = [5.2, 3.9]", "center = [5.2, 3.9, 1.0]"),
+        Some(1),
+        "center",
+    );
+    refused(
+        "static.toml",
+        |t| t.replace("goal = [9.5, 5.0]", "goal = [9.5]"),
+        None,
+        "task.goal",
+    );
+    refused(
+        "turbine-3d.toml",
+        |t| t.replacen("center = [5.0, 5.0, 0.5]", "center = [5.0, 5.0]", 1),
+        Some(0),
+        "center",
+    );
 }
 
 #[test]
 fn non_positive_numbers() {
-    refused("static.toml", |t| t.replacen("radius = 0.7", "radius = -0.7", 1), Some(1), "radius");
-    refused("static.toml", |t| t.replace("u_max = 1.0", "u_max = 0.0"), None, "robot.u_max");
+    refused(
+        "static.toml",
+        |t| t.replacen("radius = 0.7", "radius = -0.7", 1),
+        Some(1),
+        "radius",
+    );
+    refused(
+        "static.toml",
+        |t| t.replace("u_max = 1.0", "u_max = 0.0"),
+        None,
+        "robot.u_max",
+    );
     refused("static.toml", |t| t.replace("dt = 0.1", "dt = -0.1"), None, "dt");
-    refused("static.toml", |t| t.replace("radius = 0.2\nu_max", "radius = 0.0\nu_max"), None, "robot.radius");
-    refused("static.toml", |t| t.replace("max_steps = 250", "max_steps = 0"), None, "max_steps");
-    refused("static.toml", |t| t.replace("goal_tolerance = 0.3", "goal_tolerance = 0"), None, "task.goal_tolerance");
+    refused(
+        "static.toml",
+        |t| t.replace("radius = 0.2\nu_max", "radius = 0.0\nu_max"),
+        None,
+        "robot.radius",
+    );
+    refused(
+        "static.toml",
+        |t| t.replace("max_steps = 250", "max_steps = 0"),
+        None,
+        "max_steps",
+    );
+    refused(
+        "static.toml",
+        |t| t.replace("goal_tolerance = 0.3", "goal_tolerance = 0"),
+        None,
+        "task.goal_tolerance",
+    );
 }
 
 #[test]
 fn ranges_with_lo_above_hi() {
-    refused("dynamic-3.toml", |t| t.replacen("orbit_radius = [0.8, 1.1]", "orbit_radius = [1.1, 0.8]", 1), Some(2), "orbit_radius");
-    refused("dynamic-3.toml", |t| t.replacen("angular_speed = [0.45, 0.7]", "angular_speed = [0.7, 0.45]", 1), Some(2), "angular_speed");
+    refused(
+        "dynamic-3.toml",
+        |t| t.replacen("orbit_radius = [0.8, 1.1]", "orbit_radius = [1.1, 0.8]", 1),
+        Some(2),
+        "orbit_radius",
+    );
+    refused(
+        "dynamic-3.toml",
+        |t| t.replacen("angular_speed = [0.45, 0.7]", "angular_speed = [0.7, 0.45]", 1),
+        Some(2),
+        "angular_speed",
+    );
 }
 
 #[test]
 fn unknown_kind_or_field() {
-    refused("static.toml", |t| t.replacen("kind = \"static\"", "kind = \"cube\"", 1), Some(0), "kind");
-    refused("static.toml", |t| t.replacen("radius = 0.8", "radius = 0.8\nspin = 2.0", 1), Some(0), "spin");
-    refused("dynamic-1.toml", |t| t.replace("[robot]", "[robot]\nmass = 1.5"), None, "mass");
-    refused("static.toml", |t| t.replace("name = \"static\"", "name = \"static\"\ncolour = \"red\""), None, "colour");
+    refused(
+        "static.toml",
+        |t| t.replacen("kind = \"static\"", "kind = \"cube\"", 1),
+        Some(0),
+        "kind",
+    );
+    refused(
+        "static.toml",
+        |t| t.replacen("radius = 0.8", "radius = 0.8\nspin = 2.0", 1),
+        Some(0),
+        "spin",
+    );
+    refused(
+        "dynamic-1.toml",
+        |t| t.replace("[robot]", "[robot]\nmass = 1.5"),
+        None,
+        "mass",
+    );
+    refused(
+        "static.toml",
+        |t| t.replace("name = \"static\"", "name = \"static\"\ncolour = \"red\""),
+        None,
+        "colour",
+    );
     // An orbit field on a static obstacle.
-    refused("static.toml", |t| t.replacen("radius = 0.8", "radius = 0.8\nkp = 2.0", 1), Some(0), "kp");
+    refused(
+        "static.toml",
+        |t| t.replacen("radius = 0.8", "radius = 0.8\nkp = 2.0", 1),
+        Some(0),
+        "kp",
+    );
 }
 
 #[test]
 fn plane_must_name_two_axes_below_dim() {
-    refused("turbine-3d.toml", |t| t.replacen("plane = [0, 2]", "plane = [2, 2]", 1), Some(8), "plane");
-    refused("turbine-3d.toml", |t| t.replacen("plane = [0, 2]", "plane = [0, 3]", 1), Some(8), "plane");
+    refused(
+        "turbine-3d.toml",
+        |t| t.replacen("plane = [0, 2]", "plane = [2, 2]", 1),
+        Some(8),
+        "plane",
+    );
+    refused(
+        "turbine-3d.toml",
+        |t| t.replacen("plane = [0, 2]", "plane = [0, 3]", 1),
+        Some(8),
+        "plane",
+    );
 }
 
 #[test]
 fn start_or_goal_inside_an_obstacle() {
     // A static leg on the start box.
-    refused("static.toml", |t| t.replacen("center = [3.0, 5.0]", "center = [1.2, 5.0]", 1), Some(0), "task.start");
+    refused(
+        "static.toml",
+        |t| t.replacen("center = [3.0, 5.0]", "center = [1.2, 5.0]", 1),
+        Some(0),
+        "task.start",
+    );
     // On the goal box.
-    refused("static.toml", |t| t.replacen("center = [7.4, 5.1]", "center = [9.0, 5.5]", 1), Some(3), "task.goal");
+    refused(
+        "static.toml",
+        |t| t.replacen("center = [7.4, 5.1]", "center = [9.0, 5.5]", 1),
+        Some(3),
+        "task.goal",
+    );
     // An orbit whose annulus can reach the start box for some draw.
     refused(
         "dynamic-3.toml",
@@ -136,9 +231,19 @@ fn start_or_goal_inside_an_obstacle() {
 
 #[test]
 fn start_or_goal_outside_the_bounds() {
-    refused("static.toml", |t| t.replace("start = [0.5, 5.0]", "start = [-1.0, 5.0]"), None, "task.start");
+    refused(
+        "static.toml",
+        |t| t.replace("start = [0.5, 5.0]", "start = [-1.0, 5.0]"),
+        None,
+        "task.start",
+    );
     // Inside the box but not by the robot radius once jittered.
-    refused("static.toml", |t| t.replace("goal = [9.5, 5.0]", "goal = [9.6, 5.0]"), None, "task.goal");
+    refused(
+        "static.toml",
+        |t| t.replace("goal = [9.5, 5.0]", "goal = [9.6, 5.0]"),
+        None,
+        "task.goal",
+    );
 }
 
 #[test]
