@@ -216,19 +216,32 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
                 k += 1;
                 continue;
             }
-            // A run of knot points inside the keep-out: one sideways normal.
+            // A run of knot points inside the keep-out shares one sideways
+            // direction: each point's normal blends its radial direction
+            // (right at the boundary) into the run's sideways normal (at the
+            // centre) by its depth, so neighbours are pushed the same way and
+            // no point has to jump across the obstacle in one step.
             let start = k;
             while k <= horizon && d[k] < 0.0 {
                 k += 1;
             }
             let end = k - 1;
-            let normal = run_normal(&offsets[start - 1..=end.min(horizon)], dim);
+            let side = run_normal(&offsets[start - 1..=end.min(horizon)], dim);
             for s in start..=end {
-                let n = if start == end && norm(&offsets[s]) > 1e-9 {
-                    offsets[s].iter().map(|x| x / norm(&offsets[s])).collect()
+                let r = norm(&offsets[s]);
+                let depth = (-d[s] / o.required[s]).clamp(0.0, 1.0);
+                let mut n: Vec<f64> = (0..dim)
+                    .map(|a| {
+                        let radial = if r > 1e-9 { offsets[s][a] / r } else { side[a] };
+                        (1.0 - depth) * radial + depth * side[a]
+                    })
+                    .collect();
+                let nn = norm(&n);
+                if nn < 1e-9 {
+                    n.clone_from(&side);
                 } else {
-                    normal.clone()
-                };
+                    n.iter_mut().for_each(|x| *x /= nn);
+                }
                 rows.push(row(j, s, n, o.center(s), o.required[s], settings.row_backoff));
             }
         }
@@ -453,6 +466,95 @@ pub fn true_violation(problem: &PlanningProblem, t: &Trajectory, with_dynamics: 
     worst.max(0.0)
 }
 
+/// What one SCP run produced.
+struct ScpRun {
+    /// The best iterate: the last feasible one, else the least violating.
+    best: Trajectory,
+    violation: f64,
+    /// The status of the last QP that produced `best`'s kind of iterate.
+    status: ProjectionStatus,
+    used_fallback: bool,
+    scp: u32,
+    iters: u32,
+}
+
+impl ClarabelProjector {
+    /// Sequential convex programming from the linearisation point `lin`.
+    fn scp(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        mut lin: Trajectory,
+    ) -> ScpRun {
+        let tol = settings.feasibility_tolerance;
+        let mut run = ScpRun {
+            best: lin.clone(),
+            violation: f64::INFINITY,
+            status: ProjectionStatus::IterationLimit,
+            used_fallback: false,
+            scp: 0,
+            iters: 0,
+        };
+        for _ in 0..settings.scp_iterations.max(1) {
+            run.scp += 1;
+            let rows = linearise(problem, settings, &lin);
+            let qp = build_qp(problem, settings, target, &rows, false);
+            self.qp_solves += 1;
+            let (st, x, it) = solve(&mut self.hard, qp, settings.max_solver_iterations, &mut self.solver_builds);
+            run.iters += it;
+            let (next, fallback, status) = if matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+                (decode(problem, &x), false, ProjectionStatus::Solved)
+            } else {
+                // Least-violation fallback at the same linearisation.
+                let qp = build_qp(problem, settings, target, &rows, true);
+                self.qp_solves += 1;
+                let (st2, x2, it2) =
+                    solve(&mut self.slack, qp, settings.max_solver_iterations, &mut self.solver_builds);
+                run.iters += it2;
+                if x2.is_empty() || !matches!(st2, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+                    if run.violation.is_infinite() {
+                        run.status = ProjectionStatus::NumericalError;
+                    }
+                    break;
+                }
+                let status = if matches!(st, SolverStatus::MaxIterations | SolverStatus::MaxTime) {
+                    ProjectionStatus::IterationLimit
+                } else if st.is_infeasible_status() {
+                    ProjectionStatus::Infeasible
+                } else {
+                    ProjectionStatus::NumericalError
+                };
+                (decode(problem, &x2), true, status)
+            };
+            let moved = (0..=problem.horizon)
+                .map(|k| dist(next.position(k), lin.position(k)))
+                .fold(0.0, f64::max);
+            let violation = true_violation(problem, &next, settings.with_dynamics);
+            let feasible = !fallback && violation <= tol && next.is_finite();
+            let have_feasible = run.violation <= tol;
+            if feasible || (!have_feasible && violation < run.violation) {
+                run.best = next.clone();
+                run.violation = violation;
+                run.used_fallback = fallback;
+                run.status = if feasible {
+                    ProjectionStatus::Solved
+                } else if fallback {
+                    status
+                } else {
+                    // A solved QP whose iterate breaks a dropped pair.
+                    ProjectionStatus::IterationLimit
+                };
+            }
+            lin = next;
+            if feasible && moved < settings.convergence_tolerance {
+                break;
+            }
+        }
+        run
+    }
+}
+
 impl Projector for ClarabelProjector {
     fn project(
         &mut self,
@@ -461,107 +563,35 @@ impl Projector for ClarabelProjector {
         target: &Trajectory,
         warm: Option<&Trajectory>,
     ) -> ProjectionReport {
-        let mut lin = warm.unwrap_or(target).clone();
-        let mut status = ProjectionStatus::IterationLimit;
-        let mut used_fallback = false;
-        let (mut scp, mut iters) = (0u32, 0u32);
-        let mut violation = f64::INFINITY;
-        let mut best: Option<(Trajectory, f64)> = None;
-        let mut tried_hover = false;
-        for _ in 0..settings.scp_iterations.max(1) {
-            scp += 1;
-            let rows = linearise(problem, settings, &lin);
-            let qp = build_qp(problem, settings, target, &rows, false);
-            self.qp_solves += 1;
-            let (st, x, it) = solve(
-                &mut self.hard,
-                qp,
-                settings.max_solver_iterations,
-                &mut self.solver_builds,
-            );
-            iters += it;
-            let hard_ok = matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved);
-            if !hard_ok && !tried_hover && best.is_none() {
-                // Linearised where the iterate cuts through several obstacles,
-                // the half-spaces can contradict each other. Re-linearise at
-                // the hover `p_k = p_0`: its radial half-spaces all contain the
-                // hover, so that QP is feasible whenever hovering is safe, and
-                // SCP goes on from its solution.
-                tried_hover = true;
-                lin = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
-                continue;
+        let tol = settings.feasibility_tolerance;
+        let mut run = self.scp(problem, settings, target, warm.unwrap_or(target).clone());
+        if run.violation > tol {
+            // Linearised where the iterate cuts through several obstacles, the
+            // half-spaces can contradict each other. Restart at the hover
+            // `p_k = p_0`: its radial half-spaces all contain the hover, so the
+            // first QP is feasible whenever hovering is safe.
+            let hover = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
+            let again = self.scp(problem, settings, target, hover);
+            let (scp, iters) = (run.scp + again.scp, run.iters + again.iters);
+            if again.violation < run.violation {
+                run = again;
             }
-            let next = if hard_ok {
-                used_fallback = false;
-                decode(problem, &x)
-            } else {
-                // Least-violation fallback at the same linearisation.
-                let qp = build_qp(problem, settings, target, &rows, true);
-                self.qp_solves += 1;
-                let (st2, x2, it2) = solve(
-                    &mut self.slack,
-                    qp,
-                    settings.max_solver_iterations,
-                    &mut self.solver_builds,
-                );
-                iters += it2;
-                used_fallback = true;
-                if x2.is_empty() || !matches!(st2, SolverStatus::Solved | SolverStatus::AlmostSolved) {
-                    status = ProjectionStatus::NumericalError;
-                    break;
-                }
-                status = if st.is_infeasible_status() {
-                    ProjectionStatus::Infeasible
-                } else if matches!(st, SolverStatus::MaxIterations | SolverStatus::MaxTime) {
-                    ProjectionStatus::IterationLimit
-                } else {
-                    ProjectionStatus::Infeasible
-                };
-                decode(problem, &x2)
-            };
-            let moved = (0..=problem.horizon)
-                .map(|k| dist(next.position(k), lin.position(k)))
-                .fold(0.0, f64::max);
-            violation = true_violation(problem, &next, settings.with_dynamics);
-            let feasible = !used_fallback && violation <= settings.feasibility_tolerance;
-            if feasible {
-                status = ProjectionStatus::Solved;
-                best = Some((next.clone(), violation));
-            } else if best.as_ref().is_none_or(|(_, v)| *v > settings.feasibility_tolerance) {
-                // No feasible iterate yet: keep the least violation.
-                if best.as_ref().is_none_or(|(_, v)| violation < *v) {
-                    best = Some((next.clone(), violation));
-                }
-                if !used_fallback {
-                    status = ProjectionStatus::IterationLimit;
-                }
-            }
-            lin = next;
-            if feasible && moved < settings.convergence_tolerance {
-                break;
-            }
+            run.scp = scp;
+            run.iters = iters;
         }
-        // Never return an infeasible iterate when a feasible one was found.
-        let (trajectory, max_violation) = match best {
-            Some((t, v)) => (t, v),
-            None => (lin, violation),
-        };
-        let safe = max_violation <= settings.feasibility_tolerance && trajectory.is_finite();
-        if safe {
-            status = ProjectionStatus::Solved;
-        } else if status == ProjectionStatus::Solved {
-            status = ProjectionStatus::IterationLimit;
-        }
-        let distance = trajectory.weighted_distance2(target, settings.position_weight, settings.control_weight);
+        let safe = run.violation <= tol && run.status == ProjectionStatus::Solved;
+        let distance = run
+            .best
+            .weighted_distance2(target, settings.position_weight, settings.control_weight);
         ProjectionReport {
-            used_fallback: used_fallback && !safe,
-            trajectory,
-            status,
+            trajectory: run.best,
+            status: run.status,
             safe,
-            scp_iterations: scp,
-            solver_iterations: iters,
-            max_violation,
+            scp_iterations: run.scp,
+            solver_iterations: run.iters,
+            max_violation: run.violation,
             distance,
+            used_fallback: run.used_fallback,
         }
     }
 }
