@@ -89,6 +89,18 @@ struct CheckArgs {
     files: Vec<PathBuf>,
 }
 
+/// Bad input found and already reported: exit code 2.
+#[derive(Debug)]
+struct InputError(String);
+
+impl std::fmt::Display for InputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InputError {}
+
 /// An error that is the user's input: exit code 2.
 fn is_input_error(e: &anyhow::Error) -> bool {
     e.chain().any(|c| {
@@ -98,6 +110,7 @@ fn is_input_error(e: &anyhow::Error) -> bool {
                 Some(planner::PlannerError::Unknown { .. } | planner::PlannerError::InvalidSettings(_))
             )
             || c.downcast_ref::<toml::de::Error>().is_some()
+            || c.downcast_ref::<InputError>().is_some()
     })
 }
 
@@ -228,6 +241,7 @@ fn plot_cmd(a: PlotArgs) -> Result<()> {
 
 fn check(a: CheckArgs) -> Result<()> {
     let mut failed = None;
+    let mut refused = 0;
     for f in &a.files {
         match Scenario::load(f) {
             Ok(s) => {
@@ -249,12 +263,13 @@ fn check(a: CheckArgs) -> Result<()> {
             }
             Err(e) => {
                 eprintln!("error: {e}");
+                refused += 1;
                 failed = Some(e);
             }
         }
     }
     match failed {
-        Some(e) => Err(e.into()),
+        Some(_) => Err(InputError(format!("{} of {} scenario files refused", refused, a.files.len())).into()),
         None => Ok(()),
     }
 }

@@ -1,0 +1,129 @@
+//! The `petrel` command end to end: exit codes, reproducibility, the result
+//! JSON and the plots.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn petrel() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_petrel"))
+}
+
+fn scenario(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios").join(name)
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("petrel-cli-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn an_invalid_scenario_exits_2_and_writes_nothing() {
+    let text = std::fs::read_to_string(scenario("static.toml"))
+        .unwrap()
+        .replacen("center = [3.0, 5.0]", "center = [0.9, 5.0]", 1);
+    let bad = tmp("obstacle-on-start.toml");
+    std::fs::write(&bad, text).unwrap();
+    let out = tmp("never.json");
+    let o = petrel()
+        .args(["eval", "--scenario"])
+        .arg(&bad)
+        .args(["--seeds", "1", "--trials", "1", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("obstacle-on-start.toml") && err.contains("obstacle 0") && err.contains("task.start"), "{err}");
+    assert!(!out.exists(), "an output was written for a refused scenario");
+    // The same for `check` and `plot`.
+    assert_eq!(petrel().arg("check").arg(&bad).status().unwrap().code(), Some(2));
+    let png = tmp("never.png");
+    assert_eq!(petrel().args(["plot", "-s"]).arg(&bad).arg("-o").arg(&png).status().unwrap().code(), Some(2));
+    assert!(!png.exists());
+}
+
+#[test]
+fn an_unknown_planner_exits_2() {
+    let o = petrel()
+        .args(["eval", "-s"])
+        .arg(scenario("static.toml"))
+        .args(["-p", "teleport", "-o"])
+        .arg(tmp("x.json"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("mpc-only"));
+}
+
+fn eval(name: &str, out: &Path) -> serde_json::Value {
+    let o = petrel()
+        .args(["eval", "-q", "-s"])
+        .arg(scenario(name))
+        .args(["--seeds", "2", "--trials", "2", "-o"])
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
+}
+
+#[test]
+fn eval_is_reproducible_and_its_aggregates_follow_from_the_trials() {
+    let a = eval("dynamic-1.toml", &tmp("a.json"));
+    let b = eval("dynamic-1.toml", &tmp("b.json"));
+    let outcome = |v: &serde_json::Value| -> Vec<String> {
+        v["trials"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| {
+                format!(
+                    "{} {} {} {} {} {} {}",
+                    t["seed"], t["trial"], t["goal_reached"], t["collision"], t["safety_violation"], t["steps"], t["min_clearance"]
+                )
+            })
+            .collect()
+    };
+    assert_eq!(outcome(&a), outcome(&b), "same arguments, different outcomes");
+    for key in ["scenario", "planner", "seeds", "trials_per_seed", "gr", "scgr", "collisions", "safety_violations", "time_per_action_ms"] {
+        assert!(a.get(key).is_some(), "missing {key}");
+    }
+    let trials = a["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 4);
+    // GR per seed, then mean and population std.
+    let per_seed: Vec<f64> = (0..2)
+        .map(|s| {
+            let of: Vec<_> = trials.iter().filter(|t| t["seed"] == s).collect();
+            of.iter().filter(|t| t["goal_reached"] == true).count() as f64 / of.len() as f64
+        })
+        .collect();
+    let mean = per_seed.iter().sum::<f64>() / 2.0;
+    let std = (per_seed.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 2.0).sqrt();
+    assert!((a["gr"]["mean"].as_f64().unwrap() - mean).abs() < 1e-12);
+    assert!((a["gr"]["std"].as_f64().unwrap() - std).abs() < 1e-12);
+    let collisions = trials.iter().filter(|t| t["collision"] == true).count();
+    assert_eq!(a["collisions"].as_u64().unwrap() as usize, collisions);
+    let actions: usize = trials.iter().map(|t| t["time_per_action_ms"].as_array().unwrap().len()).sum();
+    let steps: u64 = trials.iter().map(|t| t["steps"].as_u64().unwrap()).sum();
+    assert_eq!(actions as u64, steps, "one timed planner call per executed control");
+}
+
+#[test]
+fn plots_are_written_in_2d_and_3d() {
+    for (name, file) in [("dynamic-2.toml", "d2.png"), ("turbine-3d.toml", "t3.png")] {
+        let out = tmp(file);
+        let o = petrel()
+            .args(["plot", "-s"])
+            .arg(scenario(name))
+            .args(["--seed", "1", "--trial", "0", "-o"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let bytes = std::fs::read(&out).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        assert!(bytes.len() > 20_000, "suspiciously small plot: {} bytes", bytes.len());
+    }
+}
