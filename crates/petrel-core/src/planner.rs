@@ -97,7 +97,7 @@ pub fn validate_observation(mission: &MissionSpec, obs: &Observation, horizon: u
         if o.centers.len() != (f.horizon + 1) * mission.dim || o.sigma.len() != f.horizon + 1 {
             return bad(format!("obstacle {} forecast has the wrong size", o.id));
         }
-        if !o.centers.iter().chain(&o.sigma).all(|x| x.is_finite()) || !(o.radius.is_finite() && o.radius > 0.0) {
+        if !(o.centers.iter().chain(&o.sigma).all(|x| x.is_finite()) && o.radius.is_finite() && o.radius > 0.0) {
             return bad(format!(
                 "obstacle {} forecast has a non-finite number or a bad radius",
                 o.id
