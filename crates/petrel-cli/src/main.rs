@@ -33,6 +33,47 @@ enum Command {
     Plot(PlotArgs),
     /// Validate scenario files and print what they contain.
     Check(CheckArgs),
+    /// Generate expert demonstrations (scripted pilot) for training.
+    Collect(CollectArgs),
+    /// Train the diffusion model on a dataset; writes <out>.safetensors and <out>.json.
+    Train(TrainArgs),
+}
+
+#[derive(Args)]
+struct CollectArgs {
+    /// 2 or 3.
+    #[arg(long, default_value_t = 2)]
+    dim: usize,
+    #[arg(long, default_value_t = 3000)]
+    episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Collect settings (TOML, the fields of CollectSettings).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Scenario files whose tasks the training distribution must avoid.
+    #[arg(long, default_value = "scenarios")]
+    exclude: PathBuf,
+    #[arg(long, short)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Dataset written by `petrel collect`.
+    #[arg(long)]
+    data: PathBuf,
+    /// Output stem: <out>.safetensors and <out>.json.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Training settings (TOML, the fields of TrainSettings).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Overrides the number of optimiser steps.
+    #[arg(long)]
+    steps: Option<usize>,
+    #[arg(long)]
+    seed: Option<u64>,
 }
 
 #[derive(Args)]
@@ -114,12 +155,21 @@ fn is_input_error(e: &anyhow::Error) -> bool {
     })
 }
 
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
+    // Unset, candle re-reads /proc/cpuinfo on every matmul (DESIGN §5).
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(a) => eval(a),
         Command::Plot(a) => plot_cmd(a),
         Command::Check(a) => check(a),
+        Command::Collect(a) => collect_cmd(a),
+        Command::Train(a) => train_cmd(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -272,4 +322,96 @@ fn check(a: CheckArgs) -> Result<()> {
         Some(_) => Err(InputError(format!("{} of {} scenario files refused", refused, a.files.len())).into()),
         None => Ok(()),
     }
+}
+
+fn read_toml<T: serde::de::DeserializeOwned + Default>(path: Option<&Path>) -> Result<T> {
+    let Some(path) = path else {
+        return Ok(T::default());
+    };
+    let text = std::fs::read_to_string(path).with_context(|| format!("while reading {}", path.display()))?;
+    Ok(toml::from_str(&text).with_context(|| format!("while parsing {}", path.display()))?)
+}
+
+fn collect_cmd(a: CollectArgs) -> Result<()> {
+    use petrel_core::collect::{collect, CollectSettings, ExcludedTask};
+    let mut settings: CollectSettings = read_toml(a.config.as_deref())?;
+    settings.dim = a.dim;
+    settings.episodes = a.episodes;
+    if a.exclude.is_dir() {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&a.exclude)
+            .with_context(|| format!("while listing {}", a.exclude.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
+        files.sort();
+        for f in files {
+            let s = Scenario::load(&f)?;
+            settings.excluded.push(ExcludedTask {
+                start: s.task.start.clone(),
+                goal: s.task.goal.clone(),
+                radius: s.task.start_jitter.max(s.task.goal_jitter) * 2f64.sqrt() + 0.5,
+            });
+        }
+    }
+    let bar = ProgressBar::new(settings.episodes as u64);
+    bar.set_style(
+        ProgressStyle::with_template("collect [{elapsed_precise}] {wide_bar} {pos}/{len} episodes").expect("static"),
+    );
+    let ds = collect(&settings, a.seed, |n| bar.set_position(n as u64))?;
+    bar.finish_and_clear();
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
+    }
+    ds.save(&a.out)?;
+    let steps: usize = ds.episodes.iter().map(|e| e.steps()).sum();
+    eprintln!(
+        "{} episodes ({} steps, {} excluded tasks) -> {}",
+        ds.episodes.len(),
+        steps,
+        settings.excluded.len(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn train_cmd(a: TrainArgs) -> Result<()> {
+    use petrel_core::collect::Dataset;
+    use petrel_core::diffusion::train::{train, TrainSettings};
+    let mut settings: TrainSettings = read_toml(a.config.as_deref())?;
+    if let Some(s) = a.steps {
+        settings.steps = s;
+    }
+    if let Some(s) = a.seed {
+        settings.seed = s;
+    }
+    let ds = Dataset::load(&a.data)?;
+    let hash = Dataset::file_hash(&a.data)?;
+    let bar = ProgressBar::new(settings.steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("train [{elapsed_precise}] {wide_bar} {pos}/{len} steps, eta {eta} {msg}")
+            .expect("static"),
+    );
+    let started = std::time::Instant::now();
+    let mut val = f64::NAN;
+    let manifest = train(&ds, &hash, &settings, &a.out, |p| {
+        if let Some(v) = p.validation {
+            val = v;
+        }
+        if p.step % 20 == 0 {
+            bar.set_position(p.step as u64);
+            bar.set_message(format!("loss {:.4} val {:.4}", p.loss, val));
+        }
+    })
+    .context("while training")?;
+    bar.finish_and_clear();
+    eprintln!(
+        "trained {} parameters for {} steps in {:.0} s: train loss {:.4}, validation loss {:.4} -> {}.json",
+        manifest.parameters,
+        settings.steps,
+        started.elapsed().as_secs_f64(),
+        manifest.final_train_loss,
+        manifest.final_validation_loss,
+        a.out.display()
+    );
+    Ok(())
 }

@@ -20,9 +20,11 @@ fn tmp(name: &str) -> PathBuf {
 
 #[test]
 fn an_invalid_scenario_exits_2_and_writes_nothing() {
-    let text = std::fs::read_to_string(scenario("static.toml"))
-        .unwrap()
-        .replacen("center = [3.0, 5.0]", "center = [0.9, 5.0]", 1);
+    let text = std::fs::read_to_string(scenario("static.toml")).unwrap().replacen(
+        "center = [3.0, 5.0]",
+        "center = [0.9, 5.0]",
+        1,
+    );
     let bad = tmp("obstacle-on-start.toml");
     std::fs::write(&bad, text).unwrap();
     let out = tmp("never.json");
@@ -35,12 +37,25 @@ fn an_invalid_scenario_exits_2_and_writes_nothing() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("obstacle-on-start.toml") && err.contains("obstacle 0") && err.contains("task.start"), "{err}");
+    assert!(
+        err.contains("obstacle-on-start.toml") && err.contains("obstacle 0") && err.contains("task.start"),
+        "{err}"
+    );
     assert!(!out.exists(), "an output was written for a refused scenario");
     // The same for `check` and `plot`.
     assert_eq!(petrel().arg("check").arg(&bad).status().unwrap().code(), Some(2));
     let png = tmp("never.png");
-    assert_eq!(petrel().args(["plot", "-s"]).arg(&bad).arg("-o").arg(&png).status().unwrap().code(), Some(2));
+    assert_eq!(
+        petrel()
+            .args(["plot", "-s"])
+            .arg(&bad)
+            .arg("-o")
+            .arg(&png)
+            .status()
+            .unwrap()
+            .code(),
+        Some(2)
+    );
     assert!(!png.exists());
 }
 
@@ -81,13 +96,29 @@ fn eval_is_reproducible_and_its_aggregates_follow_from_the_trials() {
             .map(|t| {
                 format!(
                     "{} {} {} {} {} {} {}",
-                    t["seed"], t["trial"], t["goal_reached"], t["collision"], t["safety_violation"], t["steps"], t["min_clearance"]
+                    t["seed"],
+                    t["trial"],
+                    t["goal_reached"],
+                    t["collision"],
+                    t["safety_violation"],
+                    t["steps"],
+                    t["min_clearance"]
                 )
             })
             .collect()
     };
     assert_eq!(outcome(&a), outcome(&b), "same arguments, different outcomes");
-    for key in ["scenario", "planner", "seeds", "trials_per_seed", "gr", "scgr", "collisions", "safety_violations", "time_per_action_ms"] {
+    for key in [
+        "scenario",
+        "planner",
+        "seeds",
+        "trials_per_seed",
+        "gr",
+        "scgr",
+        "collisions",
+        "safety_violations",
+        "time_per_action_ms",
+    ] {
         assert!(a.get(key).is_some(), "missing {key}");
     }
     let trials = a["trials"].as_array().unwrap();
@@ -105,7 +136,10 @@ fn eval_is_reproducible_and_its_aggregates_follow_from_the_trials() {
     assert!((a["gr"]["std"].as_f64().unwrap() - std).abs() < 1e-12);
     let collisions = trials.iter().filter(|t| t["collision"] == true).count();
     assert_eq!(a["collisions"].as_u64().unwrap() as usize, collisions);
-    let actions: usize = trials.iter().map(|t| t["time_per_action_ms"].as_array().unwrap().len()).sum();
+    let actions: usize = trials
+        .iter()
+        .map(|t| t["time_per_action_ms"].as_array().unwrap().len())
+        .sum();
     let steps: u64 = trials.iter().map(|t| t["steps"].as_u64().unwrap()).sum();
     assert_eq!(actions as u64, steps, "one timed planner call per executed control");
 }

@@ -5,6 +5,9 @@
 //! their analytic control gradients), obstacle prediction, the Clarabel MPC
 //! projection (paper eq. 2), the planners and the evaluation harness.
 
+pub mod collect;
+#[cfg(feature = "diffusion")]
+pub mod diffusion;
 pub mod eval;
 pub mod geometry;
 pub mod planner;

@@ -501,7 +501,12 @@ impl ClarabelProjector {
             let rows = linearise(problem, settings, &lin);
             let qp = build_qp(problem, settings, target, &rows, false);
             self.qp_solves += 1;
-            let (st, x, it) = solve(&mut self.hard, qp, settings.max_solver_iterations, &mut self.solver_builds);
+            let (st, x, it) = solve(
+                &mut self.hard,
+                qp,
+                settings.max_solver_iterations,
+                &mut self.solver_builds,
+            );
             run.iters += it;
             let (next, fallback, status) = if matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved) {
                 (decode(problem, &x), false, ProjectionStatus::Solved)
@@ -509,8 +514,12 @@ impl ClarabelProjector {
                 // Least-violation fallback at the same linearisation.
                 let qp = build_qp(problem, settings, target, &rows, true);
                 self.qp_solves += 1;
-                let (st2, x2, it2) =
-                    solve(&mut self.slack, qp, settings.max_solver_iterations, &mut self.solver_builds);
+                let (st2, x2, it2) = solve(
+                    &mut self.slack,
+                    qp,
+                    settings.max_solver_iterations,
+                    &mut self.solver_builds,
+                );
                 run.iters += it2;
                 if x2.is_empty() || !matches!(st2, SolverStatus::Solved | SolverStatus::AlmostSolved) {
                     if run.violation.is_infinite() {

@@ -1,0 +1,128 @@
+//! Noise schedules of the DDPM (DESIGN §1: K = 20 steps, cosine schedule).
+//! A schedule is a small trait; the cosine one follows Nichol & Dhariwal
+//! (2021): `alpha_bar(t) = cos^2(((t/K + s) / (1 + s)) * pi/2)`, `s = 0.008`,
+//! `beta_t = min(1 - alpha_bar(t) / alpha_bar(t-1), max_beta)`.
+
+/// Per-step quantities of a discrete noise schedule, indexed `i = 1..=K`
+/// (index 0 of each vector is step 1).
+pub trait NoiseSchedule {
+    fn steps(&self) -> usize;
+    fn beta(&self, i: usize) -> f64;
+    fn alpha_bar(&self, i: usize) -> f64;
+    fn alpha(&self, i: usize) -> f64 {
+        1.0 - self.beta(i)
+    }
+    /// `alpha_bar` of step `i - 1` (1 for `i = 1`).
+    fn alpha_bar_prev(&self, i: usize) -> f64 {
+        if i <= 1 {
+            1.0
+        } else {
+            self.alpha_bar(i - 1)
+        }
+    }
+    /// The variance of the posterior `q(x_{i-1} | x_i, x_0)`:
+    /// `beta~_i = (1 - alpha_bar_{i-1}) / (1 - alpha_bar_i) * beta_i`.
+    fn posterior_variance(&self, i: usize) -> f64 {
+        (1.0 - self.alpha_bar_prev(i)) / (1.0 - self.alpha_bar(i)) * self.beta(i)
+    }
+}
+
+/// The cosine schedule.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CosineSchedule {
+    betas: Vec<f64>,
+    alpha_bars: Vec<f64>,
+}
+
+impl CosineSchedule {
+    pub const OFFSET: f64 = 0.008;
+    pub const MAX_BETA: f64 = 0.999;
+
+    pub fn new(steps: usize) -> Self {
+        assert!(steps > 0, "a schedule needs at least one step");
+        let f = |t: f64| {
+            let x = (t / steps as f64 + Self::OFFSET) / (1.0 + Self::OFFSET) * std::f64::consts::FRAC_PI_2;
+            x.cos().powi(2)
+        };
+        let mut betas = Vec::with_capacity(steps);
+        let mut alpha_bars = Vec::with_capacity(steps);
+        let mut ab = 1.0;
+        for i in 1..=steps {
+            // Floating-point ratio: an integer division here once zeroed every beta.
+            let beta = (1.0 - f(i as f64) / f((i - 1) as f64)).min(Self::MAX_BETA);
+            ab *= 1.0 - beta;
+            betas.push(beta);
+            alpha_bars.push(ab);
+        }
+        CosineSchedule { betas, alpha_bars }
+    }
+}
+
+impl NoiseSchedule for CosineSchedule {
+    fn steps(&self) -> usize {
+        self.betas.len()
+    }
+    fn beta(&self, i: usize) -> f64 {
+        self.betas[i - 1]
+    }
+    fn alpha_bar(&self, i: usize) -> f64 {
+        self.alpha_bars[i - 1]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Reference values computed independently (Python's `math`, the formula
+    /// of Nichol & Dhariwal, K = 20, s = 0.008, clipped at 0.999).
+    const BETAS_K20: [f64; 20] = [
+        0.007992721315781437,
+        0.020074995414009256,
+        0.032253853428528156,
+        0.044680915570042945,
+        0.05752021666678275,
+        0.07095724585810192,
+        0.08521043747790868,
+        0.10054671772825785,
+        0.11730361423782454,
+        0.13592206548926078,
+        0.15699708374585986,
+        0.18135922594676013,
+        0.21021152855810732,
+        0.2453715412277021,
+        0.28972501301519926,
+        0.3481372273538581,
+        0.4294339419039337,
+        0.5510237080007983,
+        0.7484760913658057,
+        0.999,
+    ];
+
+    #[test]
+    fn cosine_betas_match_reference_values() {
+        let s = CosineSchedule::new(20);
+        for (i, b) in BETAS_K20.iter().enumerate() {
+            assert!(
+                (s.beta(i + 1) - b).abs() < 1e-12,
+                "beta_{} = {} vs {b}",
+                i + 1,
+                s.beta(i + 1)
+            );
+        }
+    }
+
+    #[test]
+    fn alpha_bar_decreases_to_nearly_zero_and_no_beta_vanishes() {
+        let s = CosineSchedule::new(20);
+        assert!(s.alpha_bar(1) < 1.0 && s.alpha_bar(20) < 1e-6);
+        for i in 2..=20 {
+            assert!(s.alpha_bar(i) < s.alpha_bar(i - 1));
+            assert!(s.beta(i) > 1e-3);
+        }
+        // alpha_bar is the running product of (1 - beta).
+        let prod: f64 = (1..=20).map(|i| 1.0 - s.beta(i)).product();
+        assert!((prod - s.alpha_bar(20)).abs() < 1e-15);
+        assert!((s.posterior_variance(1)).abs() < 1e-15);
+    }
+}
