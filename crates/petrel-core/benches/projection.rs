@@ -5,7 +5,7 @@
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use petrel_core::geometry::dist;
 use petrel_core::problem::{Keepout, PlanningProblem};
-use petrel_core::projection::{ClarabelProjector, ProjectionSettings, Projector};
+use petrel_core::projection::{ClarabelProjector, ProjectionSettings, Projector, StructuredProjector};
 use petrel_core::trajectory::Trajectory;
 use rand::{Rng, SeedableRng};
 
@@ -63,28 +63,51 @@ fn bench(c: &mut Criterion) {
     let settings = ProjectionSettings::default();
     for (name, dim, n) in [("2d_h32_5obs", 2, 5), ("3d_h32_20obs", 3, 20)] {
         let instances: Vec<_> = (0..50).map(|s| instance(dim, n, s)).collect();
-        let mut proj = ClarabelProjector::new();
-        let (mut safe, mut qps) = (0, 0);
-        for (p, t) in &instances {
-            let before = proj.qp_solves;
-            safe += proj.project(p, &settings, t, None).safe as usize;
-            qps += proj.qp_solves - before;
+        let projectors: Vec<(&str, Box<dyn Projector>)> = vec![
+            ("clarabel", Box::new(ClarabelProjector::new())),
+            ("structured", Box::new(StructuredProjector::new())),
+        ];
+        for (solver, mut proj) in projectors {
+            let safe = instances
+                .iter()
+                .filter(|(p, t)| proj.project(p, &settings, t, None).safe)
+                .count();
+            eprintln!("{name}/{solver}: {safe}/50 instances projected safe");
+            let mut i = 0;
+            c.bench_function(&format!("projection/{name}/{solver}"), |b| {
+                b.iter_batched(
+                    || {
+                        i = (i + 1) % instances.len();
+                        &instances[i]
+                    },
+                    |(p, t)| proj.project(p, &settings, t, None),
+                    BatchSize::SmallInput,
+                )
+            });
+            // The warm case of the denoising loop: the target is already a
+            // projected trajectory plus a small perturbation.
+            let warm: Vec<_> = instances
+                .iter()
+                .map(|(p, t)| {
+                    let mut r = proj.project(p, &settings, t, None).trajectory;
+                    for (j, u) in r.controls.iter_mut().enumerate() {
+                        *u += 0.05 * ((j * 7919 % 13) as f64 / 13.0 - 0.5);
+                    }
+                    (p.clone(), r)
+                })
+                .collect();
+            let mut i = 0;
+            c.bench_function(&format!("projection/{name}/{solver}/warm"), |b| {
+                b.iter_batched(
+                    || {
+                        i = (i + 1) % warm.len();
+                        &warm[i]
+                    },
+                    |(p, t)| proj.project(p, &settings, t, None),
+                    BatchSize::SmallInput,
+                )
+            });
         }
-        eprintln!(
-            "{name}: {safe}/50 instances projected safe, {:.2} QPs per projection",
-            qps as f64 / 50.0
-        );
-        let mut i = 0;
-        c.bench_function(&format!("projection/{name}"), |b| {
-            b.iter_batched(
-                || {
-                    i = (i + 1) % instances.len();
-                    &instances[i]
-                },
-                |(p, t)| proj.project(p, &settings, t, None),
-                BatchSize::SmallInput,
-            )
-        });
     }
 }
 

@@ -14,6 +14,7 @@ pub mod planner;
 pub mod prediction;
 pub mod problem;
 pub mod projection;
+pub mod qp;
 pub mod rng;
 pub mod safety;
 pub mod scenario;

@@ -478,89 +478,186 @@ struct ScpRun {
     iters: u32,
 }
 
-impl ClarabelProjector {
-    /// Sequential convex programming from the linearisation point `lin`.
-    fn scp(
+/// How one linearised QP ended.
+enum QpOutcome {
+    Solved(Trajectory),
+    Failed(ProjectionStatus),
+}
+
+/// A solver of the linearised QPs; the SCP loop around it is shared.
+trait QpBackend {
+    fn solve_hard(
         &mut self,
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         target: &Trajectory,
-        mut lin: Trajectory,
-    ) -> ScpRun {
-        let tol = settings.feasibility_tolerance;
-        let mut run = ScpRun {
-            best: lin.clone(),
-            violation: f64::INFINITY,
-            status: ProjectionStatus::IterationLimit,
-            used_fallback: false,
-            scp: 0,
-            iters: 0,
+        rows: &[Row],
+    ) -> (QpOutcome, u32);
+    /// The least-violation QP (L1-penalised slacks on the obstacle rows).
+    fn solve_slack(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        rows: &[Row],
+    ) -> (Option<Trajectory>, u32);
+}
+
+impl QpBackend for ClarabelProjector {
+    fn solve_hard(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        rows: &[Row],
+    ) -> (QpOutcome, u32) {
+        let qp = build_qp(problem, settings, target, rows, false);
+        self.qp_solves += 1;
+        let (st, x, it) = solve(
+            &mut self.hard,
+            qp,
+            settings.max_solver_iterations,
+            &mut self.solver_builds,
+        );
+        let outcome = if matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+            QpOutcome::Solved(decode(problem, &x))
+        } else if matches!(st, SolverStatus::MaxIterations | SolverStatus::MaxTime) {
+            QpOutcome::Failed(ProjectionStatus::IterationLimit)
+        } else if st.is_infeasible_status() {
+            QpOutcome::Failed(ProjectionStatus::Infeasible)
+        } else {
+            QpOutcome::Failed(ProjectionStatus::NumericalError)
         };
-        for _ in 0..settings.scp_iterations.max(1) {
-            run.scp += 1;
-            let rows = linearise(problem, settings, &lin);
-            let qp = build_qp(problem, settings, target, &rows, false);
-            self.qp_solves += 1;
-            let (st, x, it) = solve(
-                &mut self.hard,
-                qp,
-                settings.max_solver_iterations,
-                &mut self.solver_builds,
-            );
-            run.iters += it;
-            let (next, fallback, status) = if matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved) {
-                (decode(problem, &x), false, ProjectionStatus::Solved)
-            } else {
+        (outcome, it)
+    }
+
+    fn solve_slack(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        rows: &[Row],
+    ) -> (Option<Trajectory>, u32) {
+        let qp = build_qp(problem, settings, target, rows, true);
+        self.qp_solves += 1;
+        let (st, x, it) = solve(
+            &mut self.slack,
+            qp,
+            settings.max_solver_iterations,
+            &mut self.solver_builds,
+        );
+        let ok = !x.is_empty() && matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved);
+        (ok.then(|| decode(problem, &x)), it)
+    }
+}
+
+/// Sequential convex programming from the linearisation point `lin`.
+fn scp<B: QpBackend>(
+    backend: &mut B,
+    problem: &PlanningProblem,
+    settings: &ProjectionSettings,
+    target: &Trajectory,
+    mut lin: Trajectory,
+) -> ScpRun {
+    let tol = settings.feasibility_tolerance;
+    let mut run = ScpRun {
+        best: lin.clone(),
+        violation: f64::INFINITY,
+        status: ProjectionStatus::IterationLimit,
+        used_fallback: false,
+        scp: 0,
+        iters: 0,
+    };
+    for _ in 0..settings.scp_iterations.max(1) {
+        run.scp += 1;
+        let rows = linearise(problem, settings, &lin);
+        let (outcome, it) = backend.solve_hard(problem, settings, target, &rows);
+        run.iters += it;
+        let (next, fallback, status) = match outcome {
+            QpOutcome::Solved(t) => (t, false, ProjectionStatus::Solved),
+            QpOutcome::Failed(status) => {
                 // Least-violation fallback at the same linearisation.
-                let qp = build_qp(problem, settings, target, &rows, true);
-                self.qp_solves += 1;
-                let (st2, x2, it2) = solve(
-                    &mut self.slack,
-                    qp,
-                    settings.max_solver_iterations,
-                    &mut self.solver_builds,
-                );
+                let (t, it2) = backend.solve_slack(problem, settings, target, &rows);
                 run.iters += it2;
-                if x2.is_empty() || !matches!(st2, SolverStatus::Solved | SolverStatus::AlmostSolved) {
-                    if run.violation.is_infinite() {
-                        run.status = ProjectionStatus::NumericalError;
+                match t {
+                    Some(t) => (t, true, status),
+                    None => {
+                        if run.violation.is_infinite() {
+                            run.status = ProjectionStatus::NumericalError;
+                        }
+                        break;
                     }
-                    break;
                 }
-                let status = if matches!(st, SolverStatus::MaxIterations | SolverStatus::MaxTime) {
-                    ProjectionStatus::IterationLimit
-                } else if st.is_infeasible_status() {
-                    ProjectionStatus::Infeasible
-                } else {
-                    ProjectionStatus::NumericalError
-                };
-                (decode(problem, &x2), true, status)
+            }
+        };
+        let moved = (0..=problem.horizon)
+            .map(|k| dist(next.position(k), lin.position(k)))
+            .fold(0.0, f64::max);
+        let violation = true_violation(problem, &next, settings.with_dynamics);
+        // Judged on the true constraints: a least-violation iterate that
+        // satisfies them (the linearisation is only an inner approximation)
+        // is as safe as any.
+        let feasible = violation <= tol && next.is_finite();
+        let have_feasible = run.violation <= tol;
+        if feasible || (!have_feasible && violation < run.violation) {
+            run.best = next.clone();
+            run.violation = violation;
+            run.used_fallback = fallback;
+            run.status = if feasible {
+                ProjectionStatus::Solved
+            } else if fallback {
+                status
+            } else {
+                // A solved QP whose iterate breaks a dropped pair.
+                ProjectionStatus::IterationLimit
             };
-            let moved = (0..=problem.horizon)
-                .map(|k| dist(next.position(k), lin.position(k)))
-                .fold(0.0, f64::max);
-            let violation = true_violation(problem, &next, settings.with_dynamics);
-            let feasible = !fallback && violation <= tol && next.is_finite();
-            let have_feasible = run.violation <= tol;
-            if feasible || (!have_feasible && violation < run.violation) {
-                run.best = next.clone();
-                run.violation = violation;
-                run.used_fallback = fallback;
-                run.status = if feasible {
-                    ProjectionStatus::Solved
-                } else if fallback {
-                    status
-                } else {
-                    // A solved QP whose iterate breaks a dropped pair.
-                    ProjectionStatus::IterationLimit
-                };
-            }
-            lin = next;
-            if feasible && moved < settings.convergence_tolerance {
-                break;
-            }
         }
-        run
+        lin = next;
+        if feasible && moved < settings.convergence_tolerance {
+            break;
+        }
+    }
+    run
+}
+
+/// The projection: SCP from the warm start, and if that finds nothing
+/// feasible, SCP again from the hover.
+fn project_with<B: QpBackend>(
+    backend: &mut B,
+    problem: &PlanningProblem,
+    settings: &ProjectionSettings,
+    target: &Trajectory,
+    warm: Option<&Trajectory>,
+) -> ProjectionReport {
+    let tol = settings.feasibility_tolerance;
+    let mut run = scp(backend, problem, settings, target, warm.unwrap_or(target).clone());
+    if run.violation > tol {
+        // Linearised where the iterate cuts through several obstacles, the
+        // half-spaces can contradict each other. Restart at the hover
+        // `p_k = p_0`: its radial half-spaces all contain the hover, so the
+        // first QP is feasible whenever hovering is safe.
+        let hover = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
+        let again = scp(backend, problem, settings, target, hover);
+        let (n_scp, iters) = (run.scp + again.scp, run.iters + again.iters);
+        if again.violation < run.violation {
+            run = again;
+        }
+        run.scp = n_scp;
+        run.iters = iters;
+    }
+    let safe = run.violation <= tol && run.status == ProjectionStatus::Solved;
+    let distance = run
+        .best
+        .weighted_distance2(target, settings.position_weight, settings.control_weight);
+    ProjectionReport {
+        trajectory: run.best,
+        status: run.status,
+        safe,
+        scp_iterations: run.scp,
+        solver_iterations: run.iters,
+        max_violation: run.violation,
+        distance,
+        used_fallback: run.used_fallback,
     }
 }
 
@@ -572,36 +669,137 @@ impl Projector for ClarabelProjector {
         target: &Trajectory,
         warm: Option<&Trajectory>,
     ) -> ProjectionReport {
-        let tol = settings.feasibility_tolerance;
-        let mut run = self.scp(problem, settings, target, warm.unwrap_or(target).clone());
-        if run.violation > tol {
-            // Linearised where the iterate cuts through several obstacles, the
-            // half-spaces can contradict each other. Restart at the hover
-            // `p_k = p_0`: its radial half-spaces all contain the hover, so the
-            // first QP is feasible whenever hovering is safe.
-            let hover = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
-            let again = self.scp(problem, settings, target, hover);
-            let (scp, iters) = (run.scp + again.scp, run.iters + again.iters);
-            if again.violation < run.violation {
-                run = again;
+        project_with(self, problem, settings, target, warm)
+    }
+}
+
+/// The fast projector: the same SCP, each hard QP solved in the controls by
+/// the structured dual active-set solver of [`crate::qp`]; Clarabel solves the
+/// QPs it cannot (no dynamics rows, iteration limit) and the least-violation
+/// QPs.
+#[derive(Default)]
+pub struct StructuredProjector {
+    pub clarabel: ClarabelProjector,
+    factor: Option<crate::qp::Factor>,
+    /// QPs solved by the structured solver, and handed to Clarabel.
+    pub fast_solves: u64,
+    pub handed_over: u64,
+}
+
+impl StructuredProjector {
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl QpBackend for StructuredProjector {
+    fn solve_hard(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        rows: &[Row],
+    ) -> (QpOutcome, u32) {
+        use crate::qp::{Factor, GiProblem, GiRow, GiStatus};
+        if !settings.with_dynamics || settings.control_weight <= 0.0 {
+            self.handed_over += 1;
+            return self.clarabel.solve_hard(problem, settings, target, rows);
+        }
+        let (dim, h, dt) = (problem.dim, problem.horizon, problem.dt);
+        let (wp, wu) = (settings.position_weight, settings.control_weight);
+        if !self.factor.as_ref().is_some_and(|f| f.matches(h, dt, wp, wu)) {
+            self.factor = Some(Factor::new(h, dt, wp, wu));
+        }
+        let factor = self.factor.as_ref().expect("set above");
+        // Linear term: -wp dt L'(p~ - p0) - wu u~, per axis.
+        let mut a = vec![0.0; h * dim];
+        for ax in 0..dim {
+            let mut acc = 0.0;
+            for i in (0..h).rev() {
+                acc += target.position(i + 1)[ax] - problem.p0[ax];
+                a[i * dim + ax] = -wp * dt * acc - wu * target.control(i)[ax];
             }
-            run.scp = scp;
-            run.iters = iters;
         }
-        let safe = run.violation <= tol && run.status == ProjectionStatus::Solved;
-        let distance = run
-            .best
-            .weighted_distance2(target, settings.position_weight, settings.control_weight);
-        ProjectionReport {
-            trajectory: run.best,
-            status: run.status,
-            safe,
-            scp_iterations: run.scp,
-            solver_iterations: run.iters,
-            max_violation: run.violation,
-            distance,
-            used_fallback: run.used_fallback,
+        let mut gi_rows = Vec::with_capacity(2 * h * dim * 2 + rows.len());
+        let mut b = Vec::with_capacity(gi_rows.capacity());
+        for i in 0..h * dim {
+            gi_rows.push(GiRow::Control { index: i, sign: 1.0 });
+            b.push(-problem.u_max);
+            gi_rows.push(GiRow::Control { index: i, sign: -1.0 });
+            b.push(-problem.u_max);
         }
+        let mut unit = vec![0.0; dim];
+        for k in 1..=h {
+            for ax in 0..dim {
+                unit.iter_mut().for_each(|x| *x = 0.0);
+                unit[ax] = 1.0;
+                gi_rows.push(GiRow::Position {
+                    step: k,
+                    normal: unit.clone(),
+                });
+                b.push(problem.bounds_min[ax] - problem.p0[ax]);
+                unit[ax] = -1.0;
+                gi_rows.push(GiRow::Position {
+                    step: k,
+                    normal: unit.clone(),
+                });
+                b.push(problem.p0[ax] - problem.bounds_max[ax]);
+            }
+        }
+        for r in rows {
+            b.push(r.rhs - dot(&r.normal, &problem.p0));
+            gi_rows.push(GiRow::Position {
+                step: r.step,
+                normal: r.normal.clone(),
+            });
+        }
+        let gi = GiProblem {
+            factor,
+            dim,
+            a: &a,
+            rows: &gi_rows,
+            b: &b,
+        }
+        .solve(20 * (h * dim) as u32);
+        match gi.status {
+            GiStatus::Solved => {
+                self.fast_solves += 1;
+                (
+                    QpOutcome::Solved(Trajectory::from_controls(&problem.p0, gi.u, dt)),
+                    gi.iterations,
+                )
+            }
+            // The dual is unbounded: the QP is infeasible (the SCP goes on
+            // with the least-violation QP).
+            GiStatus::Infeasible => (QpOutcome::Failed(ProjectionStatus::Infeasible), gi.iterations),
+            GiStatus::IterationLimit => {
+                self.handed_over += 1;
+                let (o, it) = self.clarabel.solve_hard(problem, settings, target, rows);
+                (o, it + gi.iterations)
+            }
+        }
+    }
+
+    fn solve_slack(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        rows: &[Row],
+    ) -> (Option<Trajectory>, u32) {
+        self.clarabel.solve_slack(problem, settings, target, rows)
+    }
+}
+
+impl Projector for StructuredProjector {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        warm: Option<&Trajectory>,
+    ) -> ProjectionReport {
+        project_with(self, problem, settings, target, warm)
     }
 }
 

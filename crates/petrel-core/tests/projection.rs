@@ -3,9 +3,12 @@
 
 use petrel_core::geometry::dist;
 use petrel_core::problem::{Keepout, PlanningProblem};
-use petrel_core::projection::{ClarabelProjector, ProjectionSettings, ProjectionStatus, Projector};
+use petrel_core::projection::{
+    ClarabelProjector, ProjectionSettings, ProjectionStatus, Projector, StructuredProjector,
+};
 use petrel_core::trajectory::Trajectory;
 use proptest::prelude::*;
+use proptest::strategy::ValueTree;
 
 const TOL: f64 = 1e-6;
 
@@ -73,161 +76,6 @@ fn assert_feasible(p: &PlanningProblem, t: &Trajectory) {
     }
 }
 
-#[test]
-fn line_through_a_static_obstacle_goes_around_it() {
-    let h = 32;
-    let p = problem(
-        vec![1.0, 5.0],
-        vec![9.0, 5.0],
-        vec![static_keepout(&[3.0, 5.0], 1.2, h)],
-        h,
-        1.0,
-    );
-    let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
-    let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
-    assert_eq!(r.status, ProjectionStatus::Solved, "{r:?}");
-    assert!(r.safe && !r.used_fallback && r.max_violation <= TOL);
-    assert_feasible(&p, &r.trajectory);
-    // It has to leave the line to get past: a positive distance, bounded by
-    // going around at the obstacle's full width.
-    assert!(r.distance > 1e-3 && r.distance < 40.0, "distance {}", r.distance);
-}
-
-#[test]
-fn infeasible_twin_is_flagged_and_never_safe() {
-    // The drone starts inside the keep-out and the velocity bound is too small
-    // to leave it in time: no trajectory satisfies the constraints.
-    let h = 16;
-    let p = problem(
-        vec![3.0, 5.6],
-        vec![9.0, 5.0],
-        vec![static_keepout(&[3.0, 5.0], 1.2, h)],
-        h,
-        0.2,
-    );
-    let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
-    let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
-    assert!(!r.safe);
-    assert_eq!(r.status, ProjectionStatus::Infeasible);
-    assert!(r.used_fallback && r.max_violation > 0.1, "{r:?}");
-    // The least-violation fallback still respects dynamics and control bounds.
-    assert!(r.trajectory.dynamics_residual() <= TOL);
-    assert!(r.trajectory.max_control() <= p.u_max + TOL);
-}
-
-#[test]
-fn moving_obstacles_in_3d_use_the_predicted_centre_at_each_step() {
-    let h = 32;
-    let dt = 0.1;
-    let keepouts = vec![
-        moving_keepout(&[4.0, 2.0, 5.0], &[0.0, 0.8, 0.0], 0.9, h, dt),
-        moving_keepout(&[2.5, 5.2, 5.3], &[0.2, -0.3, 0.0], 0.9, h, dt),
-        static_keepout(&[5.0, 5.0, 4.8], 1.0, h),
-    ];
-    let p = problem(vec![1.0, 4.0, 5.0], vec![9.0, 6.0, 5.0], keepouts, h, 1.0);
-    let target = Trajectory::straight_line(&p.p0, &p.goal, h, dt, p.u_max);
-    let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
-    assert!(r.safe, "{r:?}");
-    assert_feasible(&p, &r.trajectory);
-}
-
-#[test]
-fn moving_obstacle_infeasible_twin() {
-    // An obstacle that arrives on the drone faster than it can flee.
-    let h = 20;
-    let dt = 0.1;
-    let keepouts = vec![moving_keepout(&[1.0, 1.5, 5.0], &[0.0, 2.0, 0.0], 0.8, h, dt)];
-    let p = problem(vec![1.0, 3.0, 5.0], vec![1.0, 9.0, 5.0], keepouts, h, 0.3);
-    let target = Trajectory::straight_line(&p.p0, &p.goal, h, dt, p.u_max);
-    let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
-    assert!(!r.safe && r.status != ProjectionStatus::Solved);
-    assert!(r.max_violation > 0.0);
-}
-
-#[test]
-fn a_feasible_target_is_returned_unchanged() {
-    let h = 16;
-    let p = problem(
-        vec![1.0, 1.0],
-        vec![3.0, 1.0],
-        vec![static_keepout(&[5.0, 5.0], 1.0, h)],
-        h,
-        1.0,
-    );
-    let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
-    let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
-    assert!(r.safe);
-    assert!(r.distance < 1e-6, "distance {}", r.distance);
-}
-
-#[test]
-fn workspace_bounds_hold_and_their_twin_fails() {
-    let h = 16;
-    // A target that leaves the box is pulled back inside.
-    let p = problem(vec![9.8, 5.0], vec![12.0, 5.0], vec![], h, 1.0);
-    let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
-    let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
-    assert!(r.safe);
-    assert_feasible(&p, &r.trajectory);
-    // Twin: starting far outside the box, it cannot get back in one step.
-    let p = problem(vec![12.0, 5.0], vec![9.0, 5.0], vec![], h, 1.0);
-    let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
-    let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
-    assert!(!r.safe);
-}
-
-#[test]
-fn model_free_projection_ignores_dynamics_but_not_obstacles() {
-    let h = 16;
-    let p = problem(
-        vec![1.0, 5.0],
-        vec![6.0, 5.0],
-        vec![static_keepout(&[3.0, 5.0], 1.0, h)],
-        h,
-        1.0,
-    );
-    // A target whose controls do not match its positions.
-    let mut target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
-    target.controls.iter_mut().for_each(|u| *u = 0.0);
-    let settings = ProjectionSettings {
-        with_dynamics: false,
-        ..ProjectionSettings::default()
-    };
-    let r = ClarabelProjector::new().project(&p, &settings, &target, None);
-    assert!(r.safe);
-    for k in 1..=h {
-        assert!(dist(r.trajectory.position(k), &[3.0, 5.0]) >= 1.0 - TOL);
-    }
-    // Without dynamics rows the positions move while the controls stay zero.
-    assert!(r.trajectory.dynamics_residual() > 0.01);
-}
-
-#[test]
-fn the_sparsity_pattern_is_reused_between_solves() {
-    let h = 32;
-    let p = problem(
-        vec![1.0, 5.0],
-        vec![9.0, 5.0],
-        vec![static_keepout(&[3.0, 5.0], 1.2, h)],
-        h,
-        1.0,
-    );
-    let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
-    let settings = ProjectionSettings::default();
-    let mut proj = ClarabelProjector::new();
-    let first = proj.project(&p, &settings, &target, None);
-    let builds = proj.solver_builds;
-    // The same problem warm-started at its solution: same active pairs, so
-    // the solver is updated in place rather than rebuilt.
-    let second = proj.project(&p, &settings, &target, Some(&first.trajectory));
-    assert!(second.safe);
-    assert_eq!(
-        proj.solver_builds, builds,
-        "a solver was rebuilt for an unchanged pattern"
-    );
-    assert!((second.distance - first.distance).abs() < 1e-3 * (1.0 + first.distance));
-}
-
 fn arb_problem() -> impl Strategy<Value = (PlanningProblem, Trajectory)> {
     (2usize..=3, 1usize..=6, any::<u64>()).prop_map(|(dim, n_obs, seed)| {
         use rand::{Rng, SeedableRng};
@@ -259,20 +107,219 @@ fn arb_problem() -> impl Strategy<Value = (PlanningProblem, Trajectory)> {
     })
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+#[test]
+fn the_sparsity_pattern_is_reused_between_solves() {
+    let h = 32;
+    let p = problem(
+        vec![1.0, 5.0],
+        vec![9.0, 5.0],
+        vec![static_keepout(&[3.0, 5.0], 1.2, h)],
+        h,
+        1.0,
+    );
+    let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
+    let settings = ProjectionSettings::default();
+    let mut proj = ClarabelProjector::new();
+    let first = proj.project(&p, &settings, &target, None);
+    let builds = proj.solver_builds;
+    // The same problem warm-started at its solution: same active pairs, so
+    // the solver is updated in place rather than rebuilt.
+    let second = proj.project(&p, &settings, &target, Some(&first.trajectory));
+    assert!(second.safe);
+    assert_eq!(
+        proj.solver_builds, builds,
+        "a solver was rebuilt for an unchanged pattern"
+    );
+    assert!((second.distance - first.distance).abs() < 1e-3 * (1.0 + first.distance));
+}
 
-    /// Every projection called safe satisfies the dynamics to 1e-6 and keeps
-    /// every knot point outside every keep-out; every other one says so.
-    #[test]
-    fn safe_projections_satisfy_every_constraint((p, target) in arb_problem()) {
-        let r = ClarabelProjector::new().project(&p, &ProjectionSettings::default(), &target, None);
-        if r.safe {
-            prop_assert_eq!(r.status, ProjectionStatus::Solved);
-            assert_feasible(&p, &r.trajectory);
-        } else {
-            prop_assert!(r.status != ProjectionStatus::Solved);
-            prop_assert!(r.max_violation > ProjectionSettings::default().feasibility_tolerance);
+/// The same fixtures and invariants for every projector.
+macro_rules! suite {
+    ($m:ident, $new:expr) => {
+        mod $m {
+            use super::*;
+
+            #[test]
+            fn line_through_a_static_obstacle_goes_around_it() {
+                let h = 32;
+                let p = problem(
+                    vec![1.0, 5.0],
+                    vec![9.0, 5.0],
+                    vec![static_keepout(&[3.0, 5.0], 1.2, h)],
+                    h,
+                    1.0,
+                );
+                let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
+                let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                assert_eq!(r.status, ProjectionStatus::Solved, "{r:?}");
+                assert!(r.safe && !r.used_fallback && r.max_violation <= TOL);
+                assert_feasible(&p, &r.trajectory);
+                // It has to leave the line to get past: a positive distance, bounded by
+                // going around at the obstacle's full width.
+                assert!(r.distance > 1e-3 && r.distance < 40.0, "distance {}", r.distance);
+            }
+
+            #[test]
+            fn infeasible_twin_is_flagged_and_never_safe() {
+                // The drone starts inside the keep-out and the velocity bound is too small
+                // to leave it in time: no trajectory satisfies the constraints.
+                let h = 16;
+                let p = problem(
+                    vec![3.0, 5.6],
+                    vec![9.0, 5.0],
+                    vec![static_keepout(&[3.0, 5.0], 1.2, h)],
+                    h,
+                    0.2,
+                );
+                let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
+                let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                assert!(!r.safe);
+                assert_eq!(r.status, ProjectionStatus::Infeasible);
+                assert!(r.used_fallback && r.max_violation > 0.1, "{r:?}");
+                // The least-violation fallback still respects dynamics and control bounds.
+                assert!(r.trajectory.dynamics_residual() <= TOL);
+                assert!(r.trajectory.max_control() <= p.u_max + TOL);
+            }
+
+            #[test]
+            fn moving_obstacles_in_3d_use_the_predicted_centre_at_each_step() {
+                let h = 32;
+                let dt = 0.1;
+                let keepouts = vec![
+                    moving_keepout(&[4.0, 2.0, 5.0], &[0.0, 0.8, 0.0], 0.9, h, dt),
+                    moving_keepout(&[2.5, 5.2, 5.3], &[0.2, -0.3, 0.0], 0.9, h, dt),
+                    static_keepout(&[5.0, 5.0, 4.8], 1.0, h),
+                ];
+                let p = problem(vec![1.0, 4.0, 5.0], vec![9.0, 6.0, 5.0], keepouts, h, 1.0);
+                let target = Trajectory::straight_line(&p.p0, &p.goal, h, dt, p.u_max);
+                let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                assert!(r.safe, "{r:?}");
+                assert_feasible(&p, &r.trajectory);
+            }
+
+            #[test]
+            fn moving_obstacle_infeasible_twin() {
+                // An obstacle that arrives on the drone faster than it can flee.
+                let h = 20;
+                let dt = 0.1;
+                let keepouts = vec![moving_keepout(&[1.0, 1.5, 5.0], &[0.0, 2.0, 0.0], 0.8, h, dt)];
+                let p = problem(vec![1.0, 3.0, 5.0], vec![1.0, 9.0, 5.0], keepouts, h, 0.3);
+                let target = Trajectory::straight_line(&p.p0, &p.goal, h, dt, p.u_max);
+                let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                assert!(!r.safe && r.status != ProjectionStatus::Solved);
+                assert!(r.max_violation > 0.0);
+            }
+
+            #[test]
+            fn a_feasible_target_is_returned_unchanged() {
+                let h = 16;
+                let p = problem(
+                    vec![1.0, 1.0],
+                    vec![3.0, 1.0],
+                    vec![static_keepout(&[5.0, 5.0], 1.0, h)],
+                    h,
+                    1.0,
+                );
+                let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
+                let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                assert!(r.safe);
+                assert!(r.distance < 1e-6, "distance {}", r.distance);
+            }
+
+            #[test]
+            fn workspace_bounds_hold_and_their_twin_fails() {
+                let h = 16;
+                // A target that leaves the box is pulled back inside.
+                let p = problem(vec![9.8, 5.0], vec![12.0, 5.0], vec![], h, 1.0);
+                let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
+                let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                assert!(r.safe);
+                assert_feasible(&p, &r.trajectory);
+                // Twin: starting far outside the box, it cannot get back in one step.
+                let p = problem(vec![12.0, 5.0], vec![9.0, 5.0], vec![], h, 1.0);
+                let target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
+                let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                assert!(!r.safe);
+            }
+
+            #[test]
+            fn model_free_projection_ignores_dynamics_but_not_obstacles() {
+                let h = 16;
+                let p = problem(
+                    vec![1.0, 5.0],
+                    vec![6.0, 5.0],
+                    vec![static_keepout(&[3.0, 5.0], 1.0, h)],
+                    h,
+                    1.0,
+                );
+                // A target whose controls do not match its positions.
+                let mut target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
+                target.controls.iter_mut().for_each(|u| *u = 0.0);
+                let settings = ProjectionSettings {
+                    with_dynamics: false,
+                    ..ProjectionSettings::default()
+                };
+                let r = $new.project(&p, &settings, &target, None);
+                assert!(r.safe);
+                for k in 1..=h {
+                    assert!(dist(r.trajectory.position(k), &[3.0, 5.0]) >= 1.0 - TOL);
+                }
+                // Without dynamics rows the positions move while the controls stay zero.
+                assert!(r.trajectory.dynamics_residual() > 0.01);
+            }
+
+            proptest! {
+                #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+                /// Every projection called safe satisfies the dynamics to 1e-6 and keeps
+                /// every knot point outside every keep-out; every other one says so.
+                #[test]
+                fn safe_projections_satisfy_every_constraint((p, target) in arb_problem()) {
+                    let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                    if r.safe {
+                        prop_assert_eq!(r.status, ProjectionStatus::Solved);
+                        assert_feasible(&p, &r.trajectory);
+                    } else {
+                        prop_assert!(r.status != ProjectionStatus::Solved);
+                        prop_assert!(r.max_violation > ProjectionSettings::default().feasibility_tolerance);
+                    }
+                }
+            }
+        }
+    };
+}
+
+suite!(clarabel, ClarabelProjector::new());
+suite!(structured, StructuredProjector::new());
+
+#[test]
+fn structured_and_clarabel_projections_agree() {
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let (mut compared, mut fast) = (0, StructuredProjector::new());
+    for _ in 0..100 {
+        let (p, target) = arb_problem().new_tree(&mut runner).unwrap().current();
+        let s = ProjectionSettings::default();
+        let a = ClarabelProjector::new().project(&p, &s, &target, None);
+        let b = fast.project(&p, &s, &target, None);
+        assert_eq!(
+            a.safe, b.safe,
+            "one projector found a feasible trajectory, the other not"
+        );
+        if a.safe && a.scp_iterations == b.scp_iterations {
+            compared += 1;
+            assert!(
+                (a.distance - b.distance).abs() <= 1e-4 * (1.0 + a.distance),
+                "{} vs {}",
+                a.distance,
+                b.distance
+            );
         }
     }
+    assert!(compared > 50, "only {compared} comparable projections");
+    assert!(
+        fast.fast_solves > 3 * fast.handed_over,
+        "fast {} handed over {}",
+        fast.fast_solves,
+        fast.handed_over
+    );
 }

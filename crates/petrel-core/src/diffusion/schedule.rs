@@ -115,7 +115,8 @@ mod tests {
     #[test]
     fn alpha_bar_decreases_to_nearly_zero_and_no_beta_vanishes() {
         let s = CosineSchedule::new(20);
-        assert!(s.alpha_bar(1) < 1.0 && s.alpha_bar(20) < 1e-6);
+        // The clipped last beta leaves alpha_bar_K = 6.06e-6 (Python reference).
+        assert!(s.alpha_bar(1) < 1.0 && (s.alpha_bar(20) - 6.059_644_621_451_172e-6).abs() < 1e-15);
         for i in 2..=20 {
             assert!(s.alpha_bar(i) < s.alpha_bar(i - 1));
             assert!(s.beta(i) > 1e-3);

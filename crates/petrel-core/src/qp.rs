@@ -1,0 +1,415 @@
+//! A structured dense QP solver for the projection with dynamics: the
+//! positions are eliminated (`p_k = p_0 + dt sum_{i<k} u_i`, exact), leaving
+//! `min 1/2 u'Gu + a'u` over the controls with `G = blockdiag(wp dt^2 L'L + wu I)`
+//! the same `H x H` block for every axis, so `G^-1` is computed once per
+//! (H, dt, weights) and reused by every projection. Constraints are the
+//! control box and position half-spaces `n' p_k >= b` (workspace box and the
+//! linearised obstacles). It is solved by the dual active-set method of
+//! Goldfarb & Idnani (1983), which starts at the unconstrained minimum and
+//! adds violated constraints one by one: fast when few are active, as for a
+//! warm, nearly feasible denoiser sample.
+
+/// One inequality row.
+#[derive(Clone, Debug, PartialEq)]
+pub enum GiRow {
+    /// `sign * u[index] >= b`.
+    Control { index: usize, sign: f64 },
+    /// `normal' p_k >= b` (k >= 1), in terms of the positions.
+    Position { step: usize, normal: Vec<f64> },
+}
+
+/// `G^-1` of one axis block and the prefix sums of its columns.
+#[derive(Clone, Debug)]
+pub struct Factor {
+    pub horizon: usize,
+    pub dt: f64,
+    pub wp: f64,
+    pub wu: f64,
+    /// `H x H`, row-major (symmetric).
+    ginv: Vec<f64>,
+    /// `prefix[k] = sum_{i<k} ginv[:, i]`, `(H+1) x H`.
+    prefix: Vec<f64>,
+}
+
+impl Factor {
+    pub fn new(horizon: usize, dt: f64, wp: f64, wu: f64) -> Self {
+        let h = horizon;
+        // (L'L)_{ij} = number of k in 1..=H with i < k and j < k = H - max(i, j).
+        let mut g = vec![0.0; h * h];
+        for i in 0..h {
+            for j in 0..h {
+                g[i * h + j] = wp * dt * dt * (h - i.max(j)) as f64 + if i == j { wu } else { 0.0 };
+            }
+        }
+        let ginv = invert_spd(&g, h);
+        let mut prefix = vec![0.0; (h + 1) * h];
+        for k in 1..=h {
+            for r in 0..h {
+                prefix[k * h + r] = prefix[(k - 1) * h + r] + ginv[r * h + (k - 1)];
+            }
+        }
+        Factor {
+            horizon,
+            dt,
+            wp,
+            wu,
+            ginv,
+            prefix,
+        }
+    }
+
+    pub fn matches(&self, horizon: usize, dt: f64, wp: f64, wu: f64) -> bool {
+        self.horizon == horizon && self.dt == dt && self.wp == wp && self.wu == wu
+    }
+}
+
+/// Inverse of a symmetric positive definite matrix by Cholesky.
+fn invert_spd(a: &[f64], n: usize) -> Vec<f64> {
+    let l = cholesky(a, n).expect("G is positive definite (wu > 0)");
+    let mut inv = vec![0.0; n * n];
+    let mut e = vec![0.0; n];
+    for c in 0..n {
+        e.iter_mut().for_each(|x| *x = 0.0);
+        e[c] = 1.0;
+        chol_solve(&l, n, &mut e);
+        for r in 0..n {
+            inv[r * n + c] = e[r];
+        }
+    }
+    inv
+}
+
+/// Lower Cholesky factor, or None when not positive definite.
+fn cholesky(a: &[f64], n: usize) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= l[i * n + k] * l[j * n + k];
+            }
+            if i == j {
+                if s <= 1e-14 {
+                    return None;
+                }
+                l[i * n + i] = s.sqrt();
+            } else {
+                l[i * n + j] = s / l[j * n + j];
+            }
+        }
+    }
+    Some(l)
+}
+
+fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i * n + k] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s -= l[k * n + i] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
+
+/// How a QP ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GiStatus {
+    Solved,
+    Infeasible,
+    IterationLimit,
+}
+
+pub struct GiResult {
+    pub u: Vec<f64>,
+    pub status: GiStatus,
+    pub iterations: u32,
+}
+
+/// The QP in the controls: `factor` for `G`, linear term `a` (`H * dim`),
+/// rows with right-hand sides `b` (position rows already relative to `p_0`).
+pub struct GiProblem<'a> {
+    pub factor: &'a Factor,
+    pub dim: usize,
+    pub a: &'a [f64],
+    pub rows: &'a [GiRow],
+    pub b: &'a [f64],
+}
+
+impl GiProblem<'_> {
+    fn n(&self) -> usize {
+        self.factor.horizon * self.dim
+    }
+
+    /// `G^-1 v` for a full vector.
+    fn ginv_mul(&self, v: &[f64], out: &mut [f64]) {
+        let (h, d) = (self.factor.horizon, self.dim);
+        for ax in 0..d {
+            for r in 0..h {
+                let mut s = 0.0;
+                for c in 0..h {
+                    s += self.factor.ginv[r * h + c] * v[c * d + ax];
+                }
+                out[r * d + ax] = s;
+            }
+        }
+    }
+
+    /// `G^-1 n_row`.
+    fn ginv_row(&self, row: &GiRow, out: &mut [f64]) {
+        let (h, d, dt) = (self.factor.horizon, self.dim, self.factor.dt);
+        out.iter_mut().for_each(|x| *x = 0.0);
+        match row {
+            GiRow::Control { index, sign } => {
+                let (i, ax) = (index / d, index % d);
+                for r in 0..h {
+                    out[r * d + ax] = sign * self.factor.ginv[r * h + i];
+                }
+            }
+            GiRow::Position { step, normal } => {
+                for ax in 0..d {
+                    let w = dt * normal[ax];
+                    if w != 0.0 {
+                        for r in 0..h {
+                            out[r * d + ax] = w * self.factor.prefix[step * h + r];
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// `n_row' v`.
+    fn dot_row(&self, row: &GiRow, v: &[f64]) -> f64 {
+        let d = self.dim;
+        match row {
+            GiRow::Control { index, sign } => sign * v[*index],
+            GiRow::Position { step, normal } => {
+                let mut s = 0.0;
+                for i in 0..*step {
+                    for ax in 0..d {
+                        s += normal[ax] * v[i * d + ax];
+                    }
+                }
+                self.factor.dt * s
+            }
+        }
+    }
+
+    /// Every row's slack `n' u - b`, using prefix sums of `u`.
+    fn slacks(&self, u: &[f64], out: &mut Vec<f64>) {
+        let (h, d, dt) = (self.factor.horizon, self.dim, self.factor.dt);
+        let mut cum = vec![0.0; (h + 1) * d];
+        for i in 0..h {
+            for ax in 0..d {
+                cum[(i + 1) * d + ax] = cum[i * d + ax] + u[i * d + ax];
+            }
+        }
+        out.clear();
+        for (row, b) in self.rows.iter().zip(self.b) {
+            let v = match row {
+                GiRow::Control { index, sign } => sign * u[*index],
+                GiRow::Position { step, normal } => dt * (0..d).map(|ax| normal[ax] * cum[step * d + ax]).sum::<f64>(),
+            };
+            out.push(v - b);
+        }
+    }
+
+    /// Goldfarb-Idnani dual active-set iterations.
+    pub fn solve(&self, max_iterations: u32) -> GiResult {
+        let n = self.n();
+        let mut u = vec![0.0; n];
+        let neg_a: Vec<f64> = self.a.iter().map(|x| -x).collect();
+        self.ginv_mul(&neg_a, &mut u);
+        let mut active: Vec<usize> = Vec::new();
+        let mut mult: Vec<f64> = Vec::new();
+        // G^-1 n_j of each active row, and M = N' G^-1 N.
+        let mut gn: Vec<Vec<f64>> = Vec::new();
+        let mut m: Vec<Vec<f64>> = Vec::new();
+        let mut slacks = Vec::with_capacity(self.rows.len());
+        let mut hn = vec![0.0; n];
+        let mut z = vec![0.0; n];
+        let mut iterations = 0u32;
+        let tol = |b: f64| 1e-10 * (1.0 + b.abs());
+        loop {
+            self.slacks(&u, &mut slacks);
+            // The most violated row.
+            let mut p = usize::MAX;
+            let mut worst = 0.0;
+            for (i, s) in slacks.iter().enumerate() {
+                if *s < -tol(self.b[i]) && *s < worst && !active.contains(&i) {
+                    worst = *s;
+                    p = i;
+                }
+            }
+            if p == usize::MAX {
+                return GiResult {
+                    u,
+                    status: GiStatus::Solved,
+                    iterations,
+                };
+            }
+            let mut up = 0.0;
+            loop {
+                iterations += 1;
+                if iterations > max_iterations {
+                    return GiResult {
+                        u,
+                        status: GiStatus::IterationLimit,
+                        iterations,
+                    };
+                }
+                let row = &self.rows[p];
+                self.ginv_row(row, &mut hn);
+                // r = M^-1 N' G^-1 n_p ; z = G^-1 n_p - (G^-1 N) r
+                let q = active.len();
+                let r: Vec<f64> = if q > 0 {
+                    let rhs: Vec<f64> = active.iter().map(|&j| self.dot_row(&self.rows[j], &hn)).collect();
+                    let flat: Vec<f64> = m.iter().flatten().copied().collect();
+                    match cholesky(&flat, q) {
+                        Some(l) => {
+                            let mut r = rhs;
+                            chol_solve(&l, q, &mut r);
+                            r
+                        }
+                        None => {
+                            return GiResult {
+                                u,
+                                status: GiStatus::IterationLimit,
+                                iterations,
+                            }
+                        }
+                    }
+                } else {
+                    Vec::new()
+                };
+                z.copy_from_slice(&hn);
+                for (k, rk) in r.iter().enumerate() {
+                    for (zi, gi) in z.iter_mut().zip(&gn[k]) {
+                        *zi -= rk * gi;
+                    }
+                }
+                // Dual step: the first active multiplier to reach zero.
+                let (mut t1, mut drop) = (f64::INFINITY, usize::MAX);
+                for (k, rk) in r.iter().enumerate() {
+                    if *rk > 1e-12 {
+                        let t = mult[k] / rk;
+                        if t < t1 {
+                            t1 = t;
+                            drop = k;
+                        }
+                    }
+                }
+                let zn = self.dot_row(row, &z);
+                let sp = self.dot_row(row, &u) - self.b[p];
+                let t2 = if zn > 1e-12 { -sp / zn } else { f64::INFINITY };
+                let t = t1.min(t2);
+                if !t.is_finite() {
+                    return GiResult {
+                        u,
+                        status: GiStatus::Infeasible,
+                        iterations,
+                    };
+                }
+                for (k, rk) in r.iter().enumerate() {
+                    mult[k] -= t * rk;
+                }
+                up += t;
+                if t2.is_finite() {
+                    for (ui, zi) in u.iter_mut().zip(&z) {
+                        *ui += t * zi;
+                    }
+                }
+                if t2 <= t1 {
+                    // Full step: p joins the active set.
+                    let mut col: Vec<f64> = active.iter().map(|&j| self.dot_row(&self.rows[j], &hn)).collect();
+                    for (k, row_m) in m.iter_mut().enumerate() {
+                        row_m.push(col[k]);
+                    }
+                    col.push(self.dot_row(row, &hn));
+                    m.push(col);
+                    active.push(p);
+                    mult.push(up);
+                    gn.push(hn.clone());
+                    break;
+                }
+                // Partial step: drop the blocking constraint and go on with p.
+                active.remove(drop);
+                mult.remove(drop);
+                gn.remove(drop);
+                m.remove(drop);
+                for row_m in m.iter_mut() {
+                    row_m.remove(drop);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn factor_inverts_the_condensed_hessian() {
+        let f = Factor::new(8, 0.1, 1.0, 0.1);
+        let h = 8;
+        for i in 0..h {
+            for j in 0..h {
+                let mut s = 0.0;
+                for k in 0..h {
+                    let g = 1.0 * 0.01 * (h - i.max(k)) as f64 + if i == k { 0.1 } else { 0.0 };
+                    s += g * f.ginv[k * h + j];
+                }
+                assert!((s - if i == j { 1.0 } else { 0.0 }).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn box_constrained_minimum() {
+        // min 1/2 u'Gu - 10 * sum(u) s.t. u <= 1: the bound is active everywhere.
+        let f = Factor::new(4, 0.1, 1.0, 1.0);
+        let a = vec![-10.0; 4];
+        let rows: Vec<GiRow> = (0..4).map(|i| GiRow::Control { index: i, sign: -1.0 }).collect();
+        let b = vec![-1.0; 4];
+        let r = GiProblem {
+            factor: &f,
+            dim: 1,
+            a: &a,
+            rows: &rows,
+            b: &b,
+        }
+        .solve(100);
+        assert_eq!(r.status, GiStatus::Solved);
+        for u in &r.u {
+            assert!((u - 1.0).abs() < 1e-9, "{:?}", r.u);
+        }
+    }
+
+    #[test]
+    fn contradictory_rows_are_infeasible() {
+        let f = Factor::new(3, 0.1, 1.0, 1.0);
+        let a = vec![0.0; 3];
+        let rows = vec![
+            GiRow::Control { index: 0, sign: 1.0 },
+            GiRow::Control { index: 0, sign: -1.0 },
+        ];
+        let b = vec![1.0, 0.0]; // u0 >= 1 and u0 <= 0
+        let r = GiProblem {
+            factor: &f,
+            dim: 1,
+            a: &a,
+            rows: &rows,
+            b: &b,
+        }
+        .solve(100);
+        assert_eq!(r.status, GiStatus::Infeasible);
+    }
+}
