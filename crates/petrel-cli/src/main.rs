@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use petrel_core::eval::{run_trial, EvalResult, TrialOptions};
-use petrel_core::planner::{self, PlannerConfig, PLANNERS};
+use petrel_core::planner::{self, planner_names, PlannerConfig};
 use petrel_core::scenario::{Scenario, ScenarioError};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -37,6 +37,17 @@ enum Command {
     Collect(CollectArgs),
     /// Train the diffusion model on a dataset; writes <out>.safetensors and <out>.json.
     Train(TrainArgs),
+    /// Time per control action of a planner over a closed-loop run (JSON on stdout).
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    /// Control actions to time (trials 0, 1, ... of seed 0 until reached).
+    #[arg(long, default_value_t = 200)]
+    actions: usize,
 }
 
 #[derive(Args)]
@@ -82,7 +93,7 @@ struct PlannerArgs {
     #[arg(long, short)]
     scenario: PathBuf,
     /// Planner name.
-    #[arg(long, short, default_value = "mpc-only", value_parser = clap::builder::PossibleValuesParser::new(PLANNERS))]
+    #[arg(long, short, default_value = "mpc-only", value_parser = clap::builder::PossibleValuesParser::new(planner_names()))]
     planner: String,
     /// Planner settings (TOML, one table per planner, e.g. [mpc-only] horizon = 24).
     #[arg(long)]
@@ -170,6 +181,7 @@ fn main() -> ExitCode {
         Command::Check(a) => check(a),
         Command::Collect(a) => collect_cmd(a),
         Command::Train(a) => train_cmd(a),
+        Command::Bench(a) => bench_cmd(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -413,5 +425,45 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
         manifest.final_validation_loss,
         a.out.display()
     );
+    Ok(())
+}
+
+fn bench_cmd(a: BenchArgs) -> Result<()> {
+    use petrel_core::eval::TimeStats;
+    let scenario = Scenario::load(&a.planner.scenario)?;
+    let config = load_config(a.planner.config.as_deref())?;
+    let mut planner = planner::build(&a.planner.planner, &config)?;
+    let bar = ProgressBar::new(a.actions as u64);
+    bar.set_style(ProgressStyle::with_template("bench [{elapsed_precise}] {wide_bar} {pos}/{len} actions").expect("static"));
+    let (mut total, mut stages) = (Vec::new(), Vec::new());
+    let mut trial = 0;
+    while total.len() < a.actions {
+        let r = run_trial(&scenario, planner.as_mut(), 0, trial, &TrialOptions::default())?;
+        total.extend(r.summary.time_per_action_ms.iter().copied());
+        stages.extend(r.log.stage_times.iter().copied());
+        bar.set_position(total.len().min(a.actions) as u64);
+        trial += 1;
+    }
+    bar.finish_and_clear();
+    total.truncate(a.actions);
+    stages.truncate(a.actions);
+    let median = |f: &dyn Fn(&petrel_core::planner::StageTimes) -> f64| {
+        TimeStats::of(&stages.iter().map(f).collect::<Vec<_>>()).median
+    };
+    let out = serde_json::json!({
+        "planner": a.planner.planner,
+        "scenario": scenario.name,
+        "actions": total.len(),
+        "trials": trial,
+        "time_per_action_ms": TimeStats::of(&total),
+        "breakdown_ms": {
+            "denoise": median(&|s| s.denoise),
+            "guidance": median(&|s| s.guidance),
+            "projection": median(&|s| s.projection),
+            "selection": median(&|s| s.selection),
+        },
+        "threads": std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
 }

@@ -4,7 +4,7 @@
 //! standard deviation, as Table I of the paper.
 
 use crate::geometry::dist;
-use crate::planner::{Observation, Planner, PlannerError};
+use crate::planner::{Observation, Planner, PlannerError, StageTimes};
 use crate::prediction::{KalmanTracker, ObstaclePredictor, TrackerSettings};
 use crate::problem::MissionSpec;
 use crate::scenario::Scenario;
@@ -70,6 +70,8 @@ pub struct TrialLog {
     pub events: Vec<Event>,
     /// The candidates and the selected plan of each step (when asked for).
     pub plans: Vec<(Vec<Trajectory>, Trajectory)>,
+    /// The planner's own stage timings of each step.
+    pub stage_times: Vec<StageTimes>,
 }
 
 #[derive(Clone, Debug)]
@@ -139,6 +141,7 @@ pub fn run_trial(
         commands: Vec::new(),
         events: Vec::new(),
         plans: Vec::new(),
+        stage_times: Vec::new(),
     };
     let mut min_clearance = f64::INFINITY;
     let mut collision = judge(scenario, &sim, 0, &mut log.events, &mut min_clearance);
@@ -175,6 +178,7 @@ pub fn run_trial(
             });
         }
         sim.step(&plan.command);
+        log.stage_times.push(plan.times);
         log.commands.push(plan.command.clone());
         if options.record_plans {
             log.plans.push((plan.candidates, plan.trajectory));

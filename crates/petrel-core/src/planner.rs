@@ -48,6 +48,8 @@ pub enum PlannerError {
     InvalidSettings(String),
     #[error(transparent)]
     Projection(#[from] ProjectionError),
+    #[error("diffusion model: {0}")]
+    Model(String),
 }
 
 /// The planner interface.
@@ -208,23 +210,60 @@ impl Planner for MpcOnly {
 }
 
 /// The planners this build knows.
-pub const PLANNERS: &[&str] = &["mpc-only"];
+pub fn planner_names() -> Vec<&'static str> {
+    let mut names = vec!["mpc-only"];
+    #[cfg(feature = "diffusion")]
+    names.extend_from_slice(crate::diffusion::planner::DIFFUSION_PLANNERS);
+    names
+}
 
-/// Settings of every planner, readable from one TOML file (a table per planner).
+/// Settings of every planner, readable from one TOML file: a table per
+/// planner name, each field optional over the planner's preset.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
 pub struct PlannerConfig {
-    #[serde(rename = "mpc-only")]
-    pub mpc_only: MpcOnlySettings,
+    #[serde(flatten)]
+    pub tables: std::collections::BTreeMap<String, toml::Table>,
+}
+
+impl PlannerConfig {
+    /// The preset `base` with the table of `name` laid over it.
+    pub fn settings<T: Serialize + serde::de::DeserializeOwned>(&self, name: &str, base: T) -> Result<T, PlannerError> {
+        let Some(table) = self.tables.get(name) else {
+            return Ok(base);
+        };
+        let mut merged = toml::Table::try_from(&base).map_err(|e| PlannerError::InvalidSettings(e.to_string()))?;
+        merge(&mut merged, table);
+        toml::Value::Table(merged)
+            .try_into()
+            .map_err(|e: toml::de::Error| PlannerError::InvalidSettings(format!("[{name}]: {}", e.to_string().trim())))
+    }
+}
+
+fn merge(into: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (into.get_mut(k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            _ => {
+                into.insert(k.clone(), v.clone());
+            }
+        }
+    }
 }
 
 /// Builds a planner by name.
 pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, PlannerError> {
-    match name {
-        "mpc-only" => Ok(Box::new(MpcOnly::new(config.mpc_only.clone()))),
-        _ => Err(PlannerError::Unknown {
-            name: name.to_string(),
-            known: PLANNERS.join(", "),
-        }),
+    for key in config.tables.keys() {
+        if !planner_names().contains(&key.as_str()) {
+            return Err(PlannerError::InvalidSettings(format!("a table for unknown planner `{key}`")));
+        }
     }
+    if name == "mpc-only" {
+        return Ok(Box::new(MpcOnly::new(config.settings(name, MpcOnlySettings::default())?)));
+    }
+    #[cfg(feature = "diffusion")]
+    if let Some(p) = crate::diffusion::planner::preset(name) {
+        let settings = config.settings(name, p)?;
+        return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::new(name, settings)?));
+    }
+    Err(PlannerError::Unknown { name: name.to_string(), known: planner_names().join(", ") })
 }

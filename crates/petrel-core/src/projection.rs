@@ -52,6 +52,8 @@ pub struct ProjectionSettings {
     pub row_backoff: f64,
     /// Clarabel's iteration limit per QP.
     pub max_solver_iterations: u32,
+    /// Clip the target's controls to the bound before the QP.
+    pub clip_target_controls: bool,
 }
 
 impl Default for ProjectionSettings {
@@ -67,6 +69,7 @@ impl Default for ProjectionSettings {
             convergence_tolerance: 1e-3,
             row_backoff: 1e-6,
             max_solver_iterations: 100,
+            clip_target_controls: true,
         }
     }
 }
@@ -630,6 +633,18 @@ fn project_with<B: QpBackend>(
     warm: Option<&Trajectory>,
 ) -> ProjectionReport {
     let tol = settings.feasibility_tolerance;
+    let original = target;
+    // The target's controls are first clipped to the bound: the box
+    // projection the QP would otherwise reach one active row at a time.
+    let clipped;
+    let target = if settings.clip_target_controls && target.max_control() > problem.u_max {
+        let mut t = target.clone();
+        t.controls.iter_mut().for_each(|u| *u = u.clamp(-problem.u_max, problem.u_max));
+        clipped = t;
+        &clipped
+    } else {
+        target
+    };
     let mut run = scp(backend, problem, settings, target, warm.unwrap_or(target).clone());
     if run.violation > tol {
         // Linearised where the iterate cuts through several obstacles, the

@@ -229,9 +229,10 @@ impl GiProblem<'_> {
         self.ginv_mul(&neg_a, &mut u);
         let mut active: Vec<usize> = Vec::new();
         let mut mult: Vec<f64> = Vec::new();
-        // G^-1 n_j of each active row, and M = N' G^-1 N.
+        // G^-1 n_j of each active row, and the Cholesky factor of
+        // M = N' G^-1 N, kept up to date as rows join (recomputed when one leaves).
         let mut gn: Vec<Vec<f64>> = Vec::new();
-        let mut m: Vec<Vec<f64>> = Vec::new();
+        let mut chol = IncrementalCholesky::default();
         let mut slacks = Vec::with_capacity(self.rows.len());
         let mut hn = vec![0.0; n];
         let mut z = vec![0.0; n];
@@ -249,46 +250,20 @@ impl GiProblem<'_> {
                 }
             }
             if p == usize::MAX {
-                return GiResult {
-                    u,
-                    status: GiStatus::Solved,
-                    iterations,
-                };
+                return GiResult { u, status: GiStatus::Solved, iterations };
             }
             let mut up = 0.0;
             loop {
                 iterations += 1;
                 if iterations > max_iterations {
-                    return GiResult {
-                        u,
-                        status: GiStatus::IterationLimit,
-                        iterations,
-                    };
+                    return GiResult { u, status: GiStatus::IterationLimit, iterations };
                 }
                 let row = &self.rows[p];
                 self.ginv_row(row, &mut hn);
                 // r = M^-1 N' G^-1 n_p ; z = G^-1 n_p - (G^-1 N) r
-                let q = active.len();
-                let r: Vec<f64> = if q > 0 {
-                    let rhs: Vec<f64> = active.iter().map(|&j| self.dot_row(&self.rows[j], &hn)).collect();
-                    let flat: Vec<f64> = m.iter().flatten().copied().collect();
-                    match cholesky(&flat, q) {
-                        Some(l) => {
-                            let mut r = rhs;
-                            chol_solve(&l, q, &mut r);
-                            r
-                        }
-                        None => {
-                            return GiResult {
-                                u,
-                                status: GiStatus::IterationLimit,
-                                iterations,
-                            }
-                        }
-                    }
-                } else {
-                    Vec::new()
-                };
+                let rhs: Vec<f64> = active.iter().map(|&j| self.dot_row(&self.rows[j], &hn)).collect();
+                let mut r = rhs.clone();
+                chol.solve(&mut r);
                 z.copy_from_slice(&hn);
                 for (k, rk) in r.iter().enumerate() {
                     for (zi, gi) in z.iter_mut().zip(&gn[k]) {
@@ -311,11 +286,7 @@ impl GiProblem<'_> {
                 let t2 = if zn > 1e-12 { -sp / zn } else { f64::INFINITY };
                 let t = t1.min(t2);
                 if !t.is_finite() {
-                    return GiResult {
-                        u,
-                        status: GiStatus::Infeasible,
-                        iterations,
-                    };
+                    return GiResult { u, status: GiStatus::Infeasible, iterations };
                 }
                 for (k, rk) in r.iter().enumerate() {
                     mult[k] -= t * rk;
@@ -328,12 +299,10 @@ impl GiProblem<'_> {
                 }
                 if t2 <= t1 {
                     // Full step: p joins the active set.
-                    let mut col: Vec<f64> = active.iter().map(|&j| self.dot_row(&self.rows[j], &hn)).collect();
-                    for (k, row_m) in m.iter_mut().enumerate() {
-                        row_m.push(col[k]);
+                    let diag = self.dot_row(row, &hn);
+                    if !chol.push(&rhs, diag) {
+                        return GiResult { u, status: GiStatus::IterationLimit, iterations };
                     }
-                    col.push(self.dot_row(row, &hn));
-                    m.push(col);
                     active.push(p);
                     mult.push(up);
                     gn.push(hn.clone());
@@ -343,11 +312,70 @@ impl GiProblem<'_> {
                 active.remove(drop);
                 mult.remove(drop);
                 gn.remove(drop);
-                m.remove(drop);
-                for row_m in m.iter_mut() {
-                    row_m.remove(drop);
+                if !chol.rebuild(active.len(), |a, b| self.dot_row(&self.rows[active[b]], &gn[a])) {
+                    return GiResult { u, status: GiStatus::IterationLimit, iterations };
                 }
             }
+        }
+    }
+}
+
+/// A lower Cholesky factor that grows by one row at a time.
+#[derive(Default)]
+struct IncrementalCholesky {
+    /// Row-major rows of increasing length.
+    rows: Vec<Vec<f64>>,
+}
+
+impl IncrementalCholesky {
+    /// Adds the row/column `[col; diag]` of M; false when M stops being positive definite.
+    fn push(&mut self, col: &[f64], diag: f64) -> bool {
+        let q = self.rows.len();
+        let mut l = vec![0.0; q + 1];
+        for i in 0..q {
+            let mut s = col[i];
+            for k in 0..i {
+                s -= self.rows[i][k] * l[k];
+            }
+            l[i] = s / self.rows[i][i];
+        }
+        let d = diag - l[..q].iter().map(|x| x * x).sum::<f64>();
+        if d <= 1e-13 * diag.abs().max(1e-300) {
+            return false;
+        }
+        l[q] = d.sqrt();
+        self.rows.push(l);
+        true
+    }
+
+    /// Refactors M of size q from its lower entries `m(a, b)`, b <= a.
+    fn rebuild(&mut self, q: usize, m: impl Fn(usize, usize) -> f64) -> bool {
+        self.rows.clear();
+        for a in 0..q {
+            let col: Vec<f64> = (0..a).map(|b| m(a, b)).collect();
+            if !self.push(&col, m(a, a)) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Solves `M x = b` in place.
+    fn solve(&self, b: &mut [f64]) {
+        let q = self.rows.len();
+        for i in 0..q {
+            let mut s = b[i];
+            for k in 0..i {
+                s -= self.rows[i][k] * b[k];
+            }
+            b[i] = s / self.rows[i][i];
+        }
+        for i in (0..q).rev() {
+            let mut s = b[i];
+            for k in i + 1..q {
+                s -= self.rows[k][i] * b[k];
+            }
+            b[i] = s / self.rows[i][i];
         }
     }
 }

@@ -4,6 +4,7 @@
 
 pub mod frame;
 pub mod model;
+pub mod planner;
 pub mod schedule;
 pub mod train;
 

@@ -53,6 +53,9 @@ pub struct Denoiser {
     blocks: Vec<Block>,
     out_norm: candle_nn::LayerNorm,
     out: candle_nn::Linear,
+    /// A linear path from the noisy input to the output: at high noise the
+    /// noise is nearly the input itself, which the MLP alone learns poorly.
+    skip: candle_nn::Linear,
 }
 
 /// Mish, `x tanh(softplus(x))` (candle's `ops::mish` adds an f64 scalar
@@ -85,6 +88,7 @@ impl Denoiser {
             blocks,
             out_norm: ln(w, "out_norm")?,
             out: candle_nn::linear(w, d, vb.pp("out"))?,
+            skip: candle_nn::linear_no_bias(d, d, vb.pp("skip"))?,
             config,
         })
     }
@@ -102,7 +106,7 @@ impl Denoiser {
             let z = b.fc2.forward(&mish(&b.norm2.forward(&z)?)?)?;
             h = (h + z)?;
         }
-        self.out.forward(&mish(&self.out_norm.forward(&h)?)?)
+        self.out.forward(&self.out_norm.forward(&h)?)? + self.skip.forward(x)?
     }
 }
 
