@@ -1,6 +1,7 @@
 //! `petrel`: evaluate planners on scenarios, plot trials, check scenario files.
 
 mod plot;
+mod table;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -39,6 +40,8 @@ enum Command {
     Train(TrainArgs),
     /// Time per control action of a planner over a closed-loop run (JSON on stdout).
     Bench(BenchArgs),
+    /// Run (or reuse) every planner on every scenario; write Table I (md, csv), Fig. 2 and Fig. 1 plots.
+    Table(table::TableArgs),
 }
 
 #[derive(Args)]
@@ -182,6 +185,7 @@ fn main() -> ExitCode {
         Command::Collect(a) => collect_cmd(a),
         Command::Train(a) => train_cmd(a),
         Command::Bench(a) => bench_cmd(a),
+        Command::Table(a) => table::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -196,7 +200,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn load_config(path: Option<&Path>) -> Result<PlannerConfig> {
+pub(crate) fn load_config(path: Option<&Path>) -> Result<PlannerConfig> {
     let Some(path) = path else {
         return Ok(PlannerConfig::default());
     };
@@ -205,12 +209,45 @@ fn load_config(path: Option<&Path>) -> Result<PlannerConfig> {
     Ok(config)
 }
 
-fn eval(a: EvalArgs) -> Result<()> {
-    let scenario = Scenario::load(&a.planner.scenario)?;
-    let config = load_config(a.planner.config.as_deref())?;
-    let mut planner = planner::build(&a.planner.planner, &config)?;
-    let total = a.seeds * a.trials;
-    let bar = if a.quiet {
+/// Runs one (scenario, planner) evaluation with a progress bar.
+pub(crate) fn run_eval(
+    scenario: &Scenario,
+    planner_name: &str,
+    config: &PlannerConfig,
+    seeds: u64,
+    trials_per_seed: u64,
+    bar: &ProgressBar,
+) -> Result<EvalResult> {
+    let mut planner = planner::build(planner_name, config)?;
+    let options = TrialOptions::default();
+    let mut trials = Vec::with_capacity((seeds * trials_per_seed) as usize);
+    let (mut gr, mut done) = (0, 0);
+    for seed in 0..seeds {
+        for trial in 0..trials_per_seed {
+            let r = run_trial(scenario, planner.as_mut(), seed, trial, &options).with_context(|| {
+                format!(
+                    "while running {planner_name} on {} seed {seed} trial {trial}",
+                    scenario.name
+                )
+            })?;
+            done += 1;
+            gr += r.summary.goal_reached as usize;
+            bar.set_message(format!("GR so far {gr}/{done}"));
+            bar.inc(1);
+            trials.push(r.summary);
+        }
+    }
+    Ok(EvalResult::aggregate(
+        &scenario.name,
+        planner_name,
+        seeds,
+        trials_per_seed,
+        trials,
+    ))
+}
+
+pub(crate) fn progress_bar(total: u64, prefix: String, quiet: bool) -> ProgressBar {
+    let bar = if quiet {
         ProgressBar::hidden()
     } else {
         ProgressBar::new(total)
@@ -219,28 +256,31 @@ fn eval(a: EvalArgs) -> Result<()> {
         ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} trials, eta {eta} {msg}")
             .expect("static template"),
     );
-    bar.set_prefix(format!("{} on {}", a.planner.planner, scenario.name));
-    let options = TrialOptions::default();
-    let mut trials = Vec::with_capacity(total as usize);
-    let (mut gr, mut done) = (0, 0);
-    for seed in 0..a.seeds {
-        for trial in 0..a.trials {
-            let r = run_trial(&scenario, planner.as_mut(), seed, trial, &options)
-                .with_context(|| format!("while running seed {seed} trial {trial}"))?;
-            done += 1;
-            gr += r.summary.goal_reached as usize;
-            bar.set_message(format!("GR so far {gr}/{done}"));
-            bar.inc(1);
-            trials.push(r.summary);
-        }
-    }
-    bar.finish_and_clear();
-    let result = EvalResult::aggregate(&scenario.name, &a.planner.planner, a.seeds, a.trials, trials);
-    let json = serde_json::to_string_pretty(&result)?;
-    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+    bar.set_prefix(prefix);
+    bar
+}
+
+pub(crate) fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
     }
-    std::fs::write(&a.out, json).with_context(|| format!("while writing {}", a.out.display()))?;
+    std::fs::write(path, serde_json::to_string_pretty(value)?)
+        .with_context(|| format!("while writing {}", path.display()))
+}
+
+fn eval(a: EvalArgs) -> Result<()> {
+    let scenario = Scenario::load(&a.planner.scenario)?;
+    let config = load_config(a.planner.config.as_deref())?;
+    // Build once up front so that a bad name or setting fails before any work.
+    planner::build(&a.planner.planner, &config)?;
+    let bar = progress_bar(
+        a.seeds * a.trials,
+        format!("{} on {}", a.planner.planner, scenario.name),
+        a.quiet,
+    );
+    let result = run_eval(&scenario, &a.planner.planner, &config, a.seeds, a.trials, &bar)?;
+    bar.finish_and_clear();
+    write_json(&a.out, &result)?;
     eprintln!(
         "{} on {}: GR {:.2} ± {:.2}, SCGR {:.2} ± {:.2}, collisions {}, safety violations {}, time per action median {:.2} ms (p95 {:.2}) -> {}",
         result.planner,
@@ -341,7 +381,7 @@ fn read_toml<T: serde::de::DeserializeOwned + Default>(path: Option<&Path>) -> R
         return Ok(T::default());
     };
     let text = std::fs::read_to_string(path).with_context(|| format!("while reading {}", path.display()))?;
-    Ok(toml::from_str(&text).with_context(|| format!("while parsing {}", path.display()))?)
+    toml::from_str(&text).with_context(|| format!("while parsing {}", path.display()))
 }
 
 fn collect_cmd(a: CollectArgs) -> Result<()> {
@@ -434,7 +474,9 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
     let config = load_config(a.planner.config.as_deref())?;
     let mut planner = planner::build(&a.planner.planner, &config)?;
     let bar = ProgressBar::new(a.actions as u64);
-    bar.set_style(ProgressStyle::with_template("bench [{elapsed_precise}] {wide_bar} {pos}/{len} actions").expect("static"));
+    bar.set_style(
+        ProgressStyle::with_template("bench [{elapsed_precise}] {wide_bar} {pos}/{len} actions").expect("static"),
+    );
     let (mut total, mut stages) = (Vec::new(), Vec::new());
     let mut trial = 0;
     while total.len() < a.actions {

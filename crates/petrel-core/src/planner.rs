@@ -254,16 +254,25 @@ fn merge(into: &mut toml::Table, over: &toml::Table) {
 pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, PlannerError> {
     for key in config.tables.keys() {
         if !planner_names().contains(&key.as_str()) {
-            return Err(PlannerError::InvalidSettings(format!("a table for unknown planner `{key}`")));
+            return Err(PlannerError::InvalidSettings(format!(
+                "a table for unknown planner `{key}`"
+            )));
         }
     }
     if name == "mpc-only" {
-        return Ok(Box::new(MpcOnly::new(config.settings(name, MpcOnlySettings::default())?)));
+        return Ok(Box::new(MpcOnly::new(
+            config.settings(name, MpcOnlySettings::default())?,
+        )));
     }
     #[cfg(feature = "diffusion")]
     if let Some(p) = crate::diffusion::planner::preset(name) {
         let settings = config.settings(name, p)?;
-        return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::new(name, settings)?));
+        return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::new(
+            name, settings,
+        )?));
     }
-    Err(PlannerError::Unknown { name: name.to_string(), known: planner_names().join(", ") })
+    Err(PlannerError::Unknown {
+        name: name.to_string(),
+        known: planner_names().join(", "),
+    })
 }

@@ -89,10 +89,11 @@ impl AxisFilter {
         self.p = [(1.0 - k0) * pp, (1.0 - k0) * pv, vv - k1 * pv];
     }
 
-    /// Position variance `tau` seconds ahead under the constant-velocity model.
-    fn position_variance(&self, tau: f64, q: f64) -> f64 {
+    /// Variance of the predicted position `tau` seconds ahead due to the
+    /// estimate alone (position and velocity errors; model error is separate).
+    fn estimate_variance(&self, tau: f64) -> f64 {
         let [pp, pv, vv] = self.p;
-        pp + 2.0 * tau * pv + tau * tau * vv + q * tau.powi(3) / 3.0
+        (pp + 2.0 * tau * pv + tau * tau * vv).max(0.0)
     }
 }
 
@@ -102,6 +103,9 @@ struct Track {
     radius: f64,
     time: f64,
     axes: Vec<AxisFilter>,
+    /// Smoothed acceleration estimate (from the filtered velocity), the
+    /// error source of a constant-velocity prediction of a turning obstacle.
+    accel: Vec<f64>,
 }
 
 /// The constant-velocity Kalman tracker (one filter per obstacle id).
@@ -142,9 +146,14 @@ impl ObstaclePredictor for KalmanTracker {
             match self.tracks.iter_mut().find(|t| t.id == m.id) {
                 Some(track) => {
                     let dt = (time - track.time).max(0.0);
-                    for (axis, z) in track.axes.iter_mut().zip(&m.position) {
+                    for ((axis, z), acc) in track.axes.iter_mut().zip(&m.position).zip(track.accel.iter_mut()) {
+                        let v_before = axis.x[1];
                         axis.predict(dt, q);
                         axis.update(*z, self.r);
+                        if dt > 0.0 {
+                            let raw = (axis.x[1] - v_before) / dt;
+                            *acc = 0.9 * *acc + 0.1 * raw;
+                        }
                     }
                     track.time = time;
                     track.radius = m.radius;
@@ -155,6 +164,7 @@ impl ObstaclePredictor for KalmanTracker {
                         id: m.id,
                         radius: m.radius,
                         time,
+                        accel: vec![0.0; m.position.len()],
                         axes: m
                             .position
                             .iter()
@@ -170,7 +180,6 @@ impl ObstaclePredictor for KalmanTracker {
     }
 
     fn forecast(&self, time: f64, horizon: usize, dt: f64) -> ObstacleForecast {
-        let q = self.settings.accel_noise;
         let dim = self.tracks.first().map(|t| t.axes.len()).unwrap_or(0);
         let obstacles = self
             .tracks
@@ -178,14 +187,17 @@ impl ObstaclePredictor for KalmanTracker {
             .map(|t| {
                 let mut centers = Vec::with_capacity((horizon + 1) * t.axes.len());
                 let mut sigma = Vec::with_capacity(horizon + 1);
+                let accel = t.accel.iter().map(|a| a * a).sum::<f64>().sqrt();
                 for k in 0..=horizon {
                     let tau = (time - t.time) + k as f64 * dt;
                     let mut var = 0.0f64;
                     for a in &t.axes {
                         centers.push(a.x[0] + tau * a.x[1]);
-                        var = var.max(a.position_variance(tau, q));
+                        var = var.max(a.estimate_variance(tau));
                     }
-                    sigma.push(var.sqrt());
+                    // The filter's own uncertainty, plus the error of flying
+                    // straight what is turning at the estimated acceleration.
+                    sigma.push(var.sqrt() + 0.5 * accel * tau * tau);
                 }
                 PredictedObstacle {
                     id: t.id,

@@ -39,8 +39,9 @@ impl From<&Scenario> for MissionSpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MarginSettings {
-    /// Added to the scenario margin for every planner: the plan is checked at
-    /// the knot points only, and obstacles move within a control period.
+    /// Added to the scenario margin for moving obstacles (predicted faster
+    /// than 0.05 m/s): the plan holds at the knot points, and they move
+    /// within a control period.
     pub extra: f64,
     /// The tightening `delta` of the `*-tight` variants (success is still
     /// judged on the nominal radii).
@@ -106,23 +107,33 @@ impl PlanningProblem {
         forecast: &ObstacleForecast,
         margins: &MarginSettings,
     ) -> Self {
+        let dim = mission.dim;
+        let dt = forecast.dt.max(1e-9);
         let keepouts = forecast
             .obstacles
             .iter()
-            .map(|o| Keepout {
-                centers: o.centers.clone(),
-                required: o
-                    .sigma
-                    .iter()
-                    .map(|s| {
+            .map(|o| {
+                let steps = o.sigma.len();
+                let required = (0..steps)
+                    .map(|k| {
+                        let (a, b) = (k.min(steps.saturating_sub(2)), (k + 1).min(steps - 1));
+                        let speed = crate::geometry::dist(
+                            &o.centers[a * dim..(a + 1) * dim],
+                            &o.centers[b * dim..(b + 1) * dim],
+                        ) / dt;
+                        let extra = if speed > 0.05 { margins.extra } else { 0.0 };
                         mission.robot_radius
                             + o.radius
                             + mission.safety_margin
-                            + margins.extra
+                            + extra
                             + margins.tightening
-                            + (margins.uncertainty_sigmas * s).min(margins.uncertainty_cap)
+                            + (margins.uncertainty_sigmas * o.sigma[k]).min(margins.uncertainty_cap)
                     })
-                    .collect(),
+                    .collect();
+                Keepout {
+                    centers: o.centers.clone(),
+                    required,
+                }
             })
             .collect();
         let inset = margins.bounds_inset;

@@ -129,17 +129,82 @@ pub trait Projector: Send {
         warm: Option<&Trajectory>,
     ) -> ProjectionReport;
 
-    /// Projects a batch; a remote projector shards it.
+    /// Projects a batch, each target with its own linearisation point; a
+    /// remote projector shards it, a parallel one spreads it over threads.
     fn project_batch(
         &mut self,
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
     ) -> Result<Vec<ProjectionReport>, ProjectionError> {
         Ok(targets
             .iter()
-            .map(|t| self.project(problem, settings, t, None))
+            .enumerate()
+            .map(|(i, t)| self.project(problem, settings, t, warms.get(i).and_then(|w| w.as_ref())))
             .collect())
+    }
+}
+
+/// Structured projectors on a small thread pool: a batch is split into one
+/// contiguous chunk per worker.
+pub struct ParallelProjector {
+    workers: Vec<StructuredProjector>,
+    pool: rayon::ThreadPool,
+}
+
+impl ParallelProjector {
+    /// `threads` workers (at least 1).
+    pub fn new(threads: usize) -> Self {
+        let threads = threads.max(1);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("petrel-projection-{i}"))
+            .build()
+            .expect("a thread pool of a few threads can be built");
+        ParallelProjector {
+            workers: (0..threads).map(|_| StructuredProjector::new()).collect(),
+            pool,
+        }
+    }
+}
+
+impl Projector for ParallelProjector {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        warm: Option<&Trajectory>,
+    ) -> ProjectionReport {
+        self.workers[0].project(problem, settings, target, warm)
+    }
+
+    fn project_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
+    ) -> Result<Vec<ProjectionReport>, ProjectionError> {
+        let n = targets.len();
+        let chunk = n.div_ceil(self.workers.len()).max(1);
+        let mut out: Vec<Option<ProjectionReport>> = vec![None; n];
+        let workers = &mut self.workers;
+        self.pool.scope(|scope| {
+            for ((worker, slots), (ts, ws)) in workers.iter_mut().zip(out.chunks_mut(chunk)).zip(
+                targets
+                    .chunks(chunk)
+                    .zip(warms.chunks(chunk).chain(std::iter::repeat(&[][..]))),
+            ) {
+                scope.spawn(move |_| {
+                    for (i, (slot, t)) in slots.iter_mut().zip(ts).enumerate() {
+                        *slot = Some(worker.project(problem, settings, t, ws.get(i).and_then(|w| w.as_ref())));
+                    }
+                });
+            }
+        });
+        Ok(out.into_iter().map(|r| r.expect("every slot is filled")).collect())
     }
 }
 
@@ -494,6 +559,7 @@ trait QpBackend {
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         target: &Trajectory,
+        lin: &Trajectory,
         rows: &[Row],
     ) -> (QpOutcome, u32);
     /// The least-violation QP (L1-penalised slacks on the obstacle rows).
@@ -512,6 +578,7 @@ impl QpBackend for ClarabelProjector {
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         target: &Trajectory,
+        _lin: &Trajectory,
         rows: &[Row],
     ) -> (QpOutcome, u32) {
         let qp = build_qp(problem, settings, target, rows, false);
@@ -561,6 +628,7 @@ fn scp<B: QpBackend>(
     settings: &ProjectionSettings,
     target: &Trajectory,
     mut lin: Trajectory,
+    bail_on_first_failure: bool,
 ) -> ScpRun {
     let tol = settings.feasibility_tolerance;
     let mut run = ScpRun {
@@ -574,10 +642,14 @@ fn scp<B: QpBackend>(
     for _ in 0..settings.scp_iterations.max(1) {
         run.scp += 1;
         let rows = linearise(problem, settings, &lin);
-        let (outcome, it) = backend.solve_hard(problem, settings, target, &rows);
+        let (outcome, it) = backend.solve_hard(problem, settings, target, &lin, &rows);
         run.iters += it;
         let (next, fallback, status) = match outcome {
             QpOutcome::Solved(t) => (t, false, ProjectionStatus::Solved),
+            QpOutcome::Failed(_) if bail_on_first_failure && run.scp == 1 => {
+                // The caller restarts elsewhere before paying for slacks.
+                return run;
+            }
             QpOutcome::Failed(status) => {
                 // Least-violation fallback at the same linearisation.
                 let (t, it2) = backend.solve_slack(problem, settings, target, &rows);
@@ -639,20 +711,29 @@ fn project_with<B: QpBackend>(
     let clipped;
     let target = if settings.clip_target_controls && target.max_control() > problem.u_max {
         let mut t = target.clone();
-        t.controls.iter_mut().for_each(|u| *u = u.clamp(-problem.u_max, problem.u_max));
+        t.controls
+            .iter_mut()
+            .for_each(|u| *u = u.clamp(-problem.u_max, problem.u_max));
         clipped = t;
         &clipped
     } else {
         target
     };
-    let mut run = scp(backend, problem, settings, target, warm.unwrap_or(target).clone());
+    let mut run = scp(
+        backend,
+        problem,
+        settings,
+        target,
+        warm.unwrap_or(target).clone(),
+        false,
+    );
     if run.violation > tol {
         // Linearised where the iterate cuts through several obstacles, the
         // half-spaces can contradict each other. Restart at the hover
         // `p_k = p_0`: its radial half-spaces all contain the hover, so the
         // first QP is feasible whenever hovering is safe.
         let hover = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
-        let again = scp(backend, problem, settings, target, hover);
+        let again = scp(backend, problem, settings, target, hover, false);
         let (n_scp, iters) = (run.scp + again.scp, run.iters + again.iters);
         if again.violation < run.violation {
             run = again;
@@ -663,7 +744,7 @@ fn project_with<B: QpBackend>(
     let safe = run.violation <= tol && run.status == ProjectionStatus::Solved;
     let distance = run
         .best
-        .weighted_distance2(target, settings.position_weight, settings.control_weight);
+        .weighted_distance2(original, settings.position_weight, settings.control_weight);
     ProjectionReport {
         trajectory: run.best,
         status: run.status,
@@ -713,12 +794,13 @@ impl QpBackend for StructuredProjector {
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         target: &Trajectory,
+        lin: &Trajectory,
         rows: &[Row],
     ) -> (QpOutcome, u32) {
         use crate::qp::{Factor, GiProblem, GiRow, GiStatus};
         if !settings.with_dynamics || settings.control_weight <= 0.0 {
             self.handed_over += 1;
-            return self.clarabel.solve_hard(problem, settings, target, rows);
+            return self.clarabel.solve_hard(problem, settings, target, lin, rows);
         }
         let (dim, h, dt) = (problem.dim, problem.horizon, problem.dt);
         let (wp, wu) = (settings.position_weight, settings.control_weight);
@@ -743,22 +825,31 @@ impl QpBackend for StructuredProjector {
             gi_rows.push(GiRow::Control { index: i, sign: -1.0 });
             b.push(-problem.u_max);
         }
+        // Workspace rows only where the target or the iterate comes within
+        // the neighbourhood of the box (the true check covers the rest).
         let mut unit = vec![0.0; dim];
+        let near = settings.neighbourhood;
         for k in 1..=h {
             for ax in 0..dim {
-                unit.iter_mut().for_each(|x| *x = 0.0);
-                unit[ax] = 1.0;
-                gi_rows.push(GiRow::Position {
-                    step: k,
-                    normal: unit.clone(),
-                });
-                b.push(problem.bounds_min[ax] - problem.p0[ax]);
-                unit[ax] = -1.0;
-                gi_rows.push(GiRow::Position {
-                    step: k,
-                    normal: unit.clone(),
-                });
-                b.push(problem.p0[ax] - problem.bounds_max[ax]);
+                let (pt, pl) = (target.position(k)[ax], lin.position(k)[ax]);
+                if pt.min(pl) < problem.bounds_min[ax] + near {
+                    unit.iter_mut().for_each(|x| *x = 0.0);
+                    unit[ax] = 1.0;
+                    gi_rows.push(GiRow::Position {
+                        step: k,
+                        normal: unit.clone(),
+                    });
+                    b.push(problem.bounds_min[ax] - problem.p0[ax]);
+                }
+                if pt.max(pl) > problem.bounds_max[ax] - near {
+                    unit.iter_mut().for_each(|x| *x = 0.0);
+                    unit[ax] = -1.0;
+                    gi_rows.push(GiRow::Position {
+                        step: k,
+                        normal: unit.clone(),
+                    });
+                    b.push(problem.p0[ax] - problem.bounds_max[ax]);
+                }
             }
         }
         for r in rows {
@@ -789,7 +880,7 @@ impl QpBackend for StructuredProjector {
             GiStatus::Infeasible => (QpOutcome::Failed(ProjectionStatus::Infeasible), gi.iterations),
             GiStatus::IterationLimit => {
                 self.handed_over += 1;
-                let (o, it) = self.clarabel.solve_hard(problem, settings, target, rows);
+                let (o, it) = self.clarabel.solve_hard(problem, settings, target, lin, rows);
                 (o, it + gi.iterations)
             }
         }

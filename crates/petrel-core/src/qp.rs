@@ -228,6 +228,7 @@ impl GiProblem<'_> {
         let neg_a: Vec<f64> = self.a.iter().map(|x| -x).collect();
         self.ginv_mul(&neg_a, &mut u);
         let mut active: Vec<usize> = Vec::new();
+        let mut is_active = vec![false; self.rows.len()];
         let mut mult: Vec<f64> = Vec::new();
         // G^-1 n_j of each active row, and the Cholesky factor of
         // M = N' G^-1 N, kept up to date as rows join (recomputed when one leaves).
@@ -244,19 +245,27 @@ impl GiProblem<'_> {
             let mut p = usize::MAX;
             let mut worst = 0.0;
             for (i, s) in slacks.iter().enumerate() {
-                if *s < -tol(self.b[i]) && *s < worst && !active.contains(&i) {
+                if *s < worst && !is_active[i] && *s < -tol(self.b[i]) {
                     worst = *s;
                     p = i;
                 }
             }
             if p == usize::MAX {
-                return GiResult { u, status: GiStatus::Solved, iterations };
+                return GiResult {
+                    u,
+                    status: GiStatus::Solved,
+                    iterations,
+                };
             }
             let mut up = 0.0;
             loop {
                 iterations += 1;
                 if iterations > max_iterations {
-                    return GiResult { u, status: GiStatus::IterationLimit, iterations };
+                    return GiResult {
+                        u,
+                        status: GiStatus::IterationLimit,
+                        iterations,
+                    };
                 }
                 let row = &self.rows[p];
                 self.ginv_row(row, &mut hn);
@@ -286,7 +295,11 @@ impl GiProblem<'_> {
                 let t2 = if zn > 1e-12 { -sp / zn } else { f64::INFINITY };
                 let t = t1.min(t2);
                 if !t.is_finite() {
-                    return GiResult { u, status: GiStatus::Infeasible, iterations };
+                    return GiResult {
+                        u,
+                        status: GiStatus::Infeasible,
+                        iterations,
+                    };
                 }
                 for (k, rk) in r.iter().enumerate() {
                     mult[k] -= t * rk;
@@ -301,19 +314,28 @@ impl GiProblem<'_> {
                     // Full step: p joins the active set.
                     let diag = self.dot_row(row, &hn);
                     if !chol.push(&rhs, diag) {
-                        return GiResult { u, status: GiStatus::IterationLimit, iterations };
+                        return GiResult {
+                            u,
+                            status: GiStatus::IterationLimit,
+                            iterations,
+                        };
                     }
                     active.push(p);
+                    is_active[p] = true;
                     mult.push(up);
                     gn.push(hn.clone());
                     break;
                 }
                 // Partial step: drop the blocking constraint and go on with p.
-                active.remove(drop);
+                is_active[active.remove(drop)] = false;
                 mult.remove(drop);
                 gn.remove(drop);
                 if !chol.rebuild(active.len(), |a, b| self.dot_row(&self.rows[active[b]], &gn[a])) {
-                    return GiResult { u, status: GiStatus::IterationLimit, iterations };
+                    return GiResult {
+                        u,
+                        status: GiStatus::IterationLimit,
+                        iterations,
+                    };
                 }
             }
         }

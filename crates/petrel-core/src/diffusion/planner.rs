@@ -18,7 +18,7 @@ use super::schedule::{CosineSchedule, NoiseSchedule};
 use crate::geometry::dist;
 use crate::planner::{truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, StageTimes};
 use crate::problem::{MarginSettings, MissionSpec, PlanningProblem};
-use crate::projection::{true_violation, ProjectionSettings, Projector, StructuredProjector};
+use crate::projection::{true_violation, ParallelProjector, ProjectionSettings, Projector};
 use crate::safety::guidance_terms;
 use crate::trajectory::Trajectory;
 use rand::SeedableRng;
@@ -89,7 +89,10 @@ pub struct CostWeights {
 
 impl Default for CostWeights {
     fn default() -> Self {
-        CostWeights { goal: 1.0, projection: 0.05 }
+        CostWeights {
+            goal: 1.0,
+            projection: 0.05,
+        }
     }
 }
 
@@ -132,6 +135,8 @@ pub struct DiffusionSettings {
     /// project the noisy sample `x_{i-1}` itself (false, DPCC's code).
     pub project_clean_estimate: bool,
     pub projection: ProjectionSettings,
+    /// Threads the candidates' projections are spread over.
+    pub projection_threads: usize,
     pub selection: Selection,
     pub cost: CostWeights,
     pub margins: MarginSettings,
@@ -161,6 +166,7 @@ impl Default for DiffusionSettings {
             projection_mode: ProjectionMode::EveryStep,
             project_clean_estimate: true,
             projection: ProjectionSettings::default(),
+            projection_threads: 2,
             selection: Selection::FeasibleLowestCost,
             cost: CostWeights::default(),
             margins: MarginSettings::default(),
@@ -210,7 +216,10 @@ pub fn preset(name: &str) -> Option<DiffusionSettings> {
     };
     let mut s = match base {
         "dsafempc" => d,
-        "dpcc-r" => DiffusionSettings { projection_mode: ProjectionMode::Threshold, ..no_guidance },
+        "dpcc-r" => DiffusionSettings {
+            projection_mode: ProjectionMode::Threshold,
+            ..no_guidance
+        },
         "dpcc-c" => DiffusionSettings {
             projection_mode: ProjectionMode::Threshold,
             selection: Selection::LeastProjection,
@@ -228,7 +237,10 @@ pub fn preset(name: &str) -> Option<DiffusionSettings> {
             selection: Selection::First,
             ..d
         },
-        "diffuser" => DiffusionSettings { projection_mode: ProjectionMode::None, ..no_guidance },
+        "diffuser" => DiffusionSettings {
+            projection_mode: ProjectionMode::None,
+            ..no_guidance
+        },
         "guidance" => DiffusionSettings {
             guidance: Guidance::CostGradient,
             projection_mode: ProjectionMode::None,
@@ -236,14 +248,23 @@ pub fn preset(name: &str) -> Option<DiffusionSettings> {
         },
         "model-free" => DiffusionSettings {
             projection_mode: ProjectionMode::Threshold,
-            projection: ProjectionSettings { with_dynamics: false, ..ProjectionSettings::default() },
+            projection: ProjectionSettings {
+                with_dynamics: false,
+                ..ProjectionSettings::default()
+            },
             ..no_guidance
         },
-        "post-proc" => DiffusionSettings { projection_mode: ProjectionMode::PostProcess, ..no_guidance },
+        "post-proc" => DiffusionSettings {
+            projection_mode: ProjectionMode::PostProcess,
+            ..no_guidance
+        },
         _ => return None,
     };
     if tight {
-        if !matches!(base, "dpcc-r" | "dpcc-c" | "dpcc-t" | "guidance" | "model-free" | "post-proc") {
+        if !matches!(
+            base,
+            "dpcc-r" | "dpcc-c" | "dpcc-t" | "guidance" | "model-free" | "post-proc"
+        ) {
             return None;
         }
         s.margins.tightening = TIGHTENING;
@@ -270,7 +291,10 @@ pub fn model_dirs(explicit: Option<&PathBuf>) -> Vec<PathBuf> {
             dirs.push(dir.join("models"));
         }
     }
-    dirs.push(PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/models")));
+    dirs.push(PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../assets/models"
+    )));
     dirs
 }
 
@@ -286,7 +310,10 @@ pub fn load_model(dim: usize, explicit: Option<&PathBuf>) -> Result<DiffusionMod
     }
     Err(PlannerError::Model(format!(
         "no {name} in {} (set PETREL_MODEL_DIR or model_dir)",
-        dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+        dirs.iter()
+            .map(|d| d.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
     )))
 }
 
@@ -303,7 +330,8 @@ pub struct DiffusionPlanner {
 
 impl DiffusionPlanner {
     pub fn new(name: &str, settings: DiffusionSettings) -> Result<Self, PlannerError> {
-        Self::with_projector(name, settings, Box::new(StructuredProjector::new()))
+        let threads = settings.projection_threads;
+        Self::with_projector(name, settings, Box::new(ParallelProjector::new(threads)))
     }
 
     pub fn with_projector(
@@ -312,9 +340,11 @@ impl DiffusionPlanner {
         projector: Box<dyn Projector>,
     ) -> Result<Self, PlannerError> {
         if settings.candidates == 0 || settings.steps == 0 || settings.horizon == 0 {
-            return Err(PlannerError::InvalidSettings("candidates, steps and horizon must be positive".into()));
+            return Err(PlannerError::InvalidSettings(
+                "candidates, steps and horizon must be positive".into(),
+            ));
         }
-        if !(0.0..=1.0).contains(&settings.threshold) || !(settings.gamma > 0.0 && settings.gamma <= 1.0) {
+        if !((0.0..=1.0).contains(&settings.threshold) && settings.gamma > 0.0 && settings.gamma <= 1.0) {
             return Err(PlannerError::InvalidSettings(format!(
                 "threshold must be in [0, 1] and gamma in (0, 1], got {} and {}",
                 settings.threshold, settings.gamma
@@ -374,12 +404,20 @@ impl Codec<'_> {
         let mut positions = vec![0.0; (l.horizon + 1) * l.dim];
         let mut controls = vec![0.0; l.horizon * l.dim];
         for k in 0..=l.horizon {
-            self.frame.point_to_world(&v[l.position(k)], &mut positions[k * l.dim..(k + 1) * l.dim]);
+            self.frame
+                .point_to_world(&v[l.position(k)], &mut positions[k * l.dim..(k + 1) * l.dim]);
         }
         for k in 0..l.horizon {
-            self.frame.vec_to_world(&v[l.control(k)], &mut controls[k * l.dim..(k + 1) * l.dim]);
+            self.frame
+                .vec_to_world(&v[l.control(k)], &mut controls[k * l.dim..(k + 1) * l.dim]);
         }
-        Trajectory { dim: l.dim, horizon: l.horizon, dt: self.dt, positions, controls }
+        Trajectory {
+            dim: l.dim,
+            horizon: l.horizon,
+            dt: self.dt,
+            positions,
+            controls,
+        }
     }
 
     fn to_sample(&self, t: &Trajectory, x: &mut [f32]) {
@@ -477,7 +515,13 @@ fn cobl_guidance(problem: &PlanningProblem, s: &DiffusionSettings, t: &mut Traje
         }
         // Continuous-time CLF: 2 (p - g) . u + alpha V <= 0.
         let v: f64 = p.iter().zip(&problem.goal).map(|(a, b)| (a - b) * (a - b)).sum();
-        let clf = 2.0 * p.iter().zip(&problem.goal).zip(u).map(|((a, b), c)| (a - b) * c).sum::<f64>() + s.alpha * v;
+        let clf = 2.0
+            * p.iter()
+                .zip(&problem.goal)
+                .zip(u)
+                .map(|((a, b), c)| (a - b) * c)
+                .sum::<f64>()
+            + s.alpha * v;
         if clf > 0.0 {
             let dv = dist(p, &problem.goal).max(1e-9);
             for a in 0..d {
@@ -548,14 +592,21 @@ impl Planner for DiffusionPlanner {
         let forecast = truncate_forecast(obs.forecast, s.horizon);
         let problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &s.margins);
         let layout = model.layout();
-        let codec = Codec { model: &model, layout, frame: Frame::new(obs.position, obs.goal), dt: mission.dt };
+        let codec = Codec {
+            model: &model,
+            layout,
+            frame: Frame::new(obs.position, obs.goal),
+            dt: mission.dt,
+        };
         let (b, dlen, k_steps) = (s.candidates, layout.len(), s.steps);
         let mut times = StageTimes::default();
 
         let mut local_goal = vec![0.0; layout.cond_len()];
         codec.frame.point_to_local(obs.goal, &mut local_goal);
-        let cond1: Vec<f32> =
-            local_goal.iter().map(|v| (v / model.manifest.normalizer.cond_scale) as f32).collect();
+        let cond1: Vec<f32> = local_goal
+            .iter()
+            .map(|v| (v / model.manifest.normalizer.cond_scale) as f32)
+            .collect();
         let cond: Vec<f32> = (0..b).flat_map(|_| cond1.iter().copied()).collect();
 
         let mut x: Vec<f32> = (0..b * dlen)
@@ -576,9 +627,14 @@ impl Planner for DiffusionPlanner {
         for i in (1..=k_steps).rev() {
             // 1. Predict the noise, and from it the clean trajectory.
             let t0 = Instant::now();
-            let eps = model.predict_eps(&x, i, &cond, b).map_err(|e| PlannerError::Model(e.to_string()))?;
-            let (ab, ab_prev, beta) =
-                (self.schedule.alpha_bar(i), self.schedule.alpha_bar_prev(i), self.schedule.beta(i));
+            let eps = model
+                .predict_eps(&x, i, &cond, b)
+                .map_err(|e| PlannerError::Model(e.to_string()))?;
+            let (ab, ab_prev, beta) = (
+                self.schedule.alpha_bar(i),
+                self.schedule.alpha_bar_prev(i),
+                self.schedule.beta(i),
+            );
             let alpha = 1.0 - beta;
             let mut x0s: Vec<Vec<f32>> = (0..b)
                 .map(|c| {
@@ -616,7 +672,10 @@ impl Planner for DiffusionPlanner {
                     Sampler::Ddpm => {
                         let c1 = ab_prev.sqrt() * beta / (1.0 - ab);
                         let c2 = alpha.sqrt() * (1.0 - ab_prev) / (1.0 - ab);
-                        xs.iter().zip(x0).map(|(&xi, &x0i)| (c1 * x0i as f64 + c2 * xi as f64) as f32).collect()
+                        xs.iter()
+                            .zip(x0)
+                            .map(|(&xi, &x0i)| (c1 * x0i as f64 + c2 * xi as f64) as f32)
+                            .collect()
                     }
                     Sampler::Ddim => x0
                         .iter()
@@ -642,11 +701,7 @@ impl Planner for DiffusionPlanner {
                     if s.project_clean_estimate {
                         codec.to_world(&x0s[c])
                     } else {
-                        let mean = next_from_x0(
-                            &x[c * dlen..(c + 1) * dlen],
-                            &eps[c * dlen..(c + 1) * dlen],
-                            &x0s[c],
-                        );
+                        let mean = next_from_x0(&x[c * dlen..(c + 1) * dlen], &eps[c * dlen..(c + 1) * dlen], &x0s[c]);
                         codec.to_world(&mean)
                     }
                 })
@@ -664,28 +719,25 @@ impl Planner for DiffusionPlanner {
 
             // 3. Project (eq. 2), warm-started by the guided trajectory, and
             // feed the result to the next step.
-            let mut project = |targets: &mut [Trajectory], times: &mut StageTimes| {
+            let mut project = |targets: &mut [Trajectory], times: &mut StageTimes| -> Result<(), PlannerError> {
                 let t2 = Instant::now();
-                for (c, t) in targets.iter_mut().enumerate() {
-                    // Linearised at this candidate's previous projection
-                    // (feasible, so the first QP is too), toward the guided
-                    // trajectory.
-                    // The first time, at the hover, whose half-spaces are
-                    // feasible whenever hovering is safe.
-                    let warm = last_projection[c].take().unwrap_or_else(|| {
-                        Trajectory::from_controls(obs.position, vec![0.0; layout.horizon * layout.dim], mission.dt)
-                    });
-                    let r = self.projector.project(&problem, &s.projection, t, Some(&warm));
+                // Each candidate is linearised at its previous projection
+                // (feasible, so its first QP is too); the first time at the
+                // guided trajectory itself, which is also the QP's target.
+                let warms: Vec<Option<Trajectory>> = last_projection.iter_mut().map(|p| p.take()).collect();
+                let reports = self.projector.project_batch(&problem, &s.projection, targets, &warms)?;
+                for (c, r) in reports.into_iter().enumerate() {
                     proj_distance[c] += r.distance;
                     safe[c] = r.safe;
                     last_projection[c] = Some(r.trajectory.clone());
-                    *t = r.trajectory;
+                    targets[c] = r.trajectory;
                 }
                 times.projection += t2.elapsed().as_secs_f64() * 1e3;
+                Ok(())
             };
             if s.project_clean_estimate {
                 if project_now {
-                    project(&mut targets, &mut times);
+                    project(&mut targets, &mut times)?;
                 }
                 let t4 = Instant::now();
                 for c in 0..b {
@@ -713,8 +765,9 @@ impl Planner for DiffusionPlanner {
                 }
                 times.guidance += t4.elapsed().as_secs_f64() * 1e3;
                 if project_now {
-                    let mut noisy: Vec<Trajectory> = (0..b).map(|c| codec.to_world(&x[c * dlen..(c + 1) * dlen])).collect();
-                    project(&mut noisy, &mut times);
+                    let mut noisy: Vec<Trajectory> =
+                        (0..b).map(|c| codec.to_world(&x[c * dlen..(c + 1) * dlen])).collect();
+                    project(&mut noisy, &mut times)?;
                     for (c, t) in noisy.iter().enumerate() {
                         let xs = &mut x[c * dlen..(c + 1) * dlen];
                         codec.to_sample(t, xs);
@@ -744,7 +797,9 @@ impl Planner for DiffusionPlanner {
         }
         let chosen = match s.selection {
             Selection::First => 0,
-            Selection::LeastProjection => (0..b).min_by(|&a, &c| proj_distance[a].total_cmp(&proj_distance[c])).unwrap_or(0),
+            Selection::LeastProjection => (0..b)
+                .min_by(|&a, &c| proj_distance[a].total_cmp(&proj_distance[c]))
+                .unwrap_or(0),
             Selection::ClosestToPrevious => match &self.previous {
                 Some(prev) => {
                     let shifted = prev.shifted(obs.position);

@@ -1,0 +1,295 @@
+//! `petrel table`: the paper's Table I (SCGR and GR, mean ± std over seeds,
+//! best and second best marked) as Markdown and CSV, Fig. 2 (median time per
+//! control action per planner, p95 as the error bar) and a Fig. 1 trajectory
+//! plot per scenario with one planning step's candidates drawn faintly.
+
+use crate::{load_config, plot, progress_bar, run_eval, write_json};
+use anyhow::{Context, Result};
+use clap::Args;
+use petrel_core::eval::{run_trial, EvalResult, TimeStats, TrialOptions};
+use petrel_core::planner::{self, planner_names};
+use petrel_core::scenario::Scenario;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+pub struct TableArgs {
+    /// Scenario files (default: every file in scenarios/).
+    #[arg(long, num_args = 1..)]
+    scenarios: Vec<PathBuf>,
+    /// Planners, comma-separated, or "all".
+    #[arg(long, default_value = "all")]
+    planners: String,
+    #[arg(long, default_value_t = 10)]
+    seeds: u64,
+    #[arg(long, default_value_t = 4)]
+    trials: u64,
+    /// Output directory: results/*.json, table1.md, table1.csv, fig2.png, fig1-*.png.
+    #[arg(long, short, default_value = "out/table")]
+    out: PathBuf,
+    /// Planner settings (TOML, a table per planner).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Re-run evaluations even when a matching result JSON exists.
+    #[arg(long)]
+    rerun: bool,
+    /// The planner whose trial is drawn in the Fig. 1 plots.
+    #[arg(long, default_value = "dsafempc")]
+    figure_planner: String,
+    /// The planning step whose candidates the Fig. 1 plots draw.
+    #[arg(long, default_value_t = 25)]
+    figure_step: usize,
+}
+
+fn cell(m: f64, s: f64) -> String {
+    format!("{m:.2} ± {s:.2}")
+}
+
+pub fn run(a: TableArgs) -> Result<()> {
+    let scenario_files = if a.scenarios.is_empty() {
+        let mut v: Vec<PathBuf> = std::fs::read_dir("scenarios")
+            .context("while listing scenarios/ (or pass --scenarios)")?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
+        v.sort();
+        v
+    } else {
+        a.scenarios.clone()
+    };
+    let scenarios: Vec<Scenario> = scenario_files.iter().map(Scenario::load).collect::<Result<_, _>>()?;
+    let planners: Vec<String> = if a.planners == "all" {
+        planner_names().iter().map(|s| s.to_string()).collect()
+    } else {
+        a.planners.split(',').map(|s| s.trim().to_string()).collect()
+    };
+    let config = load_config(a.config.as_deref())?;
+    for p in &planners {
+        planner::build(p, &config)?;
+    }
+    let results_dir = a.out.join("results");
+    let mut results: Vec<Vec<EvalResult>> = Vec::new();
+    for p in &planners {
+        let mut row = Vec::new();
+        for s in &scenarios {
+            let file = results_dir.join(format!("{}--{}.json", s.name, p));
+            let cached = (!a.rerun)
+                .then(|| std::fs::read_to_string(&file).ok())
+                .flatten()
+                .and_then(|t| serde_json::from_str::<EvalResult>(&t).ok())
+                .filter(|r| r.seeds == a.seeds && r.trials_per_seed == a.trials);
+            let r = match cached {
+                Some(r) => r,
+                None => {
+                    let bar = progress_bar(a.seeds * a.trials, format!("{p} on {}", s.name), false);
+                    let r = run_eval(s, p, &config, a.seeds, a.trials, &bar)?;
+                    bar.finish_and_clear();
+                    write_json(&file, &r)?;
+                    r
+                }
+            };
+            eprintln!(
+                "{p:>18} on {:<12} SCGR {} GR {}",
+                s.name,
+                cell(r.scgr.mean, r.scgr.std),
+                cell(r.gr.mean, r.gr.std)
+            );
+            row.push(r);
+        }
+        results.push(row);
+    }
+    write_tables(&a.out, &planners, &scenarios, &results)?;
+    fig2(&a.out.join("fig2.png"), &planners, &results)?;
+    for s in &scenarios {
+        if planners.contains(&a.figure_planner) {
+            fig1(
+                &a.out.join(format!("fig1-{}.png", s.name)),
+                s,
+                &a.figure_planner,
+                &config,
+                a.figure_step,
+            )?;
+        }
+    }
+    eprintln!(
+        "wrote {}/table1.md, table1.csv, fig2.png and fig1-*.png",
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Ranks of a column (higher is better): the best and second best values.
+fn top_two(values: &[f64]) -> (f64, f64) {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(|a, b| b.total_cmp(a));
+    v.dedup();
+    (
+        v.first().copied().unwrap_or(f64::NAN),
+        v.get(1).copied().unwrap_or(f64::NAN),
+    )
+}
+
+fn write_tables(out: &Path, planners: &[String], scenarios: &[Scenario], results: &[Vec<EvalResult>]) -> Result<()> {
+    let mut md = String::from("| planner |");
+    let mut csv = String::from("planner");
+    for s in scenarios {
+        md.push_str(&format!(" {} SCGR | {} GR |", s.name, s.name));
+        csv.push_str(&format!(
+            ",{0}_scgr_mean,{0}_scgr_std,{0}_gr_mean,{0}_gr_std,{0}_collisions,{0}_time_median_ms",
+            s.name
+        ));
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---|---|".repeat(scenarios.len()));
+    md.push('\n');
+    csv.push('\n');
+    let tops: Vec<((f64, f64), (f64, f64))> = (0..scenarios.len())
+        .map(|j| {
+            let scgr: Vec<f64> = results.iter().map(|r| r[j].scgr.mean).collect();
+            let gr: Vec<f64> = results.iter().map(|r| r[j].gr.mean).collect();
+            (top_two(&scgr), top_two(&gr))
+        })
+        .collect();
+    let mark = |v: f64, (best, second): (f64, f64), text: String| {
+        if v == best {
+            format!("**{text}**")
+        } else if v == second {
+            format!("_{text}_")
+        } else {
+            text
+        }
+    };
+    for (p, row) in planners.iter().zip(results) {
+        md.push_str(&format!("| {p} |"));
+        csv.push_str(p);
+        for (j, r) in row.iter().enumerate() {
+            md.push_str(&format!(
+                " {} | {} |",
+                mark(r.scgr.mean, tops[j].0, cell(r.scgr.mean, r.scgr.std)),
+                mark(r.gr.mean, tops[j].1, cell(r.gr.mean, r.gr.std))
+            ));
+            csv.push_str(&format!(
+                ",{:.4},{:.4},{:.4},{:.4},{},{:.3}",
+                r.scgr.mean, r.scgr.std, r.gr.mean, r.gr.std, r.collisions, r.time_per_action_ms.median
+            ));
+        }
+        md.push('\n');
+        csv.push('\n');
+    }
+    let n = results
+        .first()
+        .and_then(|r| r.first())
+        .map(|r| (r.seeds, r.trials_per_seed))
+        .unwrap_or((0, 0));
+    md.push_str(&format!(
+        "\nSCGR and GR: mean ± population std over {} seeds of the per-seed fraction of {} trials. **Best**, _second best_ per column.\n",
+        n.0, n.1
+    ));
+    std::fs::create_dir_all(out).with_context(|| format!("while creating {}", out.display()))?;
+    std::fs::write(out.join("table1.md"), md).context("while writing table1.md")?;
+    std::fs::write(out.join("table1.csv"), csv).context("while writing table1.csv")?;
+    Ok(())
+}
+
+/// Fig. 2: median time per control action per planner (all scenarios pooled), p95 as the error bar.
+fn fig2(path: &Path, planners: &[String], results: &[Vec<EvalResult>]) -> Result<()> {
+    plot::register_font();
+    let stats: Vec<TimeStats> = results
+        .iter()
+        .map(|row| {
+            let all: Vec<f64> = row
+                .iter()
+                .flat_map(|r| r.trials.iter().flat_map(|t| t.time_per_action_ms.iter().copied()))
+                .collect();
+            TimeStats::of(&all)
+        })
+        .collect();
+    let ymax = stats.iter().map(|s| s.p95).fold(1.0, f64::max) * 1.15;
+    let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .margin(20)
+        .caption(
+            "Time per control action (median, error bar: p95), all scenarios",
+            ("sans-serif", 24),
+        )
+        .x_label_area_size(110)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0f64..planners.len() as f64, 0f64..ymax)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(0)
+        .y_desc("ms per action")
+        .label_style(("sans-serif", 16))
+        .draw()?;
+    for (i, (p, s)) in planners.iter().zip(&stats).enumerate() {
+        let x = i as f64;
+        let colour = if p == "dsafempc" {
+            RGBColor(220, 90, 40)
+        } else {
+            RGBColor(70, 120, 190)
+        };
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(x + 0.15, 0.0), (x + 0.85, s.median)],
+            colour.filled(),
+        )))?;
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(x + 0.5, s.median), (x + 0.5, s.p95)],
+            BLACK.stroke_width(2),
+        )))?;
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(x + 0.4, s.p95), (x + 0.6, s.p95)],
+            BLACK.stroke_width(2),
+        )))?;
+        chart.draw_series(std::iter::once(Text::new(
+            format!("{:.1}", s.median),
+            (x + 0.3, s.median + ymax * 0.01),
+            ("sans-serif", 14),
+        )))?;
+        let label_style = TextStyle::from(("sans-serif", 15).into_font()).transform(FontTransform::Rotate270);
+        root.draw(&Text::new(
+            p.clone(),
+            chart.backend_coord(&(x + 0.45, 0.0)),
+            label_style.clone(),
+        ))
+        .or_else(|_| {
+            root.draw(&Text::new(
+                p.clone(),
+                chart.backend_coord(&(x + 0.45, 0.0)),
+                ("sans-serif", 12),
+            ))
+        })?;
+    }
+    root.present()
+        .with_context(|| format!("while writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Fig. 1: one trial of `planner` with the candidates of one step.
+fn fig1(path: &Path, s: &Scenario, planner_name: &str, config: &planner::PlannerConfig, step: usize) -> Result<()> {
+    let mut planner = planner::build(planner_name, config)?;
+    let options = TrialOptions {
+        record_plans: true,
+        ..TrialOptions::default()
+    };
+    let r = run_trial(s, planner.as_mut(), 0, 0, &options)?;
+    let idx = step.min(r.log.plans.len().saturating_sub(1));
+    let title = format!(
+        "{} · {} · seed 0 trial 0 — {} — candidates of step {idx} in orange",
+        s.name,
+        planner_name,
+        if r.summary.goal_reached {
+            "goal reached"
+        } else {
+            "goal not reached"
+        }
+    );
+    let extras = match r.log.plans.get(idx) {
+        Some((c, sel)) => plot::Extras {
+            candidates: Some((idx, c.as_slice(), sel)),
+        },
+        None => plot::Extras::default(),
+    };
+    plot::plot_trial(s, &r.log, &title, &extras, path)
+}

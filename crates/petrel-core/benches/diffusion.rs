@@ -1,0 +1,56 @@
+//! One denoiser call (batch 1 and B = 8) and one guided step (eq. 1 on the
+//! eight candidates' clean estimates), on the shipped 2D model.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use petrel_core::diffusion::planner::load_model;
+use petrel_core::problem::{Keepout, PlanningProblem};
+use petrel_core::safety::guidance_terms;
+
+fn bench(c: &mut Criterion) {
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    let model = load_model(2, None).expect("the shipped 2D model");
+    let d = model.layout().len();
+    for b in [1usize, 8] {
+        let x = vec![0.1f32; b * d];
+        let cond = [0.8f32, 0.0].repeat(b);
+        c.bench_function(&format!("denoiser/batch{b}"), |bn| {
+            bn.iter(|| model.predict_eps(&x, 10, &cond, b).unwrap())
+        });
+    }
+    let h = 32;
+    let keepouts: Vec<Keepout> = (0..6)
+        .map(|j| Keepout {
+            centers: (0..=h).flat_map(|_| [2.0 + j as f64, 5.0 + (j % 2) as f64]).collect(),
+            required: vec![1.1; h + 1],
+        })
+        .collect();
+    let problem = PlanningProblem {
+        dim: 2,
+        horizon: h,
+        dt: 0.1,
+        u_max: 1.0,
+        p0: vec![0.5, 5.0],
+        goal: vec![9.5, 5.0],
+        bounds_min: vec![0.0; 2],
+        bounds_max: vec![10.0; 2],
+        keepouts,
+    };
+    let controls: Vec<Vec<f64>> = (0..8)
+        .map(|k| {
+            (0..h * 2)
+                .map(|i| if i % 2 == 0 { 0.9 } else { 0.05 * k as f64 })
+                .collect()
+        })
+        .collect();
+    c.bench_function("guided_step/cbf_clf_8_candidates", |bn| {
+        bn.iter(|| {
+            controls
+                .iter()
+                .map(|u| guidance_terms(&problem, u, 0.2, 0.05, 10.0).cbf_violation)
+                .sum::<f64>()
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
