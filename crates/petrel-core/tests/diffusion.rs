@@ -1,0 +1,144 @@
+//! The diffusion model and planners: training is reproducible from its seed,
+//! the weights round-trip, the loader refuses a mismatched file, and the
+//! D-SafeMPC plan is feasible.
+
+use petrel_core::collect::{collect, CollectSettings, Dataset};
+use petrel_core::diffusion::planner::{load_model, preset, DiffusionPlanner, DIFFUSION_PLANNERS};
+use petrel_core::diffusion::train::{train, TrainSettings};
+use petrel_core::diffusion::{DiffusionModel, ModelError};
+use petrel_core::planner::{Observation, Planner};
+use petrel_core::prediction::{ObstacleForecast, PredictedObstacle};
+use petrel_core::problem::{MarginSettings, MissionSpec, PlanningProblem};
+use petrel_core::projection::true_violation;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("petrel-diffusion-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn tiny() -> TrainSettings {
+    TrainSettings { steps: 30, batch: 32, width: 32, blocks: 1, embed: 8, horizon: 8, diffusion_steps: 5, ..TrainSettings::default() }
+}
+
+#[test]
+fn training_is_reproducible_and_weights_round_trip() {
+    let ds = collect(&CollectSettings { episodes: 30, ..CollectSettings::default() }, 3, |_| {}).unwrap();
+    let dir = tmp("train");
+    let a = train(&ds, "hash", &tiny(), &dir.join("a"), |_| {}).unwrap();
+    let b = train(&ds, "hash", &tiny(), &dir.join("b"), |_| {}).unwrap();
+    assert_eq!(a.weights_sha256, b.weights_sha256, "same seed, different weights");
+    assert_eq!(a.final_train_loss, b.final_train_loss);
+    let c = train(&ds, "hash", &TrainSettings { seed: 9, ..tiny() }, &dir.join("c"), |_| {}).unwrap();
+    assert_ne!(a.weights_sha256, c.weights_sha256);
+    assert!(a.final_validation_loss.is_finite() && a.parameters > 1000);
+    // The loaded model predicts the same as itself and as its twin.
+    let ma = DiffusionModel::load(&dir.join("a.json")).unwrap();
+    let mb = DiffusionModel::load(&dir.join("b.json")).unwrap();
+    let d = ma.layout().len();
+    let x: Vec<f32> = (0..2 * d).map(|i| (i as f32 * 0.37).sin()).collect();
+    let cond = [0.5f32, 0.0, 0.3, 0.0];
+    assert_eq!(ma.predict_eps(&x, 3, &cond, 2).unwrap(), mb.predict_eps(&x, 3, &cond, 2).unwrap());
+}
+
+#[test]
+fn the_loader_refuses_mismatched_files() {
+    let ds = collect(&CollectSettings { episodes: 20, ..CollectSettings::default() }, 4, |_| {}).unwrap();
+    let dir = tmp("refuse");
+    train(&ds, "hash", &tiny(), &dir.join("m"), |_| {}).unwrap();
+    let manifest = dir.join("m.json");
+    // Weights changed behind the manifest's back.
+    let weights = dir.join("m.safetensors");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    let n = bytes.len();
+    bytes[n - 1] ^= 0xff;
+    std::fs::write(&weights, &bytes).unwrap();
+    let e = DiffusionModel::load(&manifest).err().expect("a tampered file loaded");
+    assert!(matches!(e, ModelError::Mismatch { .. }), "{e}");
+    assert!(e.to_string().contains("sha256"), "{e}");
+    // Another format.
+    let text = std::fs::read_to_string(&manifest).unwrap().replace("petrel-denoiser-v1", "petrel-denoiser-v9");
+    std::fs::write(dir.join("other.json"), text).unwrap();
+    assert!(matches!(DiffusionModel::load(&dir.join("other.json")), Err(ModelError::Format { .. })));
+    // Not JSON at all.
+    std::fs::write(dir.join("junk.json"), "weights?").unwrap();
+    assert!(matches!(DiffusionModel::load(&dir.join("junk.json")), Err(ModelError::Manifest { .. })));
+    // A dataset file is not a model and a model is not a dataset.
+    assert!(Dataset::load(&manifest).is_err());
+}
+
+#[test]
+fn every_table_i_preset_builds() {
+    for name in DIFFUSION_PLANNERS {
+        let s = preset(name).unwrap_or_else(|| panic!("no preset {name}"));
+        assert!(DiffusionPlanner::new(name, s.clone()).is_ok(), "{name}");
+        assert_eq!(name.ends_with("-tight"), s.margins.tightening > 0.0, "{name}");
+    }
+    assert!(preset("dsafempc-tight").is_none() && preset("cobl-tight").is_none());
+}
+
+fn mission(dim: usize) -> MissionSpec {
+    MissionSpec {
+        dim,
+        dt: 0.1,
+        u_max: 1.0,
+        robot_radius: 0.2,
+        safety_margin: 0.2,
+        bounds_min: vec![0.0; dim],
+        bounds_max: vec![10.0; dim],
+        goal_tolerance: 0.3,
+    }
+}
+
+fn forecast(dim: usize, center: Vec<f64>, horizon: usize) -> ObstacleForecast {
+    ObstacleForecast {
+        dim,
+        horizon,
+        dt: 0.1,
+        obstacles: vec![PredictedObstacle {
+            id: 0,
+            radius: 0.6,
+            centers: (0..=horizon).flat_map(|_| center.clone()).collect(),
+            sigma: vec![0.0; horizon + 1],
+        }],
+    }
+}
+
+#[test]
+fn dsafempc_plans_are_feasible_in_2d_and_3d() {
+    for dim in [2, 3] {
+        let model = Arc::new(load_model(dim, None).expect("the shipped model"));
+        let settings = preset("dsafempc").unwrap();
+        let mut planner = DiffusionPlanner::new("dsafempc", settings.clone()).unwrap();
+        planner.set_model(model);
+        planner.reset(1);
+        let p: Vec<f64> = (0..dim).map(|a| if a == 0 { 1.0 } else { 5.0 }).collect();
+        let g: Vec<f64> = (0..dim).map(|a| if a == 0 { 9.0 } else { 5.0 }).collect();
+        let c: Vec<f64> = (0..dim).map(|a| if a == 0 { 2.6 } else { 5.05 }).collect();
+        let f = forecast(dim, c, 32);
+        let m = mission(dim);
+        let plan = planner.plan(&m, &Observation { time: 0.0, position: &p, goal: &g, forecast: &f }).unwrap();
+        assert!(plan.safe, "{dim}D plan not safe");
+        assert_eq!(plan.candidates.len(), settings.candidates);
+        let problem = PlanningProblem::new(&m, &p, &g, &f, &MarginSettings::default());
+        assert!(true_violation(&problem, &plan.trajectory, true) <= 1e-6);
+        assert!(plan.command.iter().all(|u| u.abs() <= 1.0));
+        // The plan makes progress toward the goal.
+        let end = plan.trajectory.position(32);
+        assert!(end[0] > p[0] + 1.0, "{dim}D plan ends at {end:?}");
+    }
+}
+
+#[test]
+fn bad_observations_are_refused_with_a_typed_error() {
+    let mut planner = DiffusionPlanner::new("dsafempc", preset("dsafempc").unwrap()).unwrap();
+    let m = mission(2);
+    let f = forecast(2, vec![5.0, 5.0], 32);
+    let nan = [f64::NAN, 1.0];
+    let e = planner.plan(&m, &Observation { time: 0.0, position: &nan, goal: &[9.0, 5.0], forecast: &f });
+    assert!(e.is_err() && e.err().unwrap().to_string().contains("not finite"));
+    let e = planner.plan(&m, &Observation { time: 0.0, position: &[1.0, 1.0], goal: &[12.0, 5.0], forecast: &f });
+    assert!(e.err().unwrap().to_string().contains("outside the workspace"));
+}
