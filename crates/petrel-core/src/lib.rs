@@ -10,6 +10,7 @@ pub mod collect;
 pub mod diffusion;
 pub mod eval;
 pub mod geometry;
+pub mod joystick;
 pub mod planner;
 pub mod prediction;
 pub mod problem;
