@@ -48,6 +48,10 @@ pub struct TrackerSettings {
     pub measurement_noise: f64,
     /// Initial velocity standard deviation of a new track (m/s).
     pub initial_velocity_std: f64,
+    /// A track slower than this (m/s, and m/s^2 of acceleration) after
+    /// `settle_updates` measurements is predicted as stationary.
+    pub stationary_speed: f64,
+    pub settle_updates: usize,
 }
 
 impl Default for TrackerSettings {
@@ -56,6 +60,8 @@ impl Default for TrackerSettings {
             accel_noise: 0.5,
             measurement_noise: 0.01,
             initial_velocity_std: 1.0,
+            stationary_speed: 0.05,
+            settle_updates: 10,
         }
     }
 }
@@ -106,6 +112,8 @@ struct Track {
     /// Smoothed acceleration estimate (from the filtered velocity), the
     /// error source of a constant-velocity prediction of a turning obstacle.
     accel: Vec<f64>,
+    /// Updates so far.
+    updates: usize,
 }
 
 /// The constant-velocity Kalman tracker (one filter per obstacle id).
@@ -157,6 +165,7 @@ impl ObstaclePredictor for KalmanTracker {
                     }
                     track.time = time;
                     track.radius = m.radius;
+                    track.updates += 1;
                 }
                 None => {
                     let v0 = self.settings.initial_velocity_std.powi(2);
@@ -165,6 +174,7 @@ impl ObstaclePredictor for KalmanTracker {
                         radius: m.radius,
                         time,
                         accel: vec![0.0; m.position.len()],
+                        updates: 0,
                         axes: m
                             .position
                             .iter()
@@ -188,16 +198,28 @@ impl ObstaclePredictor for KalmanTracker {
                 let mut centers = Vec::with_capacity((horizon + 1) * t.axes.len());
                 let mut sigma = Vec::with_capacity(horizon + 1);
                 let accel = t.accel.iter().map(|a| a * a).sum::<f64>().sqrt();
+                let speed = t.axes.iter().map(|a| a.x[1] * a.x[1]).sum::<f64>().sqrt();
+                // A track that has settled without speed or acceleration is
+                // stationary: predicted in place, with only its position
+                // uncertainty (the velocity term would close every narrow gap).
+                let stationary = t.updates >= self.settings.settle_updates
+                    && speed < self.settings.stationary_speed
+                    && accel < self.settings.stationary_speed;
                 for k in 0..=horizon {
                     let tau = (time - t.time) + k as f64 * dt;
                     let mut var = 0.0f64;
                     for a in &t.axes {
-                        centers.push(a.x[0] + tau * a.x[1]);
-                        var = var.max(a.estimate_variance(tau));
+                        if stationary {
+                            centers.push(a.x[0]);
+                            var = var.max(a.p[0]);
+                        } else {
+                            centers.push(a.x[0] + tau * a.x[1]);
+                            var = var.max(a.estimate_variance(tau));
+                        }
                     }
                     // The filter's own uncertainty, plus the error of flying
                     // straight what is turning at the estimated acceleration.
-                    sigma.push(var.sqrt() + 0.5 * accel * tau * tau);
+                    sigma.push(var.sqrt() + if stationary { 0.0 } else { 0.5 * accel * tau * tau });
                 }
                 PredictedObstacle {
                     id: t.id,
