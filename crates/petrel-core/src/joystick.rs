@@ -53,7 +53,11 @@ pub struct JoystickRecorder {
 
 impl JoystickRecorder {
     pub fn new(settings: CollectSettings) -> Self {
-        JoystickRecorder { settings, deadzone: 0.08, goal_tolerance: 0.1 }
+        JoystickRecorder {
+            settings,
+            deadzone: 0.08,
+            goal_tolerance: 0.1,
+        }
     }
 
     /// Flies one episode from `start` toward `goal` until the pilot stops,
@@ -69,7 +73,11 @@ impl JoystickRecorder {
                 break;
             }
             for a in 0..dim {
-                let raw = if s.axes[a].is_finite() { s.axes[a].clamp(-1.0, 1.0) } else { 0.0 };
+                let raw = if s.axes[a].is_finite() {
+                    s.axes[a].clamp(-1.0, 1.0)
+                } else {
+                    0.0
+                };
                 let dz = if raw.abs() < self.deadzone { 0.0 } else { raw };
                 let u = self.settings.u_max * dz;
                 p[a] += self.settings.dt * u;
@@ -80,14 +88,28 @@ impl JoystickRecorder {
                 break;
             }
         }
-        Episode { goal: goal.to_vec(), positions, controls, obstacles: Vec::new(), sides: Vec::new() }
+        Episode {
+            goal: goal.to_vec(),
+            positions,
+            controls,
+            obstacles: Vec::new(),
+            sides: Vec::new(),
+        }
     }
 
     /// A dataset of recorded episodes, in the format of `petrel collect`.
     pub fn dataset(&self, episodes: Vec<Episode>) -> Dataset {
-        let settings = CollectSettings { episodes: episodes.len(), ..self.settings.clone() };
+        let settings = CollectSettings {
+            episodes: episodes.len(),
+            ..self.settings.clone()
+        };
         Dataset {
-            header: DatasetHeader { format_version: FORMAT_VERSION, source: "joystick".into(), seed: 0, settings },
+            header: DatasetHeader {
+                format_version: FORMAT_VERSION,
+                source: "joystick".into(),
+                seed: 0,
+                settings,
+            },
             episodes,
         }
     }
@@ -105,7 +127,11 @@ pub struct GilrsInput {
 impl GilrsInput {
     pub fn new(dt: f64) -> Result<Self, String> {
         let gilrs = gilrs::Gilrs::new().map_err(|e| format!("no gamepad support: {e}"))?;
-        Ok(GilrsInput { gilrs, period: std::time::Duration::from_secs_f64(dt), last: std::time::Instant::now() })
+        Ok(GilrsInput {
+            gilrs,
+            period: std::time::Duration::from_secs_f64(dt),
+            last: std::time::Instant::now(),
+        })
     }
 }
 
@@ -121,7 +147,11 @@ impl InputSource for GilrsInput {
         while self.gilrs.next_event().is_some() {}
         let (_, pad) = self.gilrs.gamepads().next()?;
         Some(StickSample {
-            axes: [pad.value(Axis::LeftStickX) as f64, pad.value(Axis::LeftStickY) as f64, pad.value(Axis::RightStickY) as f64],
+            axes: [
+                pad.value(Axis::LeftStickX) as f64,
+                pad.value(Axis::LeftStickY) as f64,
+                pad.value(Axis::RightStickY) as f64,
+            ],
             stop: pad.is_pressed(Button::South),
         })
     }
@@ -133,12 +163,36 @@ mod tests {
 
     #[test]
     fn a_scripted_flight_is_recorded_in_the_dataset_format() {
-        let rec = JoystickRecorder::new(CollectSettings { dim: 2, ..CollectSettings::default() });
+        let rec = JoystickRecorder::new(CollectSettings {
+            dim: 2,
+            ..CollectSettings::default()
+        });
         // Full right for 20 periods, a dead-zone wobble, up for 10, then stop.
-        let mut script = vec![StickSample { axes: [1.0, 0.0, 0.0], stop: false }; 20];
-        script.extend(vec![StickSample { axes: [0.05, -0.05, 0.0], stop: false }; 5]);
-        script.extend(vec![StickSample { axes: [0.0, 0.5, 0.0], stop: false }; 10]);
-        script.push(StickSample { axes: [1.0, 1.0, 0.0], stop: true });
+        let mut script = vec![
+            StickSample {
+                axes: [1.0, 0.0, 0.0],
+                stop: false
+            };
+            20
+        ];
+        script.extend(vec![
+            StickSample {
+                axes: [0.05, -0.05, 0.0],
+                stop: false
+            };
+            5
+        ]);
+        script.extend(vec![
+            StickSample {
+                axes: [0.0, 0.5, 0.0],
+                stop: false
+            };
+            10
+        ]);
+        script.push(StickSample {
+            axes: [1.0, 1.0, 0.0],
+            stop: true,
+        });
         let e = rec.record(&mut ScriptedInput::new(script), &[1.0, 1.0], &[9.0, 9.0]);
         assert_eq!(e.steps(), 35);
         let end = &e.positions[35 * 2..];

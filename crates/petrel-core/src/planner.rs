@@ -211,9 +211,9 @@ impl Planner for MpcOnly {
 
 /// The planners this build knows.
 pub fn planner_names() -> Vec<&'static str> {
-    let mut names = vec!["mpc-only"];
+    let names = vec!["mpc-only"];
     #[cfg(feature = "diffusion")]
-    names.extend_from_slice(crate::diffusion::planner::DIFFUSION_PLANNERS);
+    let names = [names.as_slice(), crate::diffusion::planner::DIFFUSION_PLANNERS].concat();
     names
 }
 

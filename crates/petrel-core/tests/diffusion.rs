@@ -20,18 +20,42 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn tiny() -> TrainSettings {
-    TrainSettings { steps: 30, batch: 32, width: 32, blocks: 1, embed: 8, horizon: 8, diffusion_steps: 5, ..TrainSettings::default() }
+    TrainSettings {
+        steps: 30,
+        batch: 32,
+        width: 32,
+        blocks: 1,
+        embed: 8,
+        horizon: 8,
+        diffusion_steps: 5,
+        ..TrainSettings::default()
+    }
 }
 
 #[test]
 fn training_is_reproducible_and_weights_round_trip() {
-    let ds = collect(&CollectSettings { episodes: 30, ..CollectSettings::default() }, 3, |_| {}).unwrap();
+    let ds = collect(
+        &CollectSettings {
+            episodes: 30,
+            ..CollectSettings::default()
+        },
+        3,
+        |_| {},
+    )
+    .unwrap();
     let dir = tmp("train");
     let a = train(&ds, "hash", &tiny(), &dir.join("a"), |_| {}).unwrap();
     let b = train(&ds, "hash", &tiny(), &dir.join("b"), |_| {}).unwrap();
     assert_eq!(a.weights_sha256, b.weights_sha256, "same seed, different weights");
     assert_eq!(a.final_train_loss, b.final_train_loss);
-    let c = train(&ds, "hash", &TrainSettings { seed: 9, ..tiny() }, &dir.join("c"), |_| {}).unwrap();
+    let c = train(
+        &ds,
+        "hash",
+        &TrainSettings { seed: 9, ..tiny() },
+        &dir.join("c"),
+        |_| {},
+    )
+    .unwrap();
     assert_ne!(a.weights_sha256, c.weights_sha256);
     assert!(a.final_validation_loss.is_finite() && a.parameters > 1000);
     // The loaded model predicts the same as itself and as its twin.
@@ -40,12 +64,23 @@ fn training_is_reproducible_and_weights_round_trip() {
     let d = ma.layout().len();
     let x: Vec<f32> = (0..2 * d).map(|i| (i as f32 * 0.37).sin()).collect();
     let cond = [0.5f32, 0.0, 0.3, 0.0];
-    assert_eq!(ma.predict_eps(&x, 3, &cond, 2).unwrap(), mb.predict_eps(&x, 3, &cond, 2).unwrap());
+    assert_eq!(
+        ma.predict_eps(&x, 3, &cond, 2).unwrap(),
+        mb.predict_eps(&x, 3, &cond, 2).unwrap()
+    );
 }
 
 #[test]
 fn the_loader_refuses_mismatched_files() {
-    let ds = collect(&CollectSettings { episodes: 20, ..CollectSettings::default() }, 4, |_| {}).unwrap();
+    let ds = collect(
+        &CollectSettings {
+            episodes: 20,
+            ..CollectSettings::default()
+        },
+        4,
+        |_| {},
+    )
+    .unwrap();
     let dir = tmp("refuse");
     train(&ds, "hash", &tiny(), &dir.join("m"), |_| {}).unwrap();
     let manifest = dir.join("m.json");
@@ -59,12 +94,20 @@ fn the_loader_refuses_mismatched_files() {
     assert!(matches!(e, ModelError::Mismatch { .. }), "{e}");
     assert!(e.to_string().contains("sha256"), "{e}");
     // Another format.
-    let text = std::fs::read_to_string(&manifest).unwrap().replace("petrel-denoiser-v1", "petrel-denoiser-v9");
+    let text = std::fs::read_to_string(&manifest)
+        .unwrap()
+        .replace("petrel-denoiser-v1", "petrel-denoiser-v9");
     std::fs::write(dir.join("other.json"), text).unwrap();
-    assert!(matches!(DiffusionModel::load(&dir.join("other.json")), Err(ModelError::Format { .. })));
+    assert!(matches!(
+        DiffusionModel::load(&dir.join("other.json")),
+        Err(ModelError::Format { .. })
+    ));
     // Not JSON at all.
     std::fs::write(dir.join("junk.json"), "weights?").unwrap();
-    assert!(matches!(DiffusionModel::load(&dir.join("junk.json")), Err(ModelError::Manifest { .. })));
+    assert!(matches!(
+        DiffusionModel::load(&dir.join("junk.json")),
+        Err(ModelError::Manifest { .. })
+    ));
     // A dataset file is not a model and a model is not a dataset.
     assert!(Dataset::load(&manifest).is_err());
 }
@@ -119,7 +162,17 @@ fn dsafempc_plans_are_feasible_in_2d_and_3d() {
         let c: Vec<f64> = (0..dim).map(|a| if a == 0 { 2.6 } else { 5.05 }).collect();
         let f = forecast(dim, c, 32);
         let m = mission(dim);
-        let plan = planner.plan(&m, &Observation { time: 0.0, position: &p, goal: &g, forecast: &f }).unwrap();
+        let plan = planner
+            .plan(
+                &m,
+                &Observation {
+                    time: 0.0,
+                    position: &p,
+                    goal: &g,
+                    forecast: &f,
+                },
+            )
+            .unwrap();
         assert!(plan.safe, "{dim}D plan not safe");
         assert_eq!(plan.candidates.len(), settings.candidates);
         let problem = PlanningProblem::new(&m, &p, &g, &f, &MarginSettings::default());
@@ -137,8 +190,24 @@ fn bad_observations_are_refused_with_a_typed_error() {
     let m = mission(2);
     let f = forecast(2, vec![5.0, 5.0], 32);
     let nan = [f64::NAN, 1.0];
-    let e = planner.plan(&m, &Observation { time: 0.0, position: &nan, goal: &[9.0, 5.0], forecast: &f });
+    let e = planner.plan(
+        &m,
+        &Observation {
+            time: 0.0,
+            position: &nan,
+            goal: &[9.0, 5.0],
+            forecast: &f,
+        },
+    );
     assert!(e.is_err() && e.err().unwrap().to_string().contains("not finite"));
-    let e = planner.plan(&m, &Observation { time: 0.0, position: &[1.0, 1.0], goal: &[12.0, 5.0], forecast: &f });
+    let e = planner.plan(
+        &m,
+        &Observation {
+            time: 0.0,
+            position: &[1.0, 1.0],
+            goal: &[12.0, 5.0],
+            forecast: &f,
+        },
+    );
     assert!(e.err().unwrap().to_string().contains("outside the workspace"));
 }

@@ -1,0 +1,516 @@
+//! Petrel's wire messages (`proto/petrel/v1/petrel.proto`), compiled once by
+//! prost-build with protox, so no `protoc` is needed. One [`encode`]/[`decode`]
+//! pair for every message, and validated conversions to the core's types:
+//! decoding refuses what is not a valid message (wrong type, NaN or infinite
+//! numbers, a vector of the wrong dimension, an unknown drone id) with a
+//! typed [`MessageError`].
+
+pub mod keys;
+
+pub mod pb {
+    include!(concat!(env!("OUT_DIR"), "/petrel.v1.rs"));
+}
+
+use petrel_core::prediction::{ObstacleForecast, PredictedObstacle};
+use petrel_core::problem::{Keepout, PlanningProblem};
+use petrel_core::projection::{ProjectionReport, ProjectionSettings, ProjectionStatus};
+use petrel_core::trajectory::Trajectory;
+use prost::Message;
+
+/// What is wrong with a message.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum MessageError {
+    #[error("not a valid {kind} message: {reason}")]
+    Malformed { kind: &'static str, reason: String },
+    #[error("{field} is not finite")]
+    NonFinite { field: String },
+    #[error("{field} has {got} numbers, expected {expected}")]
+    Dimension { field: String, expected: usize, got: usize },
+    #[error("message for drone `{got}`, this service serves `{expected}`")]
+    UnknownDrone { expected: String, got: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Encodes any wire message.
+pub fn encode<M: Message>(m: &M) -> Vec<u8> {
+    m.encode_to_vec()
+}
+
+/// Decodes a wire message, naming its type on failure.
+pub fn decode<M: Message + Default>(bytes: &[u8]) -> Result<M, MessageError> {
+    M::decode(bytes).map_err(|e| MessageError::Malformed {
+        kind: short_type::<M>(),
+        reason: e.to_string(),
+    })
+}
+
+fn short_type<M>() -> &'static str {
+    let full = std::any::type_name::<M>();
+    full.rsplit("::").next().unwrap_or(full)
+}
+
+/// Every number finite.
+pub fn finite(field: &str, v: &[f64]) -> Result<(), MessageError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(MessageError::NonFinite {
+            field: field.to_string(),
+        })
+    }
+}
+
+/// Finite and of length `expected`.
+pub fn vector(field: &str, v: &[f64], expected: usize) -> Result<(), MessageError> {
+    if v.len() != expected {
+        return Err(MessageError::Dimension {
+            field: field.to_string(),
+            expected,
+            got: v.len(),
+        });
+    }
+    finite(field, v)
+}
+
+/// The header is present and for `drone`.
+pub fn check_header(h: &Option<pb::Header>, drone: &str) -> Result<(), MessageError> {
+    let h = h
+        .as_ref()
+        .ok_or_else(|| MessageError::Invalid("missing header".into()))?;
+    if h.drone_id != drone {
+        return Err(MessageError::UnknownDrone {
+            expected: drone.into(),
+            got: h.drone_id.clone(),
+        });
+    }
+    Ok(())
+}
+
+impl From<&Trajectory> for pb::Trajectory {
+    fn from(t: &Trajectory) -> Self {
+        pb::Trajectory {
+            dim: t.dim as u32,
+            horizon: t.horizon as u32,
+            dt: t.dt,
+            positions: t.positions.clone(),
+            controls: t.controls.clone(),
+        }
+    }
+}
+
+impl TryFrom<&pb::Trajectory> for Trajectory {
+    type Error = MessageError;
+    fn try_from(t: &pb::Trajectory) -> Result<Self, MessageError> {
+        let (d, h) = (t.dim as usize, t.horizon as usize);
+        if !(d == 2 || d == 3) || h == 0 || !(t.dt.is_finite() && t.dt > 0.0) {
+            return Err(MessageError::Invalid(format!(
+                "trajectory with dim {d}, horizon {h}, dt {}",
+                t.dt
+            )));
+        }
+        vector("trajectory.positions", &t.positions, (h + 1) * d)?;
+        vector("trajectory.controls", &t.controls, h * d)?;
+        Ok(Trajectory {
+            dim: d,
+            horizon: h,
+            dt: t.dt,
+            positions: t.positions.clone(),
+            controls: t.controls.clone(),
+        })
+    }
+}
+
+impl From<&ObstacleForecast> for pb::ObstacleForecast {
+    fn from(f: &ObstacleForecast) -> Self {
+        pb::ObstacleForecast {
+            header: None,
+            dim: f.dim as u32,
+            horizon: f.horizon as u32,
+            dt: f.dt,
+            obstacles: f
+                .obstacles
+                .iter()
+                .map(|o| pb::PredictedObstacle {
+                    id: o.id as u32,
+                    radius: o.radius,
+                    centers: o.centers.clone(),
+                    sigma: o.sigma.clone(),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl TryFrom<&pb::ObstacleForecast> for ObstacleForecast {
+    type Error = MessageError;
+    fn try_from(f: &pb::ObstacleForecast) -> Result<Self, MessageError> {
+        let (d, h) = (f.dim as usize, f.horizon as usize);
+        if !(d == 2 || d == 3) || !(f.dt.is_finite() && f.dt > 0.0) {
+            return Err(MessageError::Invalid(format!("forecast with dim {d} and dt {}", f.dt)));
+        }
+        let obstacles = f
+            .obstacles
+            .iter()
+            .map(|o| {
+                vector(&format!("obstacle {} centers", o.id), &o.centers, (h + 1) * d)?;
+                vector(&format!("obstacle {} sigma", o.id), &o.sigma, h + 1)?;
+                if !(o.radius.is_finite() && o.radius > 0.0) {
+                    return Err(MessageError::Invalid(format!("obstacle {} radius {}", o.id, o.radius)));
+                }
+                Ok(PredictedObstacle {
+                    id: o.id as usize,
+                    radius: o.radius,
+                    centers: o.centers.clone(),
+                    sigma: o.sigma.clone(),
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(ObstacleForecast {
+            dim: d,
+            horizon: h,
+            dt: f.dt,
+            obstacles,
+        })
+    }
+}
+
+impl From<&PlanningProblem> for pb::PlanningProblem {
+    fn from(p: &PlanningProblem) -> Self {
+        pb::PlanningProblem {
+            dim: p.dim as u32,
+            horizon: p.horizon as u32,
+            dt: p.dt,
+            u_max: p.u_max,
+            p0: p.p0.clone(),
+            goal: p.goal.clone(),
+            bounds_min: p.bounds_min.clone(),
+            bounds_max: p.bounds_max.clone(),
+            keepouts: p
+                .keepouts
+                .iter()
+                .map(|k| pb::Keepout {
+                    centers: k.centers.clone(),
+                    required: k.required.clone(),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl TryFrom<&pb::PlanningProblem> for PlanningProblem {
+    type Error = MessageError;
+    fn try_from(p: &pb::PlanningProblem) -> Result<Self, MessageError> {
+        let (d, h) = (p.dim as usize, p.horizon as usize);
+        if !(d == 2 || d == 3) || h == 0 {
+            return Err(MessageError::Invalid(format!("problem with dim {d} and horizon {h}")));
+        }
+        if !(p.dt.is_finite() && p.dt > 0.0 && p.u_max.is_finite() && p.u_max > 0.0) {
+            return Err(MessageError::Invalid(format!(
+                "problem with dt {} and u_max {}",
+                p.dt, p.u_max
+            )));
+        }
+        for (f, v) in [
+            ("p0", &p.p0),
+            ("goal", &p.goal),
+            ("bounds_min", &p.bounds_min),
+            ("bounds_max", &p.bounds_max),
+        ] {
+            vector(f, v, d)?;
+        }
+        let keepouts = p
+            .keepouts
+            .iter()
+            .enumerate()
+            .map(|(j, k)| {
+                vector(&format!("keepout {j} centers"), &k.centers, (h + 1) * d)?;
+                vector(&format!("keepout {j} required"), &k.required, h + 1)?;
+                Ok(Keepout {
+                    centers: k.centers.clone(),
+                    required: k.required.clone(),
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(PlanningProblem {
+            dim: d,
+            horizon: h,
+            dt: p.dt,
+            u_max: p.u_max,
+            p0: p.p0.clone(),
+            goal: p.goal.clone(),
+            bounds_min: p.bounds_min.clone(),
+            bounds_max: p.bounds_max.clone(),
+            keepouts,
+        })
+    }
+}
+
+fn status_name(s: ProjectionStatus) -> &'static str {
+    match s {
+        ProjectionStatus::Solved => "solved",
+        ProjectionStatus::Infeasible => "infeasible",
+        ProjectionStatus::IterationLimit => "iteration_limit",
+        ProjectionStatus::NumericalError => "numerical_error",
+    }
+}
+
+impl From<&ProjectionReport> for pb::ProjectionReport {
+    fn from(r: &ProjectionReport) -> Self {
+        pb::ProjectionReport {
+            trajectory: Some((&r.trajectory).into()),
+            status: status_name(r.status).into(),
+            safe: r.safe,
+            scp_iterations: r.scp_iterations,
+            solver_iterations: r.solver_iterations,
+            max_violation: r.max_violation,
+            distance: r.distance,
+            used_fallback: r.used_fallback,
+        }
+    }
+}
+
+impl TryFrom<&pb::ProjectionReport> for ProjectionReport {
+    type Error = MessageError;
+    fn try_from(r: &pb::ProjectionReport) -> Result<Self, MessageError> {
+        let status = match r.status.as_str() {
+            "solved" => ProjectionStatus::Solved,
+            "infeasible" => ProjectionStatus::Infeasible,
+            "iteration_limit" => ProjectionStatus::IterationLimit,
+            "numerical_error" => ProjectionStatus::NumericalError,
+            other => return Err(MessageError::Invalid(format!("unknown projection status `{other}`"))),
+        };
+        let trajectory = r
+            .trajectory
+            .as_ref()
+            .ok_or_else(|| MessageError::Invalid("report without a trajectory".into()))?;
+        finite("report numbers", &[r.max_violation, r.distance])?;
+        // A report is only safe when it says solved.
+        Ok(ProjectionReport {
+            trajectory: trajectory.try_into()?,
+            status,
+            safe: r.safe && status == ProjectionStatus::Solved,
+            scp_iterations: r.scp_iterations,
+            solver_iterations: r.solver_iterations,
+            max_violation: r.max_violation,
+            distance: r.distance,
+            used_fallback: r.used_fallback,
+        })
+    }
+}
+
+/// A projection request for a batch of candidates.
+pub fn project_request(
+    header: pb::Header,
+    problem: &PlanningProblem,
+    settings: &ProjectionSettings,
+    targets: &[Trajectory],
+    warms: &[Option<Trajectory>],
+) -> pb::ProjectRequest {
+    pb::ProjectRequest {
+        header: Some(header),
+        problem: Some(problem.into()),
+        settings_json: serde_json::to_string(settings).unwrap_or_default(),
+        targets: targets.iter().map(Into::into).collect(),
+        warms: warms
+            .iter()
+            .map(|w| w.as_ref().map(Into::into).unwrap_or_default())
+            .collect(),
+    }
+}
+
+/// The validated contents of a projection request.
+pub struct ProjectJob {
+    pub problem: PlanningProblem,
+    pub settings: ProjectionSettings,
+    pub targets: Vec<Trajectory>,
+    pub warms: Vec<Option<Trajectory>>,
+}
+
+impl TryFrom<&pb::ProjectRequest> for ProjectJob {
+    type Error = MessageError;
+    fn try_from(r: &pb::ProjectRequest) -> Result<Self, MessageError> {
+        let problem: PlanningProblem = r
+            .problem
+            .as_ref()
+            .ok_or_else(|| MessageError::Invalid("request without a problem".into()))?
+            .try_into()?;
+        let settings: ProjectionSettings = serde_json::from_str(&r.settings_json)
+            .map_err(|e| MessageError::Invalid(format!("projection settings: {e}")))?;
+        let targets: Vec<Trajectory> = r.targets.iter().map(TryInto::try_into).collect::<Result<_, _>>()?;
+        let warms: Vec<Option<Trajectory>> = r
+            .warms
+            .iter()
+            .map(|w| {
+                if w.horizon == 0 {
+                    Ok(None)
+                } else {
+                    Trajectory::try_from(w).map(Some)
+                }
+            })
+            .collect::<Result<_, _>>()?;
+        for t in targets.iter().chain(warms.iter().flatten()) {
+            if t.dim != problem.dim || t.horizon != problem.horizon {
+                return Err(MessageError::Dimension {
+                    field: "trajectory".into(),
+                    expected: problem.horizon * problem.dim,
+                    got: t.horizon * t.dim,
+                });
+            }
+        }
+        Ok(ProjectJob {
+            problem,
+            settings,
+            targets,
+            warms,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn arb_traj() -> impl Strategy<Value = Trajectory> {
+        (2usize..=3, 1usize..=40).prop_flat_map(|(d, h)| {
+            (
+                proptest::collection::vec(-100.0f64..100.0, (h + 1) * d),
+                proptest::collection::vec(-5.0f64..5.0, h * d),
+                0.01f64..1.0,
+            )
+                .prop_map(move |(positions, controls, dt)| Trajectory {
+                    dim: d,
+                    horizon: h,
+                    dt,
+                    positions,
+                    controls,
+                })
+        })
+    }
+
+    fn arb_problem() -> impl Strategy<Value = PlanningProblem> {
+        (2usize..=3, 1usize..=16, 0usize..5).prop_flat_map(|(d, h, n)| {
+            (
+                proptest::collection::vec(-10.0f64..10.0, 4 * d),
+                proptest::collection::vec(
+                    (
+                        proptest::collection::vec(-10.0f64..10.0, (h + 1) * d),
+                        proptest::collection::vec(0.1f64..3.0, h + 1),
+                    ),
+                    n,
+                ),
+                0.01f64..1.0,
+                0.1f64..5.0,
+            )
+                .prop_map(move |(v, ks, dt, u_max)| PlanningProblem {
+                    dim: d,
+                    horizon: h,
+                    dt,
+                    u_max,
+                    p0: v[..d].to_vec(),
+                    goal: v[d..2 * d].to_vec(),
+                    bounds_min: v[2 * d..3 * d].to_vec(),
+                    bounds_max: v[3 * d..].to_vec(),
+                    keepouts: ks
+                        .into_iter()
+                        .map(|(centers, required)| Keepout { centers, required })
+                        .collect(),
+                })
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+        #[test]
+        fn trajectories_round_trip(t in arb_traj()) {
+            let bytes = encode(&pb::Trajectory::from(&t));
+            let back: pb::Trajectory = decode(&bytes).unwrap();
+            prop_assert_eq!(Trajectory::try_from(&back).unwrap(), t);
+        }
+
+        #[test]
+        fn problems_and_requests_round_trip(p in arb_problem(), t in arb_traj()) {
+            let settings = ProjectionSettings::default();
+            let t = Trajectory { dim: p.dim, horizon: p.horizon, dt: p.dt,
+                positions: t.positions.iter().cycle().take((p.horizon + 1) * p.dim).copied().collect(),
+                controls: t.controls.iter().cycle().take(p.horizon * p.dim).copied().collect() };
+            if t.positions.len() == (p.horizon + 1) * p.dim && t.controls.len() == p.horizon * p.dim {
+                let req = project_request(pb::Header::default(), &p, &settings, &[t.clone()], &[None]);
+                let back: pb::ProjectRequest = decode(&encode(&req)).unwrap();
+                let job = ProjectJob::try_from(&back).unwrap();
+                prop_assert_eq!(job.problem, p);
+                prop_assert_eq!(job.settings, settings);
+                prop_assert_eq!(job.targets, vec![t]);
+                prop_assert_eq!(job.warms, vec![None]);
+            }
+        }
+    }
+
+    #[test]
+    fn garbage_and_wrong_types_are_refused() {
+        let e = decode::<pb::Trajectory>(&[0xff, 0xff, 0xff]).unwrap_err();
+        assert!(matches!(e, MessageError::Malformed { kind: "Trajectory", .. }), "{e}");
+        // A Goal's bytes read as a trajectory give a trajectory that fails validation.
+        let goal = pb::Goal {
+            header: None,
+            position: vec![1.0, 2.0],
+        };
+        let as_traj: pb::Trajectory = decode(&encode(&goal)).unwrap_or_default();
+        assert!(Trajectory::try_from(&as_traj).is_err());
+    }
+
+    #[test]
+    fn nan_wrong_dimension_and_unknown_drone_are_typed_errors() {
+        let mut t = pb::Trajectory {
+            dim: 2,
+            horizon: 1,
+            dt: 0.1,
+            positions: vec![0.0, 0.0, 0.1, 0.0],
+            controls: vec![1.0, 0.0],
+        };
+        assert!(Trajectory::try_from(&t).is_ok());
+        t.controls[1] = f64::NAN;
+        assert_eq!(
+            Trajectory::try_from(&t).unwrap_err(),
+            MessageError::NonFinite {
+                field: "trajectory.controls".into()
+            }
+        );
+        t.controls = vec![1.0];
+        assert!(matches!(
+            Trajectory::try_from(&t).unwrap_err(),
+            MessageError::Dimension {
+                expected: 2,
+                got: 1,
+                ..
+            }
+        ));
+        let h = Some(pb::Header {
+            drone_id: "d2".into(),
+            seq: 1,
+            stamp_us: 0,
+        });
+        assert!(matches!(check_header(&h, "d1"), Err(MessageError::UnknownDrone { .. })));
+        assert!(check_header(&h, "d2").is_ok() && check_header(&None, "d2").is_err());
+    }
+
+    #[test]
+    fn a_report_is_never_safe_unless_solved() {
+        let t = pb::Trajectory {
+            dim: 2,
+            horizon: 1,
+            dt: 0.1,
+            positions: vec![0.0; 4],
+            controls: vec![0.0; 2],
+        };
+        let r = pb::ProjectionReport {
+            trajectory: Some(t),
+            status: "infeasible".into(),
+            safe: true,
+            ..Default::default()
+        };
+        assert!(!ProjectionReport::try_from(&r).unwrap().safe);
+    }
+}
