@@ -437,7 +437,7 @@ mod tests {
                 positions: t.positions.iter().cycle().take((p.horizon + 1) * p.dim).copied().collect(),
                 controls: t.controls.iter().cycle().take(p.horizon * p.dim).copied().collect() };
             if t.positions.len() == (p.horizon + 1) * p.dim && t.controls.len() == p.horizon * p.dim {
-                let req = project_request(pb::Header::default(), &p, &settings, &[t.clone()], &[None]);
+                let req = project_request(pb::Header::default(), &p, &settings, std::slice::from_ref(&t), &[None]);
                 let back: pb::ProjectRequest = decode(&encode(&req)).unwrap();
                 let job = ProjectJob::try_from(&back).unwrap();
                 prop_assert_eq!(job.problem, p);
