@@ -20,6 +20,7 @@ pub mod rng;
 pub mod safety;
 pub mod scenario;
 pub mod sim;
+pub mod tracker;
 pub mod trajectory;
 
 pub use planner::{Plan, Planner, PlannerError};
