@@ -8,6 +8,7 @@
 pub mod collect;
 #[cfg(feature = "diffusion")]
 pub mod diffusion;
+pub mod edge;
 pub mod eval;
 pub mod geometry;
 pub mod joystick;

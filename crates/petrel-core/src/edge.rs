@@ -1,0 +1,242 @@
+//! The edge controller's logic (the drone's binary wraps it): track the latest
+//! plan at the control rate, brake to a hover when the plan is stale, marked
+//! unsafe or absent, and pass every command through a last-resort CBF safety
+//! filter on the latest obstacle forecast.
+//!
+//! The filter keeps the discrete-time CBF condition of each obstacle's
+//! clearance, `d_j(p + dt u) >= (1 - gamma) d_j(p)`, linearised in `u`:
+//! `n_j . u >= -gamma d_j(p) / dt`, by projecting the command onto those
+//! half-spaces (cyclic projections, then the per-axis bound). It is a filter,
+//! not a planner: it only removes the part of a command that closes on an obstacle.
+
+use crate::geometry::{dist, dot};
+use crate::prediction::ObstacleForecast;
+use crate::trajectory::Trajectory;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EdgeSettings {
+    /// A plan older than this (s) is stale: brake.
+    pub stale_after: f64,
+    pub dt: f64,
+    pub u_max: f64,
+    pub robot_radius: f64,
+    /// Clearance kept by the filter beyond contact (m).
+    pub filter_margin: f64,
+    pub gamma: f64,
+    /// Deceleration used to brake to a hover (m/s^2).
+    pub brake: f64,
+}
+
+impl Default for EdgeSettings {
+    fn default() -> Self {
+        EdgeSettings {
+            stale_after: 0.3,
+            dt: 0.1,
+            u_max: 1.0,
+            robot_radius: 0.2,
+            filter_margin: 0.1,
+            gamma: 0.5,
+            brake: 3.0,
+        }
+    }
+}
+
+/// Why the command is what it is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CommandReason {
+    Tracking,
+    NoPlan,
+    Stale,
+    Unsafe,
+    /// Tracking, but the safety filter changed the command.
+    Filtered,
+}
+
+#[derive(Clone, Debug)]
+struct Held {
+    plan: Trajectory,
+    received: f64,
+    safe: bool,
+}
+
+pub struct EdgeController {
+    pub settings: EdgeSettings,
+    held: Option<Held>,
+    last_command: Vec<f64>,
+}
+
+impl EdgeController {
+    pub fn new(settings: EdgeSettings, dim: usize) -> Self {
+        EdgeController {
+            settings,
+            held: None,
+            last_command: vec![0.0; dim],
+        }
+    }
+
+    /// A new plan received at `now`.
+    pub fn set_plan(&mut self, plan: Trajectory, safe: bool, now: f64) {
+        self.held = Some(Held {
+            plan,
+            received: now,
+            safe,
+        });
+    }
+
+    /// The command at `now` from `position`, and why.
+    pub fn command(
+        &mut self,
+        now: f64,
+        position: &[f64],
+        forecast: Option<&ObstacleForecast>,
+    ) -> (Vec<f64>, CommandReason) {
+        let s = &self.settings;
+        let (desired, reason) = match &self.held {
+            None => (None, CommandReason::NoPlan),
+            Some(h) if !h.safe => (None, CommandReason::Unsafe),
+            Some(h) if now - h.received > s.stale_after => (None, CommandReason::Stale),
+            Some(h) => {
+                // The plan's control for the step we are in.
+                let k = (((now - h.received) / h.plan.dt).floor() as usize).min(h.plan.horizon - 1);
+                (Some(h.plan.control(k).to_vec()), CommandReason::Tracking)
+            }
+        };
+        let u = match desired {
+            Some(u) => u,
+            None => {
+                // Brake toward a hover at the bounded deceleration.
+                let step = s.brake * s.dt;
+                self.last_command
+                    .iter()
+                    .map(|v| if v.abs() <= step { 0.0 } else { v - step * v.signum() })
+                    .collect()
+            }
+        };
+        let filtered = match forecast {
+            Some(f) => self.safety_filter(position, &u, f),
+            None => u.clone(),
+        };
+        let changed = filtered.iter().zip(&u).any(|(a, b)| (a - b).abs() > 1e-9);
+        let reason = if reason == CommandReason::Tracking && changed {
+            CommandReason::Filtered
+        } else {
+            reason
+        };
+        self.last_command = filtered.clone();
+        (filtered, reason)
+    }
+
+    /// The last-resort CBF filter (see the module docs).
+    pub fn safety_filter(&self, p: &[f64], u: &[f64], f: &ObstacleForecast) -> Vec<f64> {
+        let s = &self.settings;
+        let dim = p.len();
+        let mut v: Vec<f64> = u.iter().map(|x| x.clamp(-s.u_max, s.u_max)).collect();
+        if f.dim != dim {
+            return v;
+        }
+        // Half-spaces n . v >= b, relative to the obstacles' predicted motion.
+        let rows: Vec<(Vec<f64>, f64)> = f
+            .obstacles
+            .iter()
+            .filter_map(|o| {
+                let c0 = &o.centers[..dim];
+                let c1 = if o.centers.len() >= 2 * dim {
+                    &o.centers[dim..2 * dim]
+                } else {
+                    c0
+                };
+                let r = dist(p, c0).max(1e-9);
+                let n: Vec<f64> = p.iter().zip(c0).map(|(a, b)| (a - b) / r).collect();
+                let d = r - (s.robot_radius + o.radius + s.filter_margin);
+                let vo: Vec<f64> = c1.iter().zip(c0).map(|(a, b)| (a - b) / f.dt).collect();
+                // d(p + dt v) ~ d + dt n.(v - vo) >= (1 - gamma) d
+                let b = dot(&n, &vo) - s.gamma * d / s.dt;
+                (d < 2.0).then_some((n, b))
+            })
+            .collect();
+        for _ in 0..20 {
+            let mut worst = 0.0;
+            for (n, b) in &rows {
+                let g = dot(n, &v) - b;
+                if g < 0.0 {
+                    worst = f64::min(worst, g);
+                    for a in 0..dim {
+                        v[a] -= g * n[a];
+                    }
+                }
+            }
+            for x in v.iter_mut() {
+                *x = x.clamp(-s.u_max, s.u_max);
+            }
+            if worst > -1e-9 {
+                break;
+            }
+        }
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::prediction::PredictedObstacle;
+
+    fn forecast(center: Vec<f64>) -> ObstacleForecast {
+        ObstacleForecast {
+            dim: 2,
+            horizon: 1,
+            dt: 0.1,
+            obstacles: vec![PredictedObstacle {
+                id: 0,
+                radius: 0.5,
+                centers: [center.clone(), center].concat(),
+                sigma: vec![0.0; 2],
+            }],
+        }
+    }
+
+    fn plan() -> Trajectory {
+        Trajectory::from_controls(&[0.0, 0.0], [1.0, 0.0].repeat(10), 0.1)
+    }
+
+    #[test]
+    fn tracks_then_brakes_when_stale_unsafe_or_absent() {
+        let mut e = EdgeController::new(EdgeSettings::default(), 2);
+        assert_eq!(e.command(0.0, &[0.0, 0.0], None).1, CommandReason::NoPlan);
+        e.set_plan(plan(), true, 1.0);
+        let (u, r) = e.command(1.05, &[0.0, 0.0], None);
+        assert_eq!((u, r), (vec![1.0, 0.0], CommandReason::Tracking));
+        // Past the limit the edge brakes, and reaches a hover.
+        let (u, r) = e.command(1.31, &[0.1, 0.0], None);
+        assert_eq!(r, CommandReason::Stale);
+        assert!(u[0] < 1.0 && u[0] >= 0.0);
+        let mut last = u;
+        for k in 0..5 {
+            last = e.command(1.4 + 0.1 * k as f64, &[0.1, 0.0], None).0;
+        }
+        assert_eq!(last, vec![0.0, 0.0]);
+        e.set_plan(plan(), false, 2.0);
+        assert_eq!(e.command(2.0, &[0.0, 0.0], None).1, CommandReason::Unsafe);
+    }
+
+    #[test]
+    fn the_filter_stops_a_command_into_an_obstacle_but_passes_a_safe_one() {
+        let mut e = EdgeController::new(EdgeSettings::default(), 2);
+        // 0.9 m from the centre: clearance 0.9 - 0.8 = 0.1.
+        let f = forecast(vec![0.9, 0.0]);
+        e.set_plan(plan(), true, 0.0);
+        let (u, r) = e.command(0.0, &[0.0, 0.0], Some(&f));
+        assert_eq!(r, CommandReason::Filtered);
+        // The next clearance keeps the CBF condition: d' >= (1 - gamma) d.
+        let p1 = [0.1 * u[0], 0.1 * u[1]];
+        let d0 = 0.9 - 0.8;
+        let d1 = dist(&p1, &[0.9, 0.0]) - 0.8;
+        assert!(d1 >= (1.0 - 0.5) * d0 - 1e-6, "{d1}");
+        // Moving away is untouched.
+        let away = e.safety_filter(&[0.0, 0.0], &[-1.0, 0.3], &f);
+        assert_eq!(away, vec![-1.0, 0.3]);
+    }
+}
