@@ -17,6 +17,7 @@ pub mod prediction;
 pub mod problem;
 pub mod projection;
 pub mod qp;
+pub mod relay;
 pub mod rng;
 pub mod safety;
 pub mod scenario;
