@@ -247,19 +247,14 @@ fn fig2(path: &Path, planners: &[String], results: &[Vec<EvalResult>]) -> Result
             (x + 0.3, s.median + ymax * 0.01),
             ("sans-serif", 14),
         )))?;
-        let label_style = TextStyle::from(("sans-serif", 15).into_font()).transform(FontTransform::Rotate270);
+        // Planner names below the axis, in two staggered rows.
+        let (px, py) = chart.backend_coord(&(x + 0.5, 0.0));
+        let w = 7 * p.len() as i32 / 2;
         root.draw(&Text::new(
             p.clone(),
-            chart.backend_coord(&(x + 0.45, 0.0)),
-            label_style.clone(),
-        ))
-        .or_else(|_| {
-            root.draw(&Text::new(
-                p.clone(),
-                chart.backend_coord(&(x + 0.45, 0.0)),
-                ("sans-serif", 12),
-            ))
-        })?;
+            (px - w, py + 10 + 22 * (i as i32 % 2)),
+            ("sans-serif", 13),
+        ))?;
     }
     root.present()
         .with_context(|| format!("while writing {}", path.display()))?;
