@@ -41,8 +41,3 @@ pub fn perpendicular(t: &[f64]) -> Vec<f64> {
         }
     }
 }
-
-/// Linear interpolation of colour channels, for plots and reports.
-pub fn lerp(a: f64, b: f64, t: f64) -> f64 {
-    a + (b - a) * t
-}
