@@ -1,6 +1,7 @@
 //! `petrel`: evaluate planners on scenarios, plot trials, check scenario files.
 
 mod plot;
+mod run;
 mod table;
 
 use anyhow::{Context, Result};
@@ -40,6 +41,8 @@ enum Command {
     Train(TrainArgs),
     /// Time per control action of a planner over a closed-loop run (JSON on stdout).
     Bench(BenchArgs),
+    /// Fly a mission through the services (relay, tracker, projectors, sampler, edge, simulator) in one process.
+    Run(run::RunArgs),
     /// Run (or reuse) every planner on every scenario; write Table I (md, csv), Fig. 2 and Fig. 1 plots.
     Table(table::TableArgs),
 }
@@ -146,7 +149,7 @@ struct CheckArgs {
 
 /// Bad input found and already reported: exit code 2.
 #[derive(Debug)]
-struct InputError(String);
+pub(crate) struct InputError(pub(crate) String);
 
 impl std::fmt::Display for InputError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -186,6 +189,7 @@ fn main() -> ExitCode {
         Command::Train(a) => train_cmd(a),
         Command::Bench(a) => bench_cmd(a),
         Command::Table(a) => table::run(a),
+        Command::Run(a) => run::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -118,6 +118,130 @@ fn judge(scenario: &Scenario, sim: &Simulator, step: usize, events: &mut Vec<Eve
     collided
 }
 
+/// The planner's seed of trial `(seed, trial)`: the same in `petrel eval` and
+/// in a mission flown through the services.
+pub fn planner_seed(seed: u64, trial: u64) -> u64 {
+    crate::rng::splitmix(seed.wrapping_mul(1_000_003).wrapping_add(trial))
+}
+
+/// Records and judges a trial step by step, whoever runs the loop: the
+/// in-process harness ([`run_trial`]) or the simulator service on the bus.
+pub struct TrialRecorder {
+    scenario: Scenario,
+    seed: u64,
+    trial: u64,
+    pub log: TrialLog,
+    min_clearance: f64,
+    collision: bool,
+    reached: bool,
+    times: Vec<f64>,
+    unsafe_plans: usize,
+    record_plans: bool,
+}
+
+impl TrialRecorder {
+    /// Starts recording `sim`, judging its first state.
+    pub fn new(scenario: &Scenario, sim: &Simulator, seed: u64, trial: u64, record_plans: bool) -> Self {
+        let mut r = TrialRecorder {
+            scenario: scenario.clone(),
+            seed,
+            trial,
+            log: TrialLog {
+                start: sim.world.start.clone(),
+                goal: sim.world.goal.clone(),
+                positions: vec![sim.drone_position().to_vec()],
+                obstacles: vec![sim.obstacle_positions()],
+                radii: sim.world.obstacles.iter().map(|o| o.radius).collect(),
+                commands: Vec::new(),
+                events: Vec::new(),
+                plans: Vec::new(),
+                stage_times: Vec::new(),
+            },
+            min_clearance: f64::INFINITY,
+            collision: false,
+            reached: false,
+            times: Vec::new(),
+            unsafe_plans: 0,
+            record_plans,
+        };
+        r.collision = judge(scenario, sim, 0, &mut r.log.events, &mut r.min_clearance);
+        r
+    }
+
+    /// Whether the trial is over: a collision, the goal, or the step limit.
+    pub fn done(&self, sim: &Simulator) -> bool {
+        self.collision || self.reached || sim.steps() >= self.scenario.max_steps
+    }
+
+    /// The command about to be executed at step `sim.steps() + 1`, the time
+    /// it took to get it (ms), whether its plan was known safe, and the plan's
+    /// stage times and candidates when there are any.
+    pub fn command(
+        &mut self,
+        sim: &Simulator,
+        command: &[f64],
+        time_ms: f64,
+        safe: bool,
+        times: StageTimes,
+        plans: Option<(Vec<Trajectory>, Trajectory)>,
+    ) {
+        let step = sim.steps() + 1;
+        self.times.push(time_ms);
+        if !safe {
+            self.unsafe_plans += 1;
+            self.log.events.push(Event::UnsafePlan { step });
+        }
+        if command
+            .iter()
+            .any(|u| u.abs() > self.scenario.robot.u_max + 1e-9 || !u.is_finite())
+        {
+            self.log.events.push(Event::ControlBound {
+                step,
+                command: command.to_vec(),
+            });
+        }
+        self.log.stage_times.push(times);
+        self.log.commands.push(command.to_vec());
+        if let (true, Some(p)) = (self.record_plans, plans) {
+            self.log.plans.push(p);
+        }
+    }
+
+    /// Judges the state after `sim.step`.
+    pub fn stepped(&mut self, sim: &Simulator) {
+        self.log.positions.push(sim.drone_position().to_vec());
+        self.log.obstacles.push(sim.obstacle_positions());
+        self.collision = judge(
+            &self.scenario,
+            sim,
+            sim.steps(),
+            &mut self.log.events,
+            &mut self.min_clearance,
+        );
+        if !self.collision && dist(sim.drone_position(), &self.log.goal) <= self.scenario.task.goal_tolerance {
+            self.reached = true;
+        }
+    }
+
+    pub fn finish(self, sim: &Simulator) -> TrialResult {
+        let safety_violation = self.log.events.iter().any(|e| !matches!(e, Event::UnsafePlan { .. }));
+        TrialResult {
+            summary: TrialSummary {
+                seed: self.seed,
+                trial: self.trial,
+                goal_reached: self.reached && !self.collision,
+                collision: self.collision,
+                safety_violation,
+                steps: sim.steps(),
+                min_clearance: self.min_clearance,
+                unsafe_plans: self.unsafe_plans,
+                time_per_action_ms: self.times,
+            },
+            log: self.log,
+        }
+    }
+}
+
 /// Runs trial `(seed, trial)` of `scenario` with `planner`.
 pub fn run_trial(
     scenario: &Scenario,
@@ -129,26 +253,11 @@ pub fn run_trial(
     let mission = MissionSpec::from(scenario);
     let mut sim = Simulator::new(scenario, seed, trial);
     let mut tracker = KalmanTracker::new(options.tracker.clone(), scenario.sensing.position_noise);
-    planner.reset(crate::rng::splitmix(seed.wrapping_mul(1_000_003).wrapping_add(trial)));
+    planner.reset(planner_seed(seed, trial));
     let goal = sim.world.goal.clone();
     let horizon = planner.horizon();
-    let mut log = TrialLog {
-        start: sim.world.start.clone(),
-        goal: goal.clone(),
-        positions: vec![sim.drone_position().to_vec()],
-        obstacles: vec![sim.obstacle_positions()],
-        radii: sim.world.obstacles.iter().map(|o| o.radius).collect(),
-        commands: Vec::new(),
-        events: Vec::new(),
-        plans: Vec::new(),
-        stage_times: Vec::new(),
-    };
-    let mut min_clearance = f64::INFINITY;
-    let mut collision = judge(scenario, &sim, 0, &mut log.events, &mut min_clearance);
-    let mut reached = false;
-    let mut times = Vec::new();
-    let mut unsafe_plans = 0;
-    while !collision && sim.steps() < scenario.max_steps {
+    let mut rec = TrialRecorder::new(scenario, &sim, seed, trial, options.record_plans);
+    while !rec.done(&sim) {
         let measurements = sim.measure();
         tracker.observe(sim.time(), &measurements);
         let forecast = tracker.forecast(sim.time(), horizon, scenario.dt);
@@ -161,51 +270,19 @@ pub fn run_trial(
         };
         let started = Instant::now();
         let plan = planner.plan(&mission, &obs)?;
-        times.push(started.elapsed().as_secs_f64() * 1e3);
-        let step = sim.steps() + 1;
-        if !plan.safe {
-            unsafe_plans += 1;
-            log.events.push(Event::UnsafePlan { step });
-        }
-        if plan
-            .command
-            .iter()
-            .any(|u| u.abs() > scenario.robot.u_max + 1e-9 || !u.is_finite())
-        {
-            log.events.push(Event::ControlBound {
-                step,
-                command: plan.command.clone(),
-            });
-        }
+        let ms = started.elapsed().as_secs_f64() * 1e3;
+        rec.command(
+            &sim,
+            &plan.command,
+            ms,
+            plan.safe,
+            plan.times,
+            Some((plan.candidates, plan.trajectory)),
+        );
         sim.step(&plan.command);
-        log.stage_times.push(plan.times);
-        log.commands.push(plan.command.clone());
-        if options.record_plans {
-            log.plans.push((plan.candidates, plan.trajectory));
-        }
-        log.positions.push(sim.drone_position().to_vec());
-        log.obstacles.push(sim.obstacle_positions());
-        collision = judge(scenario, &sim, step, &mut log.events, &mut min_clearance);
-        if !collision && dist(sim.drone_position(), &goal) <= scenario.task.goal_tolerance {
-            reached = true;
-            break;
-        }
+        rec.stepped(&sim);
     }
-    let safety_violation = log.events.iter().any(|e| !matches!(e, Event::UnsafePlan { .. }));
-    Ok(TrialResult {
-        summary: TrialSummary {
-            seed,
-            trial,
-            goal_reached: reached && !collision,
-            collision,
-            safety_violation,
-            steps: sim.steps(),
-            min_clearance,
-            unsafe_plans,
-            time_per_action_ms: times,
-        },
-        log,
-    })
+    Ok(rec.finish(&sim))
 }
 
 /// Mean and population standard deviation.

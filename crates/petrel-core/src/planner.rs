@@ -250,8 +250,7 @@ fn merge(into: &mut toml::Table, over: &toml::Table) {
     }
 }
 
-/// Builds a planner by name.
-pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, PlannerError> {
+fn check_tables(config: &PlannerConfig) -> Result<(), PlannerError> {
     for key in config.tables.keys() {
         if !planner_names().contains(&key.as_str()) {
             return Err(PlannerError::InvalidSettings(format!(
@@ -259,6 +258,32 @@ pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, Pla
             )));
         }
     }
+    Ok(())
+}
+
+/// Builds planner `name` with `projector` doing the diffusion planners'
+/// batch projections (the services' remote, sharded projector); `mpc-only`
+/// keeps its own local projector.
+pub fn build_with_projector(
+    name: &str,
+    config: &PlannerConfig,
+    projector: Box<dyn Projector>,
+) -> Result<Box<dyn Planner>, PlannerError> {
+    #[cfg(feature = "diffusion")]
+    if let Some(p) = crate::diffusion::planner::preset(name) {
+        check_tables(config)?;
+        let settings = config.settings(name, p)?;
+        return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::with_projector(
+            name, settings, projector,
+        )?));
+    }
+    let _ = projector;
+    build(name, config)
+}
+
+/// Builds a planner by name.
+pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, PlannerError> {
+    check_tables(config)?;
     if name == "mpc-only" {
         return Ok(Box::new(MpcOnly::new(
             config.settings(name, MpcOnlySettings::default())?,

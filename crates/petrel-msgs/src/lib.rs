@@ -367,6 +367,198 @@ impl TryFrom<&pb::ProjectRequest> for ProjectJob {
     }
 }
 
+/// Microseconds since the Unix epoch, now.
+pub fn now_us() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as i64)
+        .unwrap_or(0)
+}
+
+/// A header stamped now.
+pub fn header(drone: &str, seq: u64, time_s: f64) -> pb::Header {
+    pb::Header {
+        drone_id: drone.to_string(),
+        seq,
+        stamp_us: now_us(),
+        time_s,
+    }
+}
+
+/// The header's fields once checked: present, for `drone`, a finite clock.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stamp {
+    pub seq: u64,
+    pub stamp_us: i64,
+    pub time_s: f64,
+}
+
+impl Stamp {
+    /// Seconds between the message's wall stamp and now (>= 0).
+    pub fn age_s(&self) -> f64 {
+        ((now_us() - self.stamp_us) as f64 * 1e-6).max(0.0)
+    }
+}
+
+/// Checks the header and returns its stamp.
+pub fn stamp(h: &Option<pb::Header>, drone: &str) -> Result<Stamp, MessageError> {
+    check_header(h, drone)?;
+    let h = h.as_ref().expect("checked above");
+    finite("header.time_s", &[h.time_s])?;
+    Ok(Stamp {
+        seq: h.seq,
+        stamp_us: h.stamp_us,
+        time_s: h.time_s,
+    })
+}
+
+/// A drone state (raw or estimated), validated for a mission of `dim`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct State {
+    pub stamp: Stamp,
+    pub position: Vec<f64>,
+    /// Empty when the source gave none.
+    pub velocity: Vec<f64>,
+    /// The estimate's age (s); 0 for a raw state.
+    pub age_s: f64,
+}
+
+fn state_parts(
+    h: &Option<pb::Header>,
+    position: &[f64],
+    velocity: &[f64],
+    drone: &str,
+    dim: usize,
+) -> Result<(Stamp, Vec<f64>, Vec<f64>), MessageError> {
+    let stamp = stamp(h, drone)?;
+    vector("position", position, dim)?;
+    if !velocity.is_empty() {
+        vector("velocity", velocity, dim)?;
+    }
+    Ok((stamp, position.to_vec(), velocity.to_vec()))
+}
+
+pub fn raw_state(m: &pb::DroneState, drone: &str, dim: usize) -> Result<State, MessageError> {
+    let (stamp, position, velocity) = state_parts(&m.header, &m.position, &m.velocity, drone, dim)?;
+    Ok(State {
+        stamp,
+        position,
+        velocity,
+        age_s: 0.0,
+    })
+}
+
+pub fn state_estimate(m: &pb::StateEstimate, drone: &str, dim: usize) -> Result<State, MessageError> {
+    let (stamp, position, velocity) = state_parts(&m.header, &m.position, &m.velocity, drone, dim)?;
+    if !(m.age_s.is_finite() && m.age_s >= 0.0) {
+        return Err(MessageError::Invalid(format!("estimate age {}", m.age_s)));
+    }
+    Ok(State {
+        stamp,
+        position,
+        velocity,
+        age_s: m.age_s,
+    })
+}
+
+/// Detections as the core's measurements.
+pub fn detections(
+    m: &pb::Detections,
+    drone: &str,
+    dim: usize,
+) -> Result<(Stamp, Vec<petrel_core::sim::Measurement>), MessageError> {
+    let stamp = stamp(&m.header, drone)?;
+    let ms = m
+        .detections
+        .iter()
+        .map(|d| {
+            vector(&format!("detection {} position", d.id), &d.position, dim)?;
+            if !(d.radius.is_finite() && d.radius > 0.0) {
+                return Err(MessageError::Invalid(format!("detection {} radius {}", d.id, d.radius)));
+            }
+            Ok(petrel_core::sim::Measurement {
+                id: d.id as usize,
+                position: d.position.clone(),
+                radius: d.radius,
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    Ok((stamp, ms))
+}
+
+/// A forecast for a mission of `dim`.
+pub fn forecast(m: &pb::ObstacleForecast, drone: &str, dim: usize) -> Result<(Stamp, ObstacleForecast), MessageError> {
+    let stamp = stamp(&m.header, drone)?;
+    let f = ObstacleForecast::try_from(m)?;
+    if f.dim != dim {
+        return Err(MessageError::Dimension {
+            field: "forecast.dim".into(),
+            expected: dim,
+            got: f.dim,
+        });
+    }
+    Ok((stamp, f))
+}
+
+pub fn goal(m: &pb::Goal, drone: &str, dim: usize) -> Result<(Stamp, Vec<f64>), MessageError> {
+    let stamp = stamp(&m.header, drone)?;
+    vector("goal.position", &m.position, dim)?;
+    Ok((stamp, m.position.clone()))
+}
+
+/// A plan: the trajectory and whether the sampler knows it safe.
+pub fn plan(m: &pb::Plan, drone: &str, dim: usize) -> Result<(Stamp, Trajectory, bool), MessageError> {
+    let stamp = stamp(&m.header, drone)?;
+    let t: Trajectory = m
+        .trajectory
+        .as_ref()
+        .ok_or_else(|| MessageError::Invalid("plan without a trajectory".into()))?
+        .try_into()?;
+    if t.dim != dim {
+        return Err(MessageError::Dimension {
+            field: "plan.trajectory.dim".into(),
+            expected: dim,
+            got: t.dim,
+        });
+    }
+    Ok((stamp, t, m.safe))
+}
+
+pub fn velocity_command(m: &pb::VelocityCommand, drone: &str, dim: usize) -> Result<(Stamp, Vec<f64>), MessageError> {
+    let stamp = stamp(&m.header, drone)?;
+    vector("cmd.velocity", &m.velocity, dim)?;
+    Ok((stamp, m.velocity.clone()))
+}
+
+/// A projection reply's reports, checked against the request: one per
+/// target, each of the problem's size.
+pub fn project_reply(
+    m: &pb::ProjectReply,
+    problem: &PlanningProblem,
+    expected: usize,
+) -> Result<Vec<ProjectionReport>, MessageError> {
+    if !m.error.is_empty() {
+        return Err(MessageError::Invalid(format!("the projector refused: {}", m.error)));
+    }
+    if m.reports.len() != expected {
+        return Err(MessageError::Dimension {
+            field: "reply.reports".into(),
+            expected,
+            got: m.reports.len(),
+        });
+    }
+    m.reports
+        .iter()
+        .map(|r| {
+            let r = ProjectionReport::try_from(r)?;
+            if r.trajectory.dim != problem.dim || r.trajectory.horizon != problem.horizon {
+                return Err(MessageError::Invalid("a report of another problem's size".into()));
+            }
+            Ok(r)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -491,6 +683,7 @@ mod tests {
             drone_id: "d2".into(),
             seq: 1,
             stamp_us: 0,
+            time_s: 0.0,
         });
         assert!(matches!(check_header(&h, "d1"), Err(MessageError::UnknownDrone { .. })));
         assert!(check_header(&h, "d2").is_ok() && check_header(&None, "d2").is_err());

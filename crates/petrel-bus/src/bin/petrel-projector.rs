@@ -1,0 +1,31 @@
+//! A projection replica: a stateless queryable projecting batches of candidates.
+use clap::Parser;
+use petrel_bus::common::{serve, ZenohArgs};
+use petrel_bus::projector::{run, ProjectorConfig};
+
+/// Petrel MPC projection replica: answers petrel/svc/projector/<id> (a
+/// ProjectRequest of candidates, a ProjectReply of projections) and announces
+/// itself with the liveliness token petrel/alive/projector/<id>. Run any
+/// number, each with its own --id.
+#[derive(Parser)]
+#[command(version)]
+struct Args {
+    /// This replica's id [default: the process id].
+    #[arg(long)]
+    id: Option<String>,
+    /// Projection threads of this replica.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn main() -> anyhow::Result<()> {
+    let a = Args::parse();
+    let id = a.id.unwrap_or_else(|| format!("p{}", std::process::id()));
+    if !petrel_msgs::keys::valid_drone_id(&id) {
+        anyhow::bail!("--id `{id}` is not one key chunk");
+    }
+    let config = ProjectorConfig { id, threads: a.threads };
+    serve(&a.zenoh, |s, stop| run(s, config, stop))
+}

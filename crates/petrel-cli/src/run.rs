@@ -1,0 +1,115 @@
+//! `petrel run`: a whole mission through the services, in one process.
+
+use crate::plot;
+use anyhow::{Context, Result};
+use clap::Args;
+use petrel_bus::sim::{write_report, Pace};
+use petrel_bus::tracker::TrackerKind;
+use petrel_core::planner::planner_names;
+use petrel_core::scenario::Scenario;
+use petrel_sampler::mission::{fly, MissionConfig};
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// Scenario file (TOML).
+    #[arg(long, short)]
+    scenario: PathBuf,
+    /// Planner name.
+    #[arg(long, short, default_value = "dsafempc", value_parser = clap::builder::PossibleValuesParser::new(planner_names()))]
+    planner: String,
+    /// Planner settings (TOML, one table per planner).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 0)]
+    trial: u64,
+    /// Projection replicas (0: the sampler projects locally).
+    #[arg(long, default_value_t = 1)]
+    projectors: usize,
+    /// ids: the per-id Kalman tracker of `petrel eval` (the simulator's ids are
+    /// true); associate: association by position, births, deaths, circle fits.
+    #[arg(long, value_enum, default_value_t = TrackerKind::Ids)]
+    tracker: TrackerKind,
+    /// lockstep: the simulator waits for each command (reproducible);
+    /// realtime: it steps every dt of wall time.
+    #[arg(long, value_enum, default_value_t = Pace::Lockstep)]
+    pace: Pace,
+    /// The edge's stale-plan limit (s).
+    #[arg(long, default_value_t = 0.3)]
+    stale_after: f64,
+    /// Connect to this zenoh router (e.g. tcp/127.0.0.1:7447) instead of starting one.
+    #[arg(long)]
+    router: Option<String>,
+    /// Write result.json, log.json and trajectory.png here
+    /// [default: out/run/<scenario>-<planner>-s<seed>t<trial>].
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
+pub fn run(a: RunArgs) -> Result<()> {
+    let scenario = Scenario::load(&a.scenario)?;
+    let planner_config = crate::load_config(a.config.as_deref())?;
+    petrel_core::planner::build(&a.planner, &planner_config)?;
+    if a.stale_after.is_nan() || a.stale_after <= 0.0 {
+        return Err(crate::InputError(format!("--stale-after must be positive, got {}", a.stale_after)).into());
+    }
+    petrel_bus::common::init_tracing();
+    let mut m = MissionConfig::new(scenario.clone(), &a.planner, a.seed, a.trial);
+    m.planner_config = planner_config;
+    m.projectors = a.projectors;
+    m.tracker = a.tracker;
+    m.pace = a.pace;
+    m.edge.stale_after = a.stale_after;
+    m.router = a.router.clone();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("while starting the async runtime")?;
+    let r = rt.block_on(fly(&m))?;
+    let s = &r.summary;
+    let t = petrel_core::eval::TimeStats::of(&s.time_per_action_ms);
+    let title = format!(
+        "{} · {} via services · seed {} trial {} — {}{}, {} steps, min clearance {:.3} m",
+        scenario.name,
+        a.planner,
+        a.seed,
+        a.trial,
+        if s.goal_reached {
+            "goal reached"
+        } else {
+            "goal NOT reached"
+        },
+        if s.collision {
+            ", COLLISION"
+        } else if s.safety_violation {
+            ", safety violation"
+        } else {
+            ""
+        },
+        s.steps,
+        s.min_clearance
+    );
+    println!("{title}");
+    println!(
+        "time per control action through the services: median {:.1} ms, mean {:.1} ms, p95 {:.1} ms ({} projection replicas)",
+        t.median, t.mean, t.p95, a.projectors
+    );
+    let dir = a.report.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "out/run/{}-{}-s{}t{}",
+            scenario.name, a.planner, a.seed, a.trial
+        ))
+    });
+    write_report(&dir, &scenario.name, &a.planner, &r)?;
+    plot::plot_trial(
+        &scenario,
+        &r.log,
+        &title,
+        &plot::Extras::default(),
+        &dir.join("trajectory.png"),
+    )?;
+    println!("report: {}", dir.display());
+    Ok(())
+}
