@@ -294,7 +294,9 @@ pub async fn announce(
     let task = tokio::spawn(async move {
         while let Ok(query) = queryable.recv_async().await {
             let bytes = petrel_msgs::encode(&stats.status(&drone, &service_name));
-            if let Err(e) = query.reply(query.key_expr().clone(), bytes).await {
+            // Reply on our own key: replies on the query's (wildcard) key
+            // would be consolidated into one.
+            if let Err(e) = query.reply(status_key.clone(), bytes).await {
                 tracing::warn!("could not answer a status query: {e}");
             }
         }

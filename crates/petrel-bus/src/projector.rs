@@ -86,7 +86,7 @@ pub async fn run(session: Session, config: ProjectorConfig, shutdown: Shutdown) 
             answer(&mut p, &bytes, &stats2)
         })
         .await?;
-        if let Err(e) = query.reply(query.key_expr().clone(), petrel_msgs::encode(&reply)).await {
+        if let Err(e) = query.reply(key.clone(), petrel_msgs::encode(&reply)).await {
             tracing::warn!("could not send a projection reply: {e}");
         }
     }
