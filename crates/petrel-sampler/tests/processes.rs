@@ -1,0 +1,183 @@
+//! The same mission as separate processes (every service its own binary),
+//! connected through a zenoh router on loopback: Petrel's small router, and
+//! the upstream `zenohd` 1.10.2.
+
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_BIN_EXE_petrel-sampler")).parent().unwrap();
+    let p = dir.join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: build the workspace's binaries first (cargo build --release --workspace)",
+        p.display()
+    );
+    p
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// Children killed on drop, so a failing test leaves nothing running.
+struct Procs(Vec<(String, Child)>);
+
+impl Procs {
+    fn spawn(&mut self, name: &str, cmd: &mut Command) {
+        let child = cmd
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        self.0.push((name.to_string(), child));
+    }
+}
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn wait_for_port(port: u16, what: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "{what} is not listening on {port} after 20 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Flies dynamic-1 with every service a process, through the router already
+/// listening on `port`.
+fn fly_through(port: u16, procs: &mut Procs, tag: &str) {
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let scenario = root().join("scenarios/dynamic-1.toml");
+    let sc = scenario.to_str().unwrap();
+    let net = ["--mode", "client", "--connect", ep.as_str()];
+    procs.spawn(
+        "relay",
+        Command::new(bin("petrel-relay")).args(["--scenario", sc]).args(net),
+    );
+    procs.spawn(
+        "tracker",
+        Command::new(bin("petrel-tracker"))
+            .args(["--scenario", sc, "--kind", "ids"])
+            .args(net),
+    );
+    procs.spawn(
+        "projector",
+        Command::new(bin("petrel-projector")).args(["--id", "a"]).args(net),
+    );
+    procs.spawn(
+        "sampler",
+        Command::new(bin("petrel-sampler"))
+            .args(["--scenario", sc, "--planner", "dsafempc"])
+            .args(net)
+            .current_dir(root()),
+    );
+    procs.spawn(
+        "edge",
+        Command::new(bin("petrel-edge")).args(["--scenario", sc]).args(net),
+    );
+    let report = std::env::temp_dir().join(format!("petrel-processes-{tag}-{}", std::process::id()));
+    let mut sim = Command::new(bin("petrel-sim"))
+        .args(["--scenario", sc, "--wait-for", "relay,tracker,projector,sampler,edge"])
+        .args(["--report", report.to_str().unwrap()])
+        .args(net)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("starting the simulator");
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let status = loop {
+        if let Some(s) = sim.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = sim.kill();
+            panic!("the mission through {tag} did not end within 240 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let out = std::io::read_to_string(sim.stdout.take().unwrap()).unwrap();
+    assert!(status.success(), "the mission through {tag} failed ({status}): {out}");
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("result.json")).unwrap()).unwrap();
+    let trial = &result["trials"][0];
+    assert_eq!(trial["goal_reached"], true, "{out}");
+    assert_eq!(trial["collision"], false, "{out}");
+    // Every service was still alive at the end.
+    for (name, c) in &mut procs.0 {
+        assert!(c.try_wait().unwrap().is_none(), "{name} exited during the mission");
+    }
+    let _ = std::fs::remove_dir_all(report);
+}
+
+#[test]
+fn a_mission_as_separate_processes_through_petrel_router() {
+    let port = free_port();
+    let mut procs = Procs(Vec::new());
+    procs.spawn(
+        "router",
+        Command::new(bin("petrel-router")).args(["--listen", &format!("tcp/127.0.0.1:{port}")]),
+    );
+    wait_for_port(port, "petrel-router");
+    fly_through(port, &mut procs, "petrel-router");
+}
+
+/// The upstream router: `$PETREL_ZENOHD`, else `zenohd` on the PATH, else
+/// where `.ci/run` installs it.
+fn zenohd() -> PathBuf {
+    if let Some(p) = std::env::var_os("PETREL_ZENOHD") {
+        return PathBuf::from(p);
+    }
+    let on_path = std::env::var_os("PATH")
+        .into_iter()
+        .flat_map(|p| std::env::split_paths(&p).collect::<Vec<_>>())
+        .map(|d| d.join("zenohd"))
+        .find(|p| p.exists());
+    let installed = dirs_home().join(".local/zenohd/bin/zenohd");
+    on_path.or(installed.exists().then_some(installed)).expect(
+        "zenohd 1.10.2 is not installed: `cargo install zenohd@1.10.2 --locked --root ~/.local/zenohd` \
+         (or set PETREL_ZENOHD)",
+    )
+}
+
+fn dirs_home() -> PathBuf {
+    PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| "/root".into()))
+}
+
+#[test]
+fn a_mission_as_separate_processes_through_upstream_zenohd() {
+    let zenohd = zenohd();
+    let version = Command::new(&zenohd)
+        .arg("--version")
+        .output()
+        .expect("running zenohd --version");
+    let v = String::from_utf8_lossy(&version.stdout);
+    assert!(v.contains("1.10.2"), "zenohd is not 1.10.2: {v}");
+    let port = free_port();
+    let mut procs = Procs(Vec::new());
+    procs.spawn(
+        "zenohd",
+        Command::new(&zenohd).args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--no-multicast-scouting"]),
+    );
+    wait_for_port(port, "zenohd");
+    fly_through(port, &mut procs, "zenohd");
+}
