@@ -172,15 +172,21 @@ impl Services {
         Some(self.running.remove(i))
     }
 
-    pub async fn start_projector(&mut self, id: &str) -> Result<()> {
+    /// Starts projection replica `id` with `threads` projection threads.
+    pub async fn start_projector_with(&mut self, id: &str, threads: usize) -> Result<()> {
         let config = ProjectorConfig {
             id: id.to_string(),
-            threads: 1,
+            threads: threads.max(1),
         };
         self.spawn(&format!("projector-{id}"), |s, stop| {
             petrel_bus::projector::run(s, config, stop)
         })
         .await
+    }
+
+    /// Starts projection replica `id` with one thread.
+    pub async fn start_projector(&mut self, id: &str) -> Result<()> {
+        self.start_projector_with(id, 1).await
     }
 
     /// Starts every service but the simulator for `m`.
@@ -198,8 +204,10 @@ impl Services {
         tracker.kind = m.tracker;
         self.spawn("tracker", |s, stop| petrel_bus::tracker::run(s, tracker, stop))
             .await?;
+        // The replicas share this machine's cores.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         for i in 0..m.projectors {
-            self.start_projector(&i.to_string()).await?;
+            self.start_projector_with(&i.to_string(), cores / m.projectors).await?;
         }
         let edge = EdgeConfig {
             drone: d.clone(),

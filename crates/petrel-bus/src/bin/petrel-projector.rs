@@ -13,9 +13,9 @@ struct Args {
     /// This replica's id [default: the process id].
     #[arg(long)]
     id: Option<String>,
-    /// Projection threads of this replica.
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
+    /// Projection threads of this replica [default: the machine's cores].
+    #[arg(long)]
+    threads: Option<usize>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -26,6 +26,9 @@ fn main() -> anyhow::Result<()> {
     if !petrel_msgs::keys::valid_drone_id(&id) {
         anyhow::bail!("--id `{id}` is not one key chunk");
     }
-    let config = ProjectorConfig { id, threads: a.threads };
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let config = ProjectorConfig { id, threads };
     serve(&a.zenoh, |s, stop| run(s, config, stop))
 }
