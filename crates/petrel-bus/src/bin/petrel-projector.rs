@@ -10,7 +10,7 @@ use petrel_bus::projector::{run, ProjectorConfig};
 #[derive(Parser)]
 #[command(version)]
 struct Args {
-    /// This replica's id [default: the process id].
+    /// This replica's id [default: $HOSTNAME (a container's), else p<process id>].
     #[arg(long)]
     id: Option<String>,
     /// Projection threads of this replica [default: the machine's cores].
@@ -22,7 +22,12 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     let a = Args::parse();
-    let id = a.id.unwrap_or_else(|| format!("p{}", std::process::id()));
+    let id = a.id.unwrap_or_else(|| {
+        std::env::var("HOSTNAME")
+            .ok()
+            .filter(|h| petrel_msgs::keys::valid_drone_id(h))
+            .unwrap_or_else(|| format!("p{}", std::process::id()))
+    });
     if !petrel_msgs::keys::valid_drone_id(&id) {
         anyhow::bail!("--id `{id}` is not one key chunk");
     }

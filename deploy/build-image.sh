@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Builds the image `petrel:latest` with no registry: the project's release
+# binaries, the shared libraries they link (from this machine), the shipped
+# models and the scenarios, imported as a root file system (`docker import`).
+# The edge binary is built on its own (`-p petrel-bus`), so it links neither
+# the model nor candle.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+tag="${1:-petrel:latest}"
+cargo build --release -p petrel-bus --bins
+cp target/release/petrel-edge target/petrel-edge-nocandle
+cargo build --release -p petrel-sampler -p petrel-cli --bins
+root=$(mktemp -d)
+trap 'rm -rf "$root"' EXIT
+mkdir -p "$root/usr/local/bin" "$root/petrel" "$root/tmp" "$root/out"
+chmod 1777 "$root/tmp"
+bins=(petrel-router petrel-relay petrel-tracker petrel-projector petrel-sim petrel-ctl petrel-sampler petrel)
+for b in "${bins[@]}"; do cp "target/release/$b" "$root/usr/local/bin/"; done
+cp target/petrel-edge-nocandle "$root/usr/local/bin/petrel-edge"
+strip --strip-debug "$root"/usr/local/bin/*
+for b in "$root"/usr/local/bin/*; do
+  for lib in $(ldd "$b" | grep -o '/[^ ]*'); do
+    mkdir -p "$root$(dirname "$lib")"
+    cp -L "$lib" "$root$lib"
+  done
+done
+cp -r assets scenarios "$root/petrel/"
+tar -C "$root" -c . | docker import \
+  --change 'WORKDIR /petrel' \
+  --change 'ENV PATH=/usr/local/bin' \
+  --change 'ENV RUST_LOG=info,zenoh=warn' \
+  - "$tag" >/dev/null
+echo "built $tag ($(du -sh "$root" | cut -f1))"

@@ -1,0 +1,43 @@
+# Petrel as one container per service on a zenoh router: the simulator plays
+# $SCENARIO (default dynamic-1) and writes its report to ./out.
+#   deploy/build-image.sh
+#   SCENARIO=dynamic-2 docker-compose -f deploy/docker-compose.yml up --abort-on-container-exit --exit-code-from sim
+# The projection service runs 3 replicas (`scale`; change it with
+# `--scale projector=N`). Docker networks carry no multicast: every service
+# connects to the router by name.
+version: "2.4"
+
+x-petrel: &petrel
+  image: petrel:latest
+  depends_on: [router]
+  init: true
+  stop_grace_period: 5s
+
+services:
+  router:
+    image: petrel:latest
+    init: true
+    command: ["petrel-router", "--listen", "tcp/0.0.0.0:7447"]
+  relay:
+    <<: *petrel
+    command: ["petrel-relay", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "-m", "client", "-e", "tcp/router:7447"]
+  tracker:
+    <<: *petrel
+    command: ["petrel-tracker", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--kind", "associate", "-m", "client", "-e", "tcp/router:7447"]
+  projector:
+    <<: *petrel
+    scale: 3
+    command: ["petrel-projector", "--threads", "1", "-m", "client", "-e", "tcp/router:7447"]
+  sampler:
+    <<: *petrel
+    command: ["petrel-sampler", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}", "-m", "client", "-e", "tcp/router:7447"]
+  edge:
+    <<: *petrel
+    command: ["petrel-edge", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "-m", "client", "-e", "tcp/router:7447"]
+  sim:
+    <<: *petrel
+    depends_on: [router, relay, tracker, projector, sampler, edge]
+    command: ["petrel-sim", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}",
+              "--wait-for", "relay,tracker,projector,sampler,edge", "--report", "/out/${SCENARIO:-dynamic-1}",
+              "-m", "client", "-e", "tcp/router:7447"]
+    volumes: ["./out:/out"]
