@@ -104,10 +104,25 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     };
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz.max(1.0)));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    // Besides the ticks, a wake-up just past the moment the held plan goes
+    // stale, so braking starts at the limit whatever the tick's phase.
+    let stale_after = Duration::from_secs_f64(config.settings.stale_after) + Duration::from_millis(1);
+    let mut stale_at: Option<tokio::time::Instant> = None;
     loop {
+        let stale_wakeup = async {
+            match stale_at {
+                Some(t) => tokio::time::sleep_until(t).await,
+                None => std::future::pending().await,
+            }
+        };
         tokio::select! {
             _ = shutdown.wait() => break,
             _ = tick.tick() => {
+                let m = edge.command(d, &stats);
+                put(&session, &cmd_key, &m).await;
+            }
+            _ = stale_wakeup => {
+                stale_at = None;
                 let m = edge.command(d, &stats);
                 put(&session, &cmd_key, &m).await;
             }
@@ -121,6 +136,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                     }
                     let now = edge.now();
                     edge.controller.set_plan(traj, safe, now);
+                    stale_at = Some(tokio::time::Instant::now() + stale_after);
                     edge.plan_seq = stamp.seq;
                     edge.plan_time_s = stamp.time_s;
                     // Answer a new plan at once with its first control.

@@ -160,9 +160,11 @@ async fn a_sampler_that_stops_publishing_makes_the_edge_brake_within_the_limit()
     })
     .await;
     let waited = (brake_us - last_plan_us) as f64 * 1e-6;
-    // The edge checks at its control rate (20 Hz): within the limit plus one tick.
+    eprintln!("the edge braked {waited:.3} s after the last plan (limit {limit} s)");
+    // The edge wakes up at the limit; 50 ms is left for the scheduling of a
+    // loaded machine.
     assert!(
-        waited <= limit + 0.05 + 0.02,
+        waited <= limit + 0.05,
         "the edge braked {waited:.3} s after the last plan (limit {limit} s)"
     );
     let r = within(60, "the rest of the flight", flight).await.unwrap().unwrap();
