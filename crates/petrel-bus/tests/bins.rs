@@ -50,3 +50,36 @@ fn bad_input_is_refused_with_a_clear_error() {
     let (ok, text) = run(env!("CARGO_BIN_EXE_petrel-ctl"), &["goal", "1"]);
     assert!(!ok, "a one-coordinate goal was accepted: {text}");
 }
+
+#[test]
+fn a_service_stops_cleanly_on_sigterm() {
+    use std::time::{Duration, Instant};
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_petrel-relay"))
+        .args(["--dim", "2", "--listen", &format!("tcp/127.0.0.1:{port}")])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Up once it listens.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "the relay never listened");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let killed = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(killed.success());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("the relay did not stop within 10 s of SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let err = std::io::read_to_string(child.stderr.take().unwrap()).unwrap();
+    assert!(status.success(), "exit {status} after SIGTERM: {err}");
+    assert!(err.contains("shutting down"), "{err}");
+}
