@@ -54,7 +54,11 @@ fn bad_input_is_refused_with_a_clear_error() {
 #[test]
 fn a_service_stops_cleanly_on_sigterm() {
     use std::time::{Duration, Instant};
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     let mut child = Command::new(env!("CARGO_BIN_EXE_petrel-relay"))
         .args(["--dim", "2", "--listen", &format!("tcp/127.0.0.1:{port}")])
         .stderr(std::process::Stdio::piped())
@@ -66,7 +70,10 @@ fn a_service_stops_cleanly_on_sigterm() {
         assert!(Instant::now() < deadline, "the relay never listened");
         std::thread::sleep(Duration::from_millis(50));
     }
-    let killed = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(killed.success());
     let deadline = Instant::now() + Duration::from_secs(10);
     let status = loop {

@@ -1,4 +1,4 @@
-//! One denoiser call (batch 1 and B = 8) and one guided step (eq. 1 on the
+//! One denoiser call (batch 1 and B = 8; the inference pass and candle's) and one guided step (eq. 1 on the
 //! eight candidates' clean estimates), on the shipped 2D model.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -15,6 +15,9 @@ fn bench(c: &mut Criterion) {
         let cond = [0.8f32, 0.0].repeat(b);
         c.bench_function(&format!("denoiser/batch{b}"), |bn| {
             bn.iter(|| model.predict_eps(&x, 10, &cond, b).unwrap())
+        });
+        c.bench_function(&format!("denoiser_candle/batch{b}"), |bn| {
+            bn.iter(|| model.predict_eps_candle(&x, 10, &cond, b).unwrap())
         });
     }
     let h = 32;

@@ -2,6 +2,7 @@
 //! trajectory windows in the canonical frame, conditioned on the goal, the
 //! current position in-painted; its training; and the guided samplers.
 
+pub mod fast;
 pub mod frame;
 pub mod model;
 pub mod planner;

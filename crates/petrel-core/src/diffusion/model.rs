@@ -195,6 +195,8 @@ pub struct DiffusionModel {
     pub manifest: ModelManifest,
     pub net: Denoiser,
     pub device: Device,
+    /// The inference copy of the loaded weights (none while training).
+    fast: Option<super::fast::FastDenoiser>,
     _varmap: VarMap,
 }
 
@@ -220,6 +222,7 @@ impl DiffusionModel {
                 manifest,
                 net,
                 device,
+                fast: None,
                 _varmap: varmap.clone(),
             },
             varmap,
@@ -274,10 +277,14 @@ impl DiffusionModel {
             file: file.clone(),
             message: e.to_string(),
         })?;
+        let layout = manifest.config.layout();
+        let fast =
+            super::fast::FastDenoiser::from_varmap(&varmap, manifest.config.blocks, layout.len(), layout.cond_len())?;
         Ok(DiffusionModel {
             manifest,
             net,
             device,
+            fast: Some(fast),
             _varmap: varmap,
         })
     }
@@ -286,8 +293,31 @@ impl DiffusionModel {
         self.manifest.config.layout()
     }
 
-    /// Predicts the noise of a batch of normalised samples at step `i`.
+    /// Predicts the noise of a batch of normalised samples at step `i`
+    /// (the candle-free inference pass of a loaded model).
     pub fn predict_eps(&self, x: &[f32], i: usize, cond: &[f32], batch: usize) -> candle_core::Result<Vec<f32>> {
+        let (d, c) = (self.layout().len(), self.layout().cond_len());
+        if x.len() != batch * d || cond.len() != batch * c {
+            return Err(candle_core::Error::Msg(format!(
+                "a batch of {batch} needs {} inputs and {} conditions, got {} and {}",
+                batch * d,
+                batch * c,
+                x.len(),
+                cond.len()
+            )));
+        }
+        match &self.fast {
+            Some(f) => {
+                let mut t = Vec::with_capacity(self.manifest.config.embed);
+                step_embedding(i, self.manifest.config.embed, &mut t);
+                Ok(f.forward(x, &t, cond, batch))
+            }
+            None => self.predict_eps_candle(x, i, cond, batch),
+        }
+    }
+
+    /// [`Self::predict_eps`] through candle's network.
+    pub fn predict_eps_candle(&self, x: &[f32], i: usize, cond: &[f32], batch: usize) -> candle_core::Result<Vec<f32>> {
         let d = self.layout().len();
         let c = self.layout().cond_len();
         let e = self.manifest.config.embed;
