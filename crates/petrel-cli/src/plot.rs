@@ -69,18 +69,26 @@ pub fn plot_trial(scenario: &Scenario, log: &TrialLog, title: &str, extras: &Ext
     }
     let root = BitMapBackend::new(out, (w, h)).into_drawing_area();
     root.fill(&WHITE)?;
-    let (header, body) = root.split_vertically(60);
-    header.draw(&Text::new(title.to_string(), (20, 12), ("sans-serif", 22).into_font()))?;
+    let (header, body) = root.split_vertically(78);
+    // The title shrinks to fit the width (about 0.55 em per character).
+    let size = (22.0f64).min((w as f64 - 40.0) / (0.55 * title.chars().count().max(1) as f64));
+    header.draw(&Text::new(title.to_string(), (20, 10), ("sans-serif", size).into_font()))?;
     let steps = log.positions.len().saturating_sub(1);
-    let legend = format!(
-        "path colour: time 0 → {:.1} s   ●start  ✚goal  ✖collision  •margin violation   grey: static; moving: dotted path, past positions tinted by time, last one blue; rings: contact + margin",
-        steps as f64 * scenario.dt
-    );
-    header.draw(&Text::new(
-        legend,
-        (20, 40),
-        ("sans-serif", 14).into_font().color(&RGBColor(80, 80, 80)),
-    ))?;
+    let legend = [
+        format!(
+            "path colour: time 0 → {:.1} s   ●start  ✚goal (ring: tolerance)  ✖collision  •margin violation",
+            steps as f64 * scenario.dt
+        ),
+        "obstacles grey; moving ones: dotted path, past positions tinted by time, last one blue; rings: contact + margin"
+            .to_string(),
+    ];
+    for (i, line) in legend.into_iter().enumerate() {
+        header.draw(&Text::new(
+            line,
+            (20, 38 + 18 * i as i32),
+            ("sans-serif", 14).into_font().color(&RGBColor(80, 80, 80)),
+        ))?;
+    }
     let panels = body.split_evenly((1, planes.len()));
     for (panel, &(ax, ay)) in panels.iter().zip(&planes) {
         draw_panel(panel, scenario, log, extras, ax, ay)?;
@@ -200,11 +208,12 @@ fn draw_panel(
         circle_points(log.goal[ax], log.goal[ay], tol),
         RED.stroke_width(1),
     )))?;
-    chart.draw_series(std::iter::once(Cross::new(
-        (log.goal[ax], log.goal[ay]),
-        8,
-        RED.stroke_width(3),
-    )))?;
+    // The goal as a plus (a cross marks a collision).
+    chart.draw_series(std::iter::once(
+        EmptyElement::at((log.goal[ax], log.goal[ay]))
+            + PathElement::new(vec![(-9, 0), (9, 0)], RED.stroke_width(3))
+            + PathElement::new(vec![(0, -9), (0, 9)], RED.stroke_width(3)),
+    ))?;
     chart.draw_series(std::iter::once(Circle::new(
         (log.start[ax], log.start[ay]),
         7,
