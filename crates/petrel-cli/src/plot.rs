@@ -72,7 +72,11 @@ pub fn plot_trial(scenario: &Scenario, log: &TrialLog, title: &str, extras: &Ext
     let (header, body) = root.split_vertically(78);
     // The title shrinks to fit the width (about 0.55 em per character).
     let size = (22.0f64).min((w as f64 - 40.0) / (0.55 * title.chars().count().max(1) as f64));
-    header.draw(&Text::new(title.to_string(), (20, 10), ("sans-serif", size).into_font()))?;
+    header.draw(&Text::new(
+        title.to_string(),
+        (20, 10),
+        ("sans-serif", size).into_font(),
+    ))?;
     let steps = log.positions.len().saturating_sub(1);
     let legend = [
         format!(
