@@ -25,6 +25,8 @@ for b in "$root"/usr/local/bin/*; do
   done
 done
 cp -r assets scenarios "$root/petrel/"
+mkdir -p "$root/petrel/deploy"
+cp deploy/router.json5 deploy/credentials.txt "$root/petrel/deploy/"
 tar -C "$root" -c . | docker import \
   --change 'WORKDIR /petrel' \
   --change 'ENV PATH=/usr/local/bin' \

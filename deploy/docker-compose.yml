@@ -4,7 +4,10 @@
 #   SCENARIO=dynamic-2 docker-compose -f deploy/docker-compose.yml up --abort-on-container-exit --exit-code-from sim
 # The projection service runs 3 replicas (`scale`; change it with
 # `--scale projector=N`). Docker networks carry no multicast: every service
-# connects to the router by name.
+# connects to the router by name. The router (deploy/router.json5) admits only
+# sessions with the credentials of deploy/credentials.txt (demonstration
+# values: replace them) and lets only the sampler publish plans and only the
+# operator roles (operator, sim) set goals.
 version: "2.4"
 
 x-petrel: &petrel
@@ -17,27 +20,33 @@ services:
   router:
     image: petrel:latest
     init: true
-    command: ["petrel-router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["petrel-router", "-c", "deploy/router.json5"]
   relay:
     <<: *petrel
-    command: ["petrel-relay", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "-m", "client", "-e", "tcp/router:7447"]
+    command: ["petrel-relay", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--cfg", "transport/auth/usrpwd/user:\"relay\"", "--cfg", "transport/auth/usrpwd/password:\"relay-secret\"",
+              "-m", "client", "-e", "tcp/router:7447"]
   tracker:
     <<: *petrel
-    command: ["petrel-tracker", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--kind", "associate", "-m", "client", "-e", "tcp/router:7447"]
+    command: ["petrel-tracker", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--kind", "associate", "--cfg", "transport/auth/usrpwd/user:\"tracker\"", "--cfg", "transport/auth/usrpwd/password:\"tracker-secret\"",
+              "-m", "client", "-e", "tcp/router:7447"]
   projector:
     <<: *petrel
     scale: 3
-    command: ["petrel-projector", "--threads", "1", "-m", "client", "-e", "tcp/router:7447"]
+    command: ["petrel-projector", "--threads", "1", "--cfg", "transport/auth/usrpwd/user:\"projector\"", "--cfg", "transport/auth/usrpwd/password:\"projector-secret\"",
+              "-m", "client", "-e", "tcp/router:7447"]
   sampler:
     <<: *petrel
-    command: ["petrel-sampler", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}", "-m", "client", "-e", "tcp/router:7447"]
+    command: ["petrel-sampler", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}", "--cfg", "transport/auth/usrpwd/user:\"sampler\"", "--cfg", "transport/auth/usrpwd/password:\"sampler-secret\"",
+              "-m", "client", "-e", "tcp/router:7447"]
   edge:
     <<: *petrel
-    command: ["petrel-edge", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "-m", "client", "-e", "tcp/router:7447"]
+    command: ["petrel-edge", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--cfg", "transport/auth/usrpwd/user:\"edge\"", "--cfg", "transport/auth/usrpwd/password:\"edge-secret\"",
+              "-m", "client", "-e", "tcp/router:7447"]
   sim:
     <<: *petrel
     depends_on: [router, relay, tracker, projector, sampler, edge]
     command: ["petrel-sim", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}",
               "--wait-for", "relay,tracker,projector,sampler,edge", "--report", "/out/${SCENARIO:-dynamic-1}",
+              "--cfg", "transport/auth/usrpwd/user:\"sim\"", "--cfg", "transport/auth/usrpwd/password:\"sim-secret\"",
               "-m", "client", "-e", "tcp/router:7447"]
     volumes: ["./out:/out"]

@@ -181,3 +181,80 @@ fn a_mission_as_separate_processes_through_upstream_zenohd() {
     wait_for_port(port, "zenohd");
     fly_through(port, &mut procs, "zenohd");
 }
+
+/// A client session of the router at `port` as `user`.
+async fn session_as(port: u16, user: &str) -> zenoh::Session {
+    let args = petrel_bus::ZenohArgs {
+        mode: Some(petrel_bus::common::Mode::Client),
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        cfg: vec![
+            format!("transport/auth/usrpwd/user:\"{user}\""),
+            format!("transport/auth/usrpwd/password:\"{user}-secret\""),
+        ],
+        ..Default::default()
+    };
+    petrel_bus::open(&args).await.unwrap()
+}
+
+/// Whether a put on `key` by `user` reaches a subscriber.
+async fn delivered(
+    port: u16,
+    user: &str,
+    key: &str,
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) -> bool {
+    let s = session_as(port, user).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    s.put(key, vec![1u8, 2, 3]).await.unwrap();
+    let got = tokio::time::timeout(Duration::from_millis(700), sub.recv_async())
+        .await
+        .is_ok();
+    let _ = s.close().await;
+    got
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn the_deployment_router_lets_only_the_sampler_plan_and_only_operators_set_goals() {
+    let port = free_port();
+    let mut procs = Procs(Vec::new());
+    procs.spawn(
+        "router",
+        Command::new(bin("petrel-router"))
+            .args([
+                "-c",
+                "deploy/router.json5",
+                "--listen",
+                &format!("tcp/127.0.0.1:{port}"),
+            ])
+            .current_dir(root()),
+    );
+    wait_for_port(port, "petrel-router with the deployment's access control");
+    let edge = session_as(port, "edge").await;
+    let plans = edge.declare_subscriber("petrel/d1/plan").await.unwrap();
+    let goals = edge.declare_subscriber("petrel/d1/goal").await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(
+        delivered(port, "sampler", "petrel/d1/plan", &plans).await,
+        "the sampler's plan was stopped"
+    );
+    assert!(
+        !delivered(port, "relay", "petrel/d1/plan", &plans).await,
+        "the relay published a plan"
+    );
+    assert!(
+        !delivered(port, "operator", "petrel/d1/plan", &plans).await,
+        "an operator published a plan"
+    );
+    assert!(
+        delivered(port, "operator", "petrel/d1/goal", &goals).await,
+        "the operator's goal was stopped"
+    );
+    assert!(
+        !delivered(port, "sampler", "petrel/d1/goal", &goals).await,
+        "the sampler set a goal"
+    );
+    // A session without credentials is refused.
+    let anon = petrel_bus::open(&petrel_bus::ZenohArgs::client_of(&format!("tcp/127.0.0.1:{port}"))).await;
+    assert!(anon.is_err(), "a session without credentials was let in");
+    let _ = edge.close().await;
+}
