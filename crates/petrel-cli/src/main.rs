@@ -312,27 +312,7 @@ fn plot_cmd(a: PlotArgs) -> Result<()> {
     };
     let r = run_trial(&scenario, planner.as_mut(), a.seed, a.trial, &options)?;
     let s = &r.summary;
-    let title = format!(
-        "{} · {} · seed {} trial {} — {}{}, {} steps, min clearance {:.3} m",
-        scenario.name,
-        a.planner.planner,
-        a.seed,
-        a.trial,
-        if s.goal_reached {
-            "goal reached"
-        } else {
-            "goal NOT reached"
-        },
-        if s.collision {
-            ", COLLISION"
-        } else if s.safety_violation {
-            ", safety violation"
-        } else {
-            ""
-        },
-        s.steps,
-        s.min_clearance
-    );
+    let title = plot::trial_title(&scenario.name, &a.planner.planner, s);
     let mut extras = plot::Extras::default();
     if let Some(step) = a.candidates_at {
         let idx = step.min(r.log.plans.len().saturating_sub(1));

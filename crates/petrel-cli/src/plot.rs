@@ -56,6 +56,29 @@ pub struct Extras<'a> {
 }
 
 /// Draws a trial to a PNG.
+/// The title of a trial's plot: scenario, planner, seed and trial, outcome.
+pub fn trial_title(scenario: &str, planner: &str, s: &petrel_core::eval::TrialSummary) -> String {
+    format!(
+        "{scenario} · {planner} · seed {} trial {} — {}{}, {} steps, min clearance {:.3} m",
+        s.seed,
+        s.trial,
+        if s.goal_reached {
+            "goal reached"
+        } else {
+            "goal NOT reached"
+        },
+        if s.collision {
+            ", COLLISION"
+        } else if s.safety_violation {
+            ", safety violation"
+        } else {
+            ""
+        },
+        s.steps,
+        s.min_clearance
+    )
+}
+
 pub fn plot_trial(scenario: &Scenario, log: &TrialLog, title: &str, extras: &Extras, out: &Path) -> Result<()> {
     register_font();
     let planes: Vec<(usize, usize)> = if scenario.dim == 3 {

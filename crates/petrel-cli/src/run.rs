@@ -70,27 +70,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let r = rt.block_on(fly(&m))?;
     let s = &r.summary;
     let t = petrel_core::eval::TimeStats::of(&s.time_per_action_ms);
-    let title = format!(
-        "{} · {} via services · seed {} trial {} — {}{}, {} steps, min clearance {:.3} m",
-        scenario.name,
-        a.planner,
-        a.seed,
-        a.trial,
-        if s.goal_reached {
-            "goal reached"
-        } else {
-            "goal NOT reached"
-        },
-        if s.collision {
-            ", COLLISION"
-        } else if s.safety_violation {
-            ", safety violation"
-        } else {
-            ""
-        },
-        s.steps,
-        s.min_clearance
-    );
+    let title = plot::trial_title(&scenario.name, &format!("{} via services", a.planner), s);
     println!("{title}");
     println!(
         "time per control action through the services: median {:.1} ms, mean {:.1} ms, p95 {:.1} ms ({} projection replicas)",
