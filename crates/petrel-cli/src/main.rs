@@ -51,9 +51,15 @@ enum Command {
 struct BenchArgs {
     #[command(flatten)]
     planner: PlannerArgs,
-    /// Control actions to time (trials 0, 1, ... of seed 0 until reached).
+    /// Control actions to time (trials T, T+1, ... of seed S until reached).
     #[arg(long, default_value_t = 200)]
     actions: usize,
+    /// The seed S of the trials timed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The first trial T timed.
+    #[arg(long, default_value_t = 0)]
+    trial: u64,
 }
 
 #[derive(Args)]
@@ -462,9 +468,9 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
         ProgressStyle::with_template("bench [{elapsed_precise}] {wide_bar} {pos}/{len} actions").expect("static"),
     );
     let (mut total, mut stages) = (Vec::new(), Vec::new());
-    let mut trial = 0;
+    let mut trial = a.trial;
     while total.len() < a.actions {
-        let r = run_trial(&scenario, planner.as_mut(), 0, trial, &TrialOptions::default())?;
+        let r = run_trial(&scenario, planner.as_mut(), a.seed, trial, &TrialOptions::default())?;
         total.extend(r.summary.time_per_action_ms.iter().copied());
         stages.extend(r.log.stage_times.iter().copied());
         bar.set_position(total.len().min(a.actions) as u64);
@@ -480,7 +486,8 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
         "planner": a.planner.planner,
         "scenario": scenario.name,
         "actions": total.len(),
-        "trials": trial,
+        "seed": a.seed,
+        "trials": trial - a.trial,
         "time_per_action_ms": TimeStats::of(&total),
         "breakdown_ms": {
             "denoise": median(&|s| s.denoise),

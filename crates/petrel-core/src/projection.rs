@@ -146,10 +146,14 @@ pub trait Projector: Send {
     }
 }
 
-/// Structured projectors on a small thread pool: a batch is split into one
-/// contiguous chunk per worker.
+/// Structured projectors on a small thread pool, one per pool thread: the
+/// candidates of a batch are taken one at a time by whichever thread is free
+/// (a candidate that needs the slower fallback does not hold up a fixed share
+/// of the batch). A projection depends only on its inputs, not on which
+/// worker ran it (tested), so the batch's result does not depend on the
+/// thread count.
 pub struct ParallelProjector {
-    workers: Vec<StructuredProjector>,
+    workers: Vec<std::sync::Mutex<StructuredProjector>>,
     pool: rayon::ThreadPool,
 }
 
@@ -163,9 +167,19 @@ impl ParallelProjector {
             .build()
             .expect("a thread pool of a few threads can be built");
         ParallelProjector {
-            workers: (0..threads).map(|_| StructuredProjector::new()).collect(),
+            workers: (0..threads)
+                .map(|_| std::sync::Mutex::new(StructuredProjector::new()))
+                .collect(),
             pool,
         }
+    }
+
+    /// The worker of the calling pool thread.
+    fn worker(&self) -> std::sync::MutexGuard<'_, StructuredProjector> {
+        let i = rayon::current_thread_index().unwrap_or(0) % self.workers.len();
+        // Each pool thread has its own worker, so the lock is never contended;
+        // a worker whose projection panicked is still usable.
+        self.workers[i].lock().unwrap_or_else(|e| e.into_inner())
     }
 }
 
@@ -177,7 +191,7 @@ impl Projector for ParallelProjector {
         target: &Trajectory,
         warm: Option<&Trajectory>,
     ) -> ProjectionReport {
-        self.workers[0].project(problem, settings, target, warm)
+        self.worker().project(problem, settings, target, warm)
     }
 
     fn project_batch(
@@ -187,20 +201,13 @@ impl Projector for ParallelProjector {
         targets: &[Trajectory],
         warms: &[Option<Trajectory>],
     ) -> Result<Vec<ProjectionReport>, ProjectionError> {
-        let n = targets.len();
-        let chunk = n.div_ceil(self.workers.len()).max(1);
-        let mut out: Vec<Option<ProjectionReport>> = vec![None; n];
-        let workers = &mut self.workers;
-        self.pool.scope(|scope| {
-            for ((worker, slots), (ts, ws)) in workers.iter_mut().zip(out.chunks_mut(chunk)).zip(
-                targets
-                    .chunks(chunk)
-                    .zip(warms.chunks(chunk).chain(std::iter::repeat(&[][..]))),
-            ) {
+        let mut out: Vec<Option<ProjectionReport>> = vec![None; targets.len()];
+        let this = &*self;
+        this.pool.scope(|scope| {
+            for (i, slot) in out.iter_mut().enumerate() {
+                let warm = warms.get(i).and_then(|w| w.as_ref());
                 scope.spawn(move |_| {
-                    for (i, (slot, t)) in slots.iter_mut().zip(ts).enumerate() {
-                        *slot = Some(worker.project(problem, settings, t, ws.get(i).and_then(|w| w.as_ref())));
-                    }
+                    *slot = Some(this.worker().project(problem, settings, &targets[i], warm));
                 });
             }
         });

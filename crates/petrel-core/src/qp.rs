@@ -29,6 +29,9 @@ pub struct Factor {
     ginv: Vec<f64>,
     /// `prefix[k] = sum_{i<k} ginv[:, i]`, `(H+1) x H`.
     prefix: Vec<f64>,
+    /// `dprefix[k][l] = sum_{r<l} prefix[k][r]`, `(H+1) x (H+1)`: the inner
+    /// products of two position rows' `G^-1` images in O(dim).
+    dprefix: Vec<f64>,
 }
 
 impl Factor {
@@ -48,6 +51,12 @@ impl Factor {
                 prefix[k * h + r] = prefix[(k - 1) * h + r] + ginv[r * h + (k - 1)];
             }
         }
+        let mut dprefix = vec![0.0; (h + 1) * (h + 1)];
+        for k in 0..=h {
+            for l in 1..=h {
+                dprefix[k * (h + 1) + l] = dprefix[k * (h + 1) + l - 1] + prefix[k * h + (l - 1)];
+            }
+        }
         Factor {
             horizon,
             dt,
@@ -55,6 +64,7 @@ impl Factor {
             wu,
             ginv,
             prefix,
+            dprefix,
         }
     }
 
@@ -185,6 +195,28 @@ impl GiProblem<'_> {
         }
     }
 
+    /// `n_a' G^-1 n_b` from the factor's tables, in O(dim).
+    fn m_entry(&self, a: &GiRow, b: &GiRow) -> f64 {
+        let (h, d, dt) = (self.factor.horizon, self.dim, self.factor.dt);
+        match (a, b) {
+            (GiRow::Control { index: i, sign: s }, GiRow::Control { index: j, sign: t }) => {
+                if i % d == j % d {
+                    s * t * self.factor.ginv[(i / d) * h + j / d]
+                } else {
+                    0.0
+                }
+            }
+            (GiRow::Control { index, sign }, GiRow::Position { step, normal })
+            | (GiRow::Position { step, normal }, GiRow::Control { index, sign }) => {
+                sign * dt * normal[index % d] * self.factor.prefix[step * h + index / d]
+            }
+            (GiRow::Position { step: k, normal: n }, GiRow::Position { step: l, normal: m }) => {
+                let nm: f64 = n.iter().zip(m.iter()).map(|(x, y)| x * y).sum();
+                dt * dt * nm * self.factor.dprefix[k * (h + 1) + l]
+            }
+        }
+    }
+
     /// `n_row' v`.
     fn dot_row(&self, row: &GiRow, v: &[f64]) -> f64 {
         let d = self.dim;
@@ -237,6 +269,8 @@ impl GiProblem<'_> {
         let mut slacks = Vec::with_capacity(self.rows.len());
         let mut hn = vec![0.0; n];
         let mut z = vec![0.0; n];
+        let mut rhs: Vec<f64> = Vec::new();
+        let mut r: Vec<f64> = Vec::new();
         let mut iterations = 0u32;
         let tol = |b: f64| 1e-10 * (1.0 + b.abs());
         loop {
@@ -251,12 +285,23 @@ impl GiProblem<'_> {
                 }
             }
             if p == usize::MAX {
+                // An active control bound holds with equality: set it
+                // exactly, so that rounding cannot leave |u| a hair above
+                // the bound.
+                for &j in &active {
+                    if let GiRow::Control { index, sign } = self.rows[j] {
+                        u[index] = sign * self.b[j];
+                    }
+                }
                 return GiResult {
                     u,
                     status: GiStatus::Solved,
                     iterations,
                 };
             }
+            let row = &self.rows[p];
+            self.ginv_row(row, &mut hn);
+            let diag = self.m_entry(row, row);
             let mut up = 0.0;
             loop {
                 iterations += 1;
@@ -267,11 +312,10 @@ impl GiProblem<'_> {
                         iterations,
                     };
                 }
-                let row = &self.rows[p];
-                self.ginv_row(row, &mut hn);
                 // r = M^-1 N' G^-1 n_p ; z = G^-1 n_p - (G^-1 N) r
-                let rhs: Vec<f64> = active.iter().map(|&j| self.dot_row(&self.rows[j], &hn)).collect();
-                let mut r = rhs.clone();
+                rhs.clear();
+                rhs.extend(active.iter().map(|&j| self.m_entry(&self.rows[j], row)));
+                r.clone_from(&rhs);
                 chol.solve(&mut r);
                 z.copy_from_slice(&hn);
                 for (k, rk) in r.iter().enumerate() {
@@ -290,7 +334,8 @@ impl GiProblem<'_> {
                         }
                     }
                 }
-                let zn = self.dot_row(row, &z);
+                // n_p' z = n_p' G^-1 n_p - (N' G^-1 n_p)' r.
+                let zn = diag - rhs.iter().zip(&r).map(|(a, b)| a * b).sum::<f64>();
                 let sp = self.dot_row(row, &u) - self.b[p];
                 let t2 = if zn > 1e-12 { -sp / zn } else { f64::INFINITY };
                 let t = t1.min(t2);
@@ -312,7 +357,6 @@ impl GiProblem<'_> {
                 }
                 if t2 <= t1 {
                     // Full step: p joins the active set.
-                    let diag = self.dot_row(row, &hn);
                     if !chol.push(&rhs, diag) {
                         return GiResult {
                             u,
@@ -330,7 +374,7 @@ impl GiProblem<'_> {
                 is_active[active.remove(drop)] = false;
                 mult.remove(drop);
                 gn.remove(drop);
-                if !chol.rebuild(active.len(), |a, b| self.dot_row(&self.rows[active[b]], &gn[a])) {
+                if !chol.remove(drop) {
                     return GiResult {
                         u,
                         status: GiStatus::IterationLimit,
@@ -370,7 +414,33 @@ impl IncrementalCholesky {
         true
     }
 
+    /// Removes row and column `k` of M: row `k` of L goes, and Givens
+    /// rotations of neighbouring columns make the rest triangular again
+    /// (O(q^2), where refactoring would be O(q^3)); false when a pivot
+    /// vanishes.
+    fn remove(&mut self, k: usize) -> bool {
+        self.rows.remove(k);
+        let q = self.rows.len();
+        // Rows i >= k now have one entry too many, at column i + 1.
+        for c in k..q {
+            let (a, b) = (self.rows[c][c], self.rows[c][c + 1]);
+            let rr = a.hypot(b);
+            if rr.is_nan() || rr <= 1e-150 {
+                return false;
+            }
+            let (cs, sn) = (a / rr, b / rr);
+            for row in self.rows[c..].iter_mut() {
+                let (x, y) = (row[c], row[c + 1]);
+                row[c] = cs * x + sn * y;
+                row[c + 1] = -sn * x + cs * y;
+            }
+            self.rows[c].truncate(c + 1);
+        }
+        true
+    }
+
     /// Refactors M of size q from its lower entries `m(a, b)`, b <= a.
+    #[cfg(test)]
     fn rebuild(&mut self, q: usize, m: impl Fn(usize, usize) -> f64) -> bool {
         self.rows.clear();
         for a in 0..q {
@@ -418,6 +488,78 @@ mod tests {
                     s += g * f.ginv[k * h + j];
                 }
                 assert!((s - if i == j { 1.0 } else { 0.0 }).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn table_inner_products_match_the_images() {
+        // n_a' G^-1 n_b from the tables equals n_a' (G^-1 n_b) computed in full.
+        let f = Factor::new(6, 0.2, 1.0, 0.1);
+        let rows = vec![
+            GiRow::Control { index: 0, sign: 1.0 },
+            GiRow::Control { index: 7, sign: -1.0 },
+            GiRow::Control { index: 4, sign: 1.0 },
+            GiRow::Position {
+                step: 3,
+                normal: vec![0.6, -0.8],
+            },
+            GiRow::Position {
+                step: 6,
+                normal: vec![-0.28, 0.96],
+            },
+            GiRow::Position {
+                step: 1,
+                normal: vec![1.0, 0.0],
+            },
+        ];
+        let (a, b) = (vec![0.0; 12], vec![0.0; rows.len()]);
+        let gp = GiProblem {
+            factor: &f,
+            dim: 2,
+            a: &a,
+            rows: &rows,
+            b: &b,
+        };
+        let mut img = vec![0.0; 12];
+        for ra in &rows {
+            for rb in &rows {
+                gp.ginv_row(rb, &mut img);
+                let full = gp.dot_row(ra, &img);
+                let table = gp.m_entry(ra, rb);
+                assert!(
+                    (full - table).abs() < 1e-12 * (1.0 + full.abs()),
+                    "{ra:?} {rb:?}: {full} vs {table}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn removing_a_row_of_the_factor_equals_refactoring() {
+        // A random SPD M = A A' + I, 7 x 7; drop each index in turn.
+        let q = 7;
+        let mut rng = 12345u64;
+        let mut next = || {
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let a: Vec<f64> = (0..q * q).map(|_| next()).collect();
+        let m = |i: usize, j: usize| {
+            (0..q).map(|k| a[i * q + k] * a[j * q + k]).sum::<f64>() + if i == j { 1.0 } else { 0.0 }
+        };
+        for k in 0..q {
+            let mut down = IncrementalCholesky::default();
+            assert!(down.rebuild(q, m));
+            assert!(down.remove(k));
+            let keep: Vec<usize> = (0..q).filter(|&i| i != k).collect();
+            let mut fresh = IncrementalCholesky::default();
+            assert!(fresh.rebuild(q - 1, |x, y| m(keep[x], keep[y])));
+            for (r1, r2) in down.rows.iter().zip(&fresh.rows) {
+                assert_eq!(r1.len(), r2.len());
+                for (x, y) in r1.iter().zip(r2) {
+                    assert!((x - y).abs() < 1e-12, "drop {k}: {r1:?} vs {r2:?}");
+                }
             }
         }
     }

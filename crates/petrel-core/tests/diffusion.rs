@@ -206,7 +206,7 @@ fn dsafempc_plans_are_feasible_in_2d_and_3d() {
         assert_eq!(plan.candidates.len(), settings.candidates);
         let problem = PlanningProblem::new(&m, &p, &g, &f, &MarginSettings::default());
         assert!(true_violation(&problem, &plan.trajectory, true) <= 1e-6);
-        assert!(plan.command.iter().all(|u| u.abs() <= 1.0));
+        assert!(plan.command.iter().all(|u| u.abs() <= 1.0), "{:?}", plan.command);
         // The plan makes progress toward the goal.
         let end = plan.trajectory.position(32);
         assert!(end[0] > p[0] + 1.0, "{dim}D plan ends at {end:?}");

@@ -4,7 +4,7 @@
 use petrel_core::geometry::dist;
 use petrel_core::problem::{Keepout, PlanningProblem};
 use petrel_core::projection::{
-    ClarabelProjector, ProjectionSettings, ProjectionStatus, Projector, StructuredProjector,
+    ClarabelProjector, ParallelProjector, ProjectionSettings, ProjectionStatus, Projector, StructuredProjector,
 };
 use petrel_core::trajectory::Trajectory;
 use proptest::prelude::*;
@@ -321,5 +321,46 @@ fn structured_and_clarabel_projections_agree() {
         "fast {} handed over {}",
         fast.fast_solves,
         fast.handed_over
+    );
+}
+
+#[test]
+fn a_batch_projects_the_same_whichever_thread_takes_a_candidate() {
+    // Batches of 8 problems' targets on one problem each, with warm starts
+    // that differ: one worker projecting all of them in order, two workers
+    // taking them as they come, and a fresh projector per candidate must give
+    // exactly the same reports (the solver caches carry no state into a
+    // projection). Some of these go through Clarabel's cached solvers.
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let s = ProjectionSettings::default();
+    let (mut one, mut two) = (ParallelProjector::new(1), ParallelProjector::new(2));
+    let mut clarabel_used = 0;
+    for _ in 0..24 {
+        let (p, t0) = arb_problem().new_tree(&mut runner).unwrap().current();
+        let targets: Vec<Trajectory> = (0..8)
+            .map(|i| {
+                let mut t = t0.clone();
+                for (k, x) in t.positions.iter_mut().enumerate().skip(p.dim) {
+                    *x += 0.4 * ((i * 7 + k) % 5) as f64 - 0.8;
+                }
+                t
+            })
+            .collect();
+        let warms: Vec<Option<Trajectory>> = (0..8)
+            .map(|i| (i % 3 != 0).then(|| targets[(i + 1) % 8].clone()))
+            .collect();
+        let a = one.project_batch(&p, &s, &targets, &warms).unwrap();
+        let b = two.project_batch(&p, &s, &targets, &warms).unwrap();
+        assert_eq!(a, b, "one worker and two workers differ");
+        for (i, r) in a.iter().enumerate() {
+            let mut alone = StructuredProjector::new();
+            let fresh = alone.project(&p, &s, &targets[i], warms[i].as_ref());
+            assert_eq!(r, &fresh, "candidate {i} depends on the worker's history");
+            clarabel_used += (alone.clarabel.qp_solves > 0) as usize;
+        }
+    }
+    assert!(
+        clarabel_used > 0,
+        "no candidate went through Clarabel (fallback or hand-over)"
     );
 }
