@@ -805,6 +805,17 @@ impl QpBackend for StructuredProjector {
         rows: &[Row],
     ) -> (QpOutcome, u32) {
         use crate::qp::{Factor, GiProblem, GiRow, GiStatus};
+        if !settings.with_dynamics && settings.position_weight > 0.0 {
+            // Without the dynamics rows the QP separates by knot point.
+            if let Some(t) = solve_separable(problem, target, rows) {
+                self.fast_solves += 1;
+                return (QpOutcome::Solved(t), 1);
+            }
+            // An empty knot polytope: let Clarabel say so (and the SCP
+            // goes on with the least-violation QP).
+            self.handed_over += 1;
+            return self.clarabel.solve_hard(problem, settings, target, lin, rows);
+        }
         if !settings.with_dynamics || settings.control_weight <= 0.0 {
             self.handed_over += 1;
             return self.clarabel.solve_hard(problem, settings, target, lin, rows);
@@ -902,6 +913,115 @@ impl QpBackend for StructuredProjector {
     ) -> (Option<Trajectory>, u32) {
         self.clarabel.solve_slack(problem, settings, target, rows)
     }
+}
+
+/// The hard QP without dynamics rows (the `model-free` baseline), exactly:
+/// it separates into the controls, each clipped to the bound, and one
+/// projection per knot point onto its polytope (the workspace box and the
+/// linearised rows of that step). The projection of a point onto a polytope
+/// in `dim <= 3` is the closest feasible one among its projections onto the
+/// affine hulls of at most `dim` of the rows (the optimum is one of them, and
+/// any feasible one is no closer), so they are enumerated. None when a knot's
+/// polytope is empty.
+fn solve_separable(problem: &PlanningProblem, target: &Trajectory, rows: &[Row]) -> Option<Trajectory> {
+    let (dim, horizon) = (problem.dim, problem.horizon);
+    let mut positions = problem.p0.clone();
+    let mut knot_rows: Vec<(Vec<f64>, f64)> = Vec::new();
+    for k in 1..=horizon {
+        knot_rows.clear();
+        for a in 0..dim {
+            let mut e = vec![0.0; dim];
+            e[a] = 1.0;
+            knot_rows.push((e.clone(), problem.bounds_min[a]));
+            e[a] = -1.0;
+            knot_rows.push((e, -problem.bounds_max[a]));
+        }
+        knot_rows.extend(rows.iter().filter(|r| r.step == k).map(|r| (r.normal.clone(), r.rhs)));
+        positions.extend(project_onto_polytope(target.position(k), &knot_rows)?);
+    }
+    let controls = target
+        .controls
+        .iter()
+        .map(|u| u.clamp(-problem.u_max, problem.u_max))
+        .collect();
+    Some(Trajectory {
+        dim,
+        horizon,
+        dt: problem.dt,
+        positions,
+        controls,
+    })
+}
+
+/// The closest point to `x` of `{y : n' y >= b for every (n, b)}`, `dim <= 3`.
+fn project_onto_polytope(x: &[f64], rows: &[(Vec<f64>, f64)]) -> Option<Vec<f64>> {
+    let dim = x.len();
+    let feasible = |y: &[f64]| rows.iter().all(|(n, b)| dot(n, y) >= b - 1e-12 * (1.0 + b.abs()));
+    if feasible(x) {
+        return Some(x.to_vec());
+    }
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    let mut consider = |set: &[usize]| {
+        if let Some(y) = project_onto_affine(x, rows, set) {
+            let d = dist(&y, x);
+            if best.as_ref().is_none_or(|(bd, _)| d < *bd) && feasible(&y) {
+                best = Some((d, y));
+            }
+        }
+    };
+    let m = rows.len();
+    for i in 0..m {
+        consider(&[i]);
+        for j in i + 1..m {
+            if dim >= 2 {
+                consider(&[i, j]);
+            }
+            if dim >= 3 {
+                for l in j + 1..m {
+                    consider(&[i, j, l]);
+                }
+            }
+        }
+    }
+    best.map(|(_, y)| y)
+}
+
+/// The projection of `x` onto `{y : n_i' y = b_i, i in set}`, or None when
+/// the rows are (nearly) dependent.
+fn project_onto_affine(x: &[f64], rows: &[(Vec<f64>, f64)], set: &[usize]) -> Option<Vec<f64>> {
+    // y = x + sum_i lambda_i n_i with (N N') lambda = b - N x.
+    let q = set.len();
+    let mut m = [[0.0f64; 4]; 3];
+    for (a, &i) in set.iter().enumerate() {
+        for (c, &j) in set.iter().enumerate() {
+            m[a][c] = dot(&rows[i].0, &rows[j].0);
+        }
+        m[a][3] = rows[i].1 - dot(&rows[i].0, x);
+    }
+    // Gaussian elimination with partial pivoting on the q x q system.
+    for col in 0..q {
+        let piv = (col..q).max_by(|&a, &b| m[a][col].abs().total_cmp(&m[b][col].abs()))?;
+        if m[piv][col].abs() < 1e-9 {
+            return None;
+        }
+        m.swap(col, piv);
+        for r in 0..q {
+            if r != col {
+                let f = m[r][col] / m[col][col];
+                for c in col..4 {
+                    m[r][c] -= f * m[col][c];
+                }
+            }
+        }
+    }
+    let mut y = x.to_vec();
+    for (a, &i) in set.iter().enumerate() {
+        let lambda = m[a][3] / m[a][a];
+        for (yk, nk) in y.iter_mut().zip(&rows[i].0) {
+            *yk += lambda * nk;
+        }
+    }
+    Some(y)
 }
 
 impl Projector for StructuredProjector {

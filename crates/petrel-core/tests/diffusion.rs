@@ -240,3 +240,47 @@ fn bad_observations_are_refused_with_a_typed_error() {
     );
     assert!(e.err().unwrap().to_string().contains("outside the workspace"));
 }
+
+#[test]
+fn plans_do_not_depend_on_the_thread_count() {
+    // One thread, or the denoiser's rows, the guidance and the projections
+    // spread over two: the same candidates and plan, bit for bit, over a few
+    // replanning steps.
+    for (dim, name) in [(2, "dsafempc"), (3, "dsafempc"), (2, "cobl"), (2, "dpcc-r")] {
+        let model = Arc::new(load_model(dim, None).expect("the shipped model"));
+        let mut planners: Vec<DiffusionPlanner> = [1, 2]
+            .into_iter()
+            .map(|threads| {
+                let mut settings = preset(name).unwrap();
+                settings.projection_threads = threads;
+                let mut p = DiffusionPlanner::new(name, settings).unwrap();
+                p.set_model(model.clone());
+                p.reset(3);
+                p
+            })
+            .collect();
+        let g: Vec<f64> = (0..dim).map(|a| if a == 0 { 9.0 } else { 5.0 }).collect();
+        let c: Vec<f64> = (0..dim).map(|a| if a == 0 { 2.6 } else { 5.05 }).collect();
+        let f = forecast(dim, c, 32);
+        let m = mission(dim);
+        for step in 0..3 {
+            let p: Vec<f64> = (0..dim)
+                .map(|a| if a == 0 { 1.0 + 0.1 * step as f64 } else { 5.0 })
+                .collect();
+            let obs = Observation {
+                time: 0.1 * step as f64,
+                position: &p,
+                goal: &g,
+                forecast: &f,
+            };
+            let a = planners[0].plan(&m, &obs).unwrap();
+            let b = planners[1].plan(&m, &obs).unwrap();
+            assert_eq!(
+                a.candidates, b.candidates,
+                "{name} {dim}D step {step}: candidates differ"
+            );
+            assert_eq!(a.trajectory, b.trajectory, "{name} {dim}D step {step}: plans differ");
+            assert_eq!(a.command, b.command);
+        }
+    }
+}

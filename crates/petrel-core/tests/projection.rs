@@ -364,3 +364,55 @@ fn a_batch_projects_the_same_whichever_thread_takes_a_candidate() {
         "no candidate went through Clarabel (fallback or hand-over)"
     );
 }
+
+#[test]
+fn the_separable_projection_without_dynamics_agrees_with_clarabel() {
+    // The model-free baseline's QP, knot by knot, against Clarabel's solve of
+    // the whole QP: the same verdict, nearly the same trajectory.
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let s = ProjectionSettings {
+        with_dynamics: false,
+        ..ProjectionSettings::default()
+    };
+    let (mut compared, mut fast) = (0, StructuredProjector::new());
+    for _ in 0..100 {
+        let (p, target) = arb_problem().new_tree(&mut runner).unwrap().current();
+        let a = ClarabelProjector::new().project(&p, &s, &target, None);
+        let b = fast.project(&p, &s, &target, None);
+        assert_eq!(
+            a.safe, b.safe,
+            "one projector found a feasible trajectory, the other not"
+        );
+        if a.safe {
+            for k in 1..=p.horizon {
+                for o in &p.keepouts {
+                    assert!(dist(b.trajectory.position(k), o.center(k)) >= o.required[k] - TOL);
+                }
+            }
+            assert!(b.trajectory.max_control() <= p.u_max + 1e-12);
+        }
+        if a.safe && a.scp_iterations == b.scp_iterations {
+            compared += 1;
+            // Clarabel's interior point stops a little inside active control
+            // bounds (seen: 0.99966 for a bound of 1); the knot-wise solution
+            // sits on them, so it is never farther from the target.
+            assert!(
+                b.distance <= a.distance * (1.0 + 1e-6) + 1e-9 && a.distance - b.distance <= 1e-2 * (1.0 + a.distance),
+                "{} vs {}",
+                a.distance,
+                b.distance
+            );
+            let gap = (0..=p.horizon)
+                .map(|k| dist(a.trajectory.position(k), b.trajectory.position(k)))
+                .fold(0.0, f64::max);
+            assert!(gap < 1e-4, "trajectories differ by {gap} m");
+        }
+    }
+    assert!(compared > 50, "only {compared} comparable projections");
+    assert!(
+        fast.fast_solves > 10 * fast.handed_over,
+        "fast {} handed over {}",
+        fast.fast_solves,
+        fast.handed_over
+    );
+}

@@ -135,6 +135,11 @@ pub struct DiffusionSettings {
     /// project the noisy sample `x_{i-1}` itself (false, DPCC's code).
     pub project_clean_estimate: bool,
     pub projection: ProjectionSettings,
+    /// SCP iterations of the projections at the denoising steps before the
+    /// last (unset: `projection.scp_iterations`). Each of them is still
+    /// judged on the true constraints; the last step's projection, whose
+    /// trajectory is flown, always runs the full SCP.
+    pub intermediate_scp_iterations: Option<usize>,
     /// Threads the candidates' projections are spread over.
     pub projection_threads: usize,
     pub selection: Selection,
@@ -166,6 +171,7 @@ impl Default for DiffusionSettings {
             projection_mode: ProjectionMode::EveryStep,
             project_clean_estimate: true,
             projection: ProjectionSettings::default(),
+            intermediate_scp_iterations: None,
             projection_threads: 2,
             selection: Selection::FeasibleLowestCost,
             cost: CostWeights::default(),
@@ -324,6 +330,10 @@ pub struct DiffusionPlanner {
     models: [Option<Arc<DiffusionModel>>; 2],
     schedule: CosineSchedule,
     projector: Box<dyn Projector>,
+    /// Threads for the denoiser's batch and the guidance of the candidates
+    /// (`projection_threads` of them; none when that is 1). Each candidate's
+    /// numbers are the same whichever thread computes them.
+    pool: Option<rayon::ThreadPool>,
     rng: ChaCha8Rng,
     previous: Option<Trajectory>,
 }
@@ -350,12 +360,20 @@ impl DiffusionPlanner {
                 settings.threshold, settings.gamma
             )));
         }
+        let pool = (settings.projection_threads > 1).then(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(settings.projection_threads)
+                .thread_name(|i| format!("petrel-denoise-{i}"))
+                .build()
+                .expect("a thread pool of a few threads can be built")
+        });
         Ok(DiffusionPlanner {
             name: name.to_string(),
             schedule: CosineSchedule::new(settings.steps),
             settings,
             models: [None, None],
             projector,
+            pool,
             rng: ChaCha8Rng::seed_from_u64(0),
             previous: None,
         })
@@ -386,6 +404,37 @@ impl DiffusionPlanner {
         }
         Ok(m)
     }
+}
+
+/// The denoiser on a batch, split into one share of rows per pool thread
+/// (the network treats rows independently, so the result is the same).
+fn predict_eps_split(
+    pool: Option<&rayon::ThreadPool>,
+    model: &DiffusionModel,
+    x: &[f32],
+    i: usize,
+    cond: &[f32],
+    b: usize,
+) -> candle_core::Result<Vec<f32>> {
+    let Some(pool) = pool.filter(|p| b >= 2 && p.current_num_threads() > 1) else {
+        return model.predict_eps(x, i, cond, b);
+    };
+    let (d, c) = (model.layout().len(), model.layout().cond_len());
+    let rows = b.div_ceil(pool.current_num_threads());
+    let shares: Vec<(usize, usize)> = (0..b).step_by(rows).map(|r| (r, rows.min(b - r))).collect();
+    let mut parts: Vec<Option<candle_core::Result<Vec<f32>>>> = (0..shares.len()).map(|_| None).collect();
+    pool.scope(|scope| {
+        for (slot, &(r, n)) in parts.iter_mut().zip(&shares) {
+            scope.spawn(move |_| {
+                *slot = Some(model.predict_eps(&x[r * d..(r + n) * d], i, &cond[r * c..(r + n) * c], n));
+            });
+        }
+    });
+    let mut eps = Vec::with_capacity(b * d);
+    for part in parts {
+        eps.extend(part.expect("every share is computed")?);
+    }
+    Ok(eps)
 }
 
 /// Converts between normalised local sample vectors and world trajectories.
@@ -627,8 +676,7 @@ impl Planner for DiffusionPlanner {
         for i in (1..=k_steps).rev() {
             // 1. Predict the noise, and from it the clean trajectory.
             let t0 = Instant::now();
-            let eps = model
-                .predict_eps(&x, i, &cond, b)
+            let eps = predict_eps_split(self.pool.as_ref(), &model, &x, i, &cond, b)
                 .map_err(|e| PlannerError::Model(e.to_string()))?;
             let (ab, ab_prev, beta) = (
                 self.schedule.alpha_bar(i),
@@ -707,12 +755,17 @@ impl Planner for DiffusionPlanner {
                 })
                 .collect();
             if guide_now {
-                for t in targets.iter_mut() {
-                    match s.guidance {
-                        Guidance::CbfClf => cbf_clf_guidance(&problem, &s, t, ab_prev),
-                        Guidance::Cobl => cobl_guidance(&problem, &s, t),
-                        _ => {}
+                let guide = |t: &mut Trajectory| match s.guidance {
+                    Guidance::CbfClf => cbf_clf_guidance(&problem, &s, t, ab_prev),
+                    Guidance::Cobl => cobl_guidance(&problem, &s, t),
+                    _ => {}
+                };
+                match self.pool.as_ref() {
+                    Some(pool) => {
+                        use rayon::prelude::*;
+                        pool.install(|| targets.par_iter_mut().for_each(guide));
                     }
+                    None => targets.iter_mut().for_each(guide),
                 }
             }
             times.guidance += t1.elapsed().as_secs_f64() * 1e3;
@@ -725,7 +778,14 @@ impl Planner for DiffusionPlanner {
                 // (feasible, so its first QP is too); the first time at the
                 // guided trajectory itself, which is also the QP's target.
                 let warms: Vec<Option<Trajectory>> = last_projection.iter_mut().map(|p| p.take()).collect();
-                let reports = self.projector.project_batch(&problem, &s.projection, targets, &warms)?;
+                let settings = match s.intermediate_scp_iterations {
+                    Some(n) if i > 1 => &ProjectionSettings {
+                        scp_iterations: n,
+                        ..s.projection.clone()
+                    },
+                    _ => &s.projection,
+                };
+                let reports = self.projector.project_batch(&problem, settings, targets, &warms)?;
                 for (c, r) in reports.into_iter().enumerate() {
                     proj_distance[c] += r.distance;
                     safe[c] = r.safe;
