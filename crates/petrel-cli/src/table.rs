@@ -210,7 +210,7 @@ fn fig2(path: &Path, planners: &[String], results: &[Vec<EvalResult>]) -> Result
     let mut chart = ChartBuilder::on(&root)
         .margin(20)
         .caption(
-            "Time per control action (median, error bar: p95), all scenarios",
+            "Time per control action (bar and number: median, error bar: p95), all scenarios",
             ("sans-serif", 24),
         )
         .x_label_area_size(110)
@@ -242,9 +242,10 @@ fn fig2(path: &Path, planners: &[String], results: &[Vec<EvalResult>]) -> Result
             vec![(x + 0.4, s.p95), (x + 0.6, s.p95)],
             BLACK.stroke_width(2),
         )))?;
+        // The median's value above the error bar, where no line crosses it.
         chart.draw_series(std::iter::once(Text::new(
             format!("{:.1}", s.median),
-            (x + 0.3, s.median + ymax * 0.01),
+            (x + 0.3, s.p95 + ymax * 0.035),
             ("sans-serif", 14),
         )))?;
         // Planner names below the axis, in two staggered rows.
