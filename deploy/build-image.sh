@@ -2,14 +2,14 @@
 # Builds the image `petrel:latest` with no registry: the project's release
 # binaries, the shared libraries they link (from this machine), the shipped
 # models and the scenarios, imported as a root file system (`docker import`).
-# The edge binary is built on its own (`-p petrel-bus`), so it links neither
-# the model nor candle.
+# The edge binary is built on its own (`-p petrel-edge`: the core without its
+# `diffusion` feature), so it links neither the model nor candle.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tag="${1:-petrel:latest}"
-cargo build --release -p petrel-bus --bins
+cargo build --release -p petrel-edge --bins
 cp target/release/petrel-edge target/petrel-edge-nocandle
-cargo build --release -p petrel-sampler -p petrel-cli --bins
+cargo build --release --workspace --bins
 root=$(mktemp -d)
 trap 'rm -rf "$root"' EXIT
 mkdir -p "$root/usr/local/bin" "$root/petrel" "$root/tmp" "$root/out"

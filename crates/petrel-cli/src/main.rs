@@ -117,10 +117,10 @@ struct EvalArgs {
     #[command(flatten)]
     planner: PlannerArgs,
     /// Number of seeds (0..N-1).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     seeds: u64,
     /// Trials per seed (0..M-1).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
     trials: u64,
     /// Where to write the result JSON.
     #[arg(long, short)]
@@ -332,7 +332,6 @@ fn plot_cmd(a: PlotArgs) -> Result<()> {
 }
 
 fn check(a: CheckArgs) -> Result<()> {
-    let mut failed = None;
     let mut refused = 0;
     for f in &a.files {
         match Scenario::load(f) {
@@ -354,16 +353,15 @@ fn check(a: CheckArgs) -> Result<()> {
                 );
             }
             Err(e) => {
-                eprintln!("error: {e}");
+                eprintln!("error: {:#}", anyhow::Error::from(e));
                 refused += 1;
-                failed = Some(e);
             }
         }
     }
-    match failed {
-        Some(_) => Err(InputError(format!("{} of {} scenario files refused", refused, a.files.len())).into()),
-        None => Ok(()),
+    if refused > 0 {
+        return Err(InputError(format!("{} of {} scenario files refused", refused, a.files.len())).into());
     }
+    Ok(())
 }
 
 fn read_toml<T: serde::de::DeserializeOwned + Default>(path: Option<&Path>) -> Result<T> {

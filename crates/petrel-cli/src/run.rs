@@ -3,11 +3,11 @@
 use crate::plot;
 use anyhow::{Context, Result};
 use clap::Args;
-use petrel_bus::sim::{write_report, Pace};
-use petrel_bus::tracker::TrackerKind;
 use petrel_core::planner::planner_names;
 use petrel_core::scenario::Scenario;
-use petrel_sampler::mission::{fly, MissionConfig};
+use petrel_mission::{fly, MissionConfig};
+use petrel_sim::{write_report, Pace};
+use petrel_tracker::TrackerKind;
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -55,7 +55,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     if a.stale_after.is_nan() || a.stale_after <= 0.0 {
         return Err(crate::InputError(format!("--stale-after must be positive, got {}", a.stale_after)).into());
     }
-    petrel_bus::common::init_tracing();
+    petrel_service::init_tracing();
     let mut m = MissionConfig::new(scenario.clone(), &a.planner, a.seed, a.trial);
     m.planner_config = planner_config;
     m.projectors = a.projectors;

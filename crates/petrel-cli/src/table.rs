@@ -20,9 +20,11 @@ pub struct TableArgs {
     /// Planners, comma-separated, or "all".
     #[arg(long, default_value = "all")]
     planners: String,
-    #[arg(long, default_value_t = 10)]
+    /// Seeds per scenario (0..N-1).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     seeds: u64,
-    #[arg(long, default_value_t = 4)]
+    /// Trials per seed (0..M-1).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
     trials: u64,
     /// Output directory: results/*.json, table1.md, table1.csv, fig2.png, fig1-*.png.
     #[arg(long, short, default_value = "out/table")]

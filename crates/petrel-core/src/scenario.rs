@@ -13,7 +13,7 @@ use std::path::Path;
 /// obstacle index and the field.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
-    #[error("{file}: cannot read the file: {source}")]
+    #[error("{file}: cannot read the file")]
     Io {
         file: String,
         #[source]

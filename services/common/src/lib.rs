@@ -1,0 +1,444 @@
+//! `petrel-service`: what every service shares — the zenoh connection flags,
+//! opening a session, the shutdown signal, the statistics every service
+//! answers its status query with, its liveliness token, decoding a sample
+//! with the malformed-message counter, and settings files.
+
+use anyhow::{anyhow, bail, Context, Result};
+use petrel_msgs::{pb, MessageError};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::sample::Sample;
+use zenoh::{Config, Session};
+
+/// The zenoh session mode.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Peer,
+    Client,
+    Router,
+}
+
+impl Mode {
+    fn name(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+/// The connection flags every Petrel binary shares (zenoh's `CommonArgs`).
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct ZenohArgs {
+    /// The zenoh session mode [default: peer, or what --config says].
+    #[arg(short, long, value_enum)]
+    pub mode: Option<Mode>,
+    /// An endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(short = 'e', long)]
+    pub connect: Vec<String>,
+    /// An endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(short = 'l', long)]
+    pub listen: Vec<String>,
+    /// A zenoh configuration file (JSON5); the flags above override it.
+    #[arg(short = 'c', long)]
+    pub config: Option<PathBuf>,
+    /// Any zenoh setting as KEY:VALUE with VALUE in JSON5 (repeatable), e.g.
+    /// --cfg 'transport/unicast/max_links:2'.
+    #[arg(long = "cfg", value_name = "KEY:VALUE")]
+    pub cfg: Vec<String>,
+    /// Turn multicast scouting on (off by default: Docker networks carry no
+    /// multicast, so services connect to explicit endpoints).
+    #[arg(long)]
+    pub multicast_scouting: bool,
+}
+
+impl ZenohArgs {
+    /// A client of the router at `endpoint`.
+    pub fn client_of(endpoint: &str) -> Self {
+        ZenohArgs {
+            mode: Some(Mode::Client),
+            connect: vec![endpoint.to_string()],
+            ..ZenohArgs::default()
+        }
+    }
+
+    /// The zenoh configuration these flags describe.
+    pub fn to_config(&self) -> Result<Config> {
+        let mut c = match &self.config {
+            Some(p) => Config::from_file(p).map_err(|e| anyhow!("while reading zenoh config {}: {e}", p.display()))?,
+            None => Config::default(),
+        };
+        let mut set = |key: &str, value: String| {
+            c.insert_json5(key, &value)
+                .map_err(|e| anyhow!("zenoh setting {key} = {value}: {e}"))
+        };
+        if let Some(m) = self.mode {
+            set("mode", format!("\"{}\"", m.name()))?;
+        }
+        if !self.connect.is_empty() {
+            set("connect/endpoints", serde_json::to_string(&self.connect)?)?;
+        }
+        if !self.listen.is_empty() {
+            set("listen/endpoints", serde_json::to_string(&self.listen)?)?;
+        }
+        set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        for kv in &self.cfg {
+            let (k, v) = kv
+                .split_once(':')
+                .ok_or_else(|| anyhow!("--cfg `{kv}` is not KEY:VALUE"))?;
+            set(k, v.to_string())?;
+        }
+        Ok(c)
+    }
+}
+
+/// Opens a zenoh session with `args`.
+pub async fn open(args: &ZenohArgs) -> Result<Session> {
+    let config = args.to_config()?;
+    zenoh::open(config)
+        .await
+        .map_err(|e| anyhow!("while opening the zenoh session: {e}"))
+}
+
+/// Turns a zenoh error into an `anyhow` one with what was being done.
+pub trait ZContext<T> {
+    fn zctx(self, what: impl FnOnce() -> String) -> Result<T>;
+}
+
+impl<T> ZContext<T> for zenoh::Result<T> {
+    fn zctx(self, what: impl FnOnce() -> String) -> Result<T> {
+        self.map_err(|e| anyhow!("while {}: {e}", what()))
+    }
+}
+
+/// The shutdown signal every service's `run` takes: cheap to clone, set once.
+#[derive(Clone)]
+pub struct Shutdown(watch::Receiver<bool>);
+
+/// Sets the [`Shutdown`] it was made with.
+#[derive(Clone)]
+pub struct ShutdownTrigger(Arc<watch::Sender<bool>>);
+
+impl ShutdownTrigger {
+    pub fn trigger(&self) {
+        self.0.send_replace(true);
+    }
+}
+
+impl Shutdown {
+    pub fn new() -> (ShutdownTrigger, Shutdown) {
+        let (tx, rx) = watch::channel(false);
+        (ShutdownTrigger(Arc::new(tx)), Shutdown(rx))
+    }
+
+    /// Set on Ctrl-C or SIGTERM (`docker stop`).
+    pub fn on_signals() -> Shutdown {
+        let (trigger, shutdown) = Shutdown::new();
+        tokio::spawn(async move {
+            wait_for_signal().await;
+            tracing::info!("shutting down");
+            trigger.trigger();
+        });
+        shutdown
+    }
+
+    pub fn is_set(&self) -> bool {
+        *self.0.borrow()
+    }
+
+    /// Resolves once set.
+    pub async fn wait(&self) {
+        let mut rx = self.0.clone();
+        let _ = rx.wait_for(|v| *v).await;
+    }
+}
+
+async fn wait_for_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+/// Logs to stderr, at `RUST_LOG` or info.
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        // Colour only for a person at a terminal, not in files or docker logs.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
+}
+
+#[derive(Default)]
+struct StatsInner {
+    state: String,
+    message: String,
+    counters: BTreeMap<String, f64>,
+}
+
+/// A service's statistics and state, shared by its tasks; its status query
+/// answers with them.
+#[derive(Clone, Default)]
+pub struct Stats(Arc<Mutex<StatsInner>>);
+
+impl Stats {
+    fn lock(&self) -> std::sync::MutexGuard<'_, StatsInner> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn add(&self, key: &str, v: f64) {
+        *self.lock().counters.entry(key.to_string()).or_default() += v;
+    }
+
+    pub fn set(&self, key: &str, v: f64) {
+        self.lock().counters.insert(key.to_string(), v);
+    }
+
+    pub fn get(&self, key: &str) -> f64 {
+        self.lock().counters.get(key).copied().unwrap_or(0.0)
+    }
+
+    pub fn set_state(&self, state: &str, message: impl Into<String>) {
+        let mut s = self.lock();
+        s.state = state.to_string();
+        s.message = message.into();
+    }
+
+    pub fn state(&self) -> String {
+        self.lock().state.clone()
+    }
+
+    /// The status message of `service`.
+    pub fn status(&self, drone: &str, service: &str) -> pb::Status {
+        let s = self.lock();
+        pb::Status {
+            header: Some(petrel_msgs::header(drone, 0, 0.0)),
+            service: service.to_string(),
+            state: s.state.clone(),
+            stats: s.counters.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+            message: s.message.clone(),
+        }
+    }
+}
+
+/// Decodes and validates a sample; a message that fails either is logged and
+/// counted (`malformed`, and `malformed:<what>`), never fatal.
+pub fn accept<M, T>(
+    sample: &Sample,
+    stats: &Stats,
+    what: &str,
+    validate: impl FnOnce(M) -> Result<T, MessageError>,
+) -> Option<T>
+where
+    M: prost::Message + Default,
+{
+    let bytes = sample.payload().to_bytes();
+    match petrel_msgs::decode::<M>(&bytes).and_then(validate) {
+        Ok(v) => Some(v),
+        Err(e) => {
+            tracing::warn!(key = %sample.key_expr(), "refused a {what} message: {e}");
+            stats.add("malformed", 1.0);
+            stats.add(&format!("malformed:{what}"), 1.0);
+            None
+        }
+    }
+}
+
+/// A service's presence on the bus: its liveliness token
+/// (`petrel/alive/<service>/<id>`) and its status queryable. Dropping it
+/// undeclares both.
+pub struct Presence {
+    _token: LivelinessToken,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Drop for Presence {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+/// Announces `service`/`id` and answers status queries on `status_key`.
+pub async fn announce(
+    session: &Session,
+    service: &str,
+    id: &str,
+    drone: &str,
+    status_key: String,
+    stats: Stats,
+) -> Result<Presence> {
+    let queryable = session
+        .declare_queryable(status_key.clone())
+        .await
+        .zctx(|| format!("declaring the status queryable {status_key}"))?;
+    let (drone, service_name) = (drone.to_string(), service.to_string());
+    let task = tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            let bytes = petrel_msgs::encode(&stats.status(&drone, &service_name));
+            // Reply on our own key: replies on the query's (wildcard) key
+            // would be consolidated into one.
+            if let Err(e) = query.reply(status_key.clone(), bytes).await {
+                tracing::warn!("could not answer a status query: {e}");
+            }
+        }
+    });
+    let key = petrel_msgs::keys::alive(service, id);
+    let token = session
+        .liveliness()
+        .declare_token(key.clone())
+        .await
+        .zctx(|| format!("declaring the liveliness token {key}"))?;
+    Ok(Presence { _token: token, task })
+}
+
+/// Publishes a message on `key` (logging, not failing, when it cannot).
+pub async fn put(session: &Session, key: &str, m: &impl prost::Message) {
+    if let Err(e) = session.put(key, petrel_msgs::encode(m)).await {
+        tracing::warn!("could not publish on {key}: {e}");
+    }
+}
+
+/// Reads a TOML settings file into `T`, or `T::default()` without one.
+pub fn load_settings<T: serde::de::DeserializeOwned + Default>(path: Option<&std::path::Path>) -> Result<T> {
+    let Some(path) = path else {
+        return Ok(T::default());
+    };
+    let text = std::fs::read_to_string(path).with_context(|| format!("while reading {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("while parsing {}", path.display()))
+}
+
+/// The flags saying which drone and mission a service serves.
+#[derive(clap::Args, Clone, Debug)]
+pub struct MissionArgs {
+    /// The drone id (one key chunk).
+    #[arg(long, default_value = "d1")]
+    pub drone: String,
+    /// A scenario file (TOML) giving the mission's dimension, control period,
+    /// vehicle and workspace.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// The mission's dimension (2 or 3) when no scenario is given.
+    #[arg(long)]
+    pub dim: Option<usize>,
+}
+
+impl MissionArgs {
+    pub fn check_drone(&self) -> Result<()> {
+        if !petrel_msgs::keys::valid_drone_id(&self.drone) {
+            anyhow::bail!(
+                "drone id `{}` is not one key chunk (no '/', '*', '$', '?', '#')",
+                self.drone
+            );
+        }
+        Ok(())
+    }
+
+    pub fn scenario(&self) -> Result<Option<petrel_core::scenario::Scenario>> {
+        self.scenario
+            .as_ref()
+            .map(|p| petrel_core::scenario::Scenario::load(p).map_err(anyhow::Error::from))
+            .transpose()
+    }
+
+    /// The dimension from the scenario or `--dim`.
+    pub fn dim(&self) -> Result<usize> {
+        match (self.scenario()?, self.dim) {
+            (Some(s), _) => Ok(s.dim),
+            (None, Some(d @ (2 | 3))) => Ok(d),
+            (None, Some(d)) => anyhow::bail!("--dim must be 2 or 3, got {d}"),
+            (None, None) => anyhow::bail!("give --scenario FILE or --dim 2|3"),
+        }
+    }
+}
+
+/// Runs a service's future on a multi-thread runtime (zenoh needs one) until
+/// it ends or Ctrl-C/SIGTERM, then closes the session.
+pub fn serve<F, Fut>(zenoh: &ZenohArgs, f: F) -> Result<()>
+where
+    F: FnOnce(Session, Shutdown) -> Fut,
+    Fut: std::future::Future<Output = Result<()>>,
+{
+    init_tracing();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("while starting the async runtime")?;
+    rt.block_on(async {
+        let session = open(zenoh).await?;
+        let shutdown = Shutdown::on_signals();
+        let result = f(session.clone(), shutdown).await;
+        if let Err(e) = session.close().await {
+            tracing::warn!("closing the session: {e}");
+        }
+        result
+    })
+}
+
+/// The services alive on the bus: `(service, id)` of every liveliness token.
+pub async fn alive(session: &Session, timeout: Duration) -> Result<BTreeSet<(String, String)>> {
+    let replies = session
+        .liveliness()
+        .get("petrel/alive/**")
+        .timeout(timeout)
+        .await
+        .zctx(|| "querying the liveliness tokens".into())?;
+    let mut out = BTreeSet::new();
+    while let Ok(r) = replies.recv_async().await {
+        if let Ok(s) = r.result() {
+            let k = s.key_expr().as_str();
+            let mut parts = k.strip_prefix("petrel/alive/").unwrap_or(k).splitn(2, '/');
+            if let (Some(svc), Some(id)) = (parts.next(), parts.next()) {
+                out.insert((svc.to_string(), id.to_string()));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Waits until every service of `names` has a liveliness token.
+pub async fn wait_for_services(
+    session: &Session,
+    names: &[String],
+    timeout: Duration,
+    shutdown: &Shutdown,
+) -> Result<()> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let live = alive(session, Duration::from_secs(1)).await?;
+        let missing: Vec<&String> = names.iter().filter(|n| !live.iter().any(|(s, _)| s == *n)).collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        if Instant::now() > deadline || shutdown.is_set() {
+            bail!(
+                "services not alive after {:.0} s: {}",
+                timeout.as_secs_f64(),
+                missing.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}

@@ -1,0 +1,168 @@
+//! `petrel-edge`: the drone's binary. It tracks the latest plan
+//! (`petrel/<d>/plan`) at the control rate and publishes velocity commands
+//! (`petrel/<d>/cmd`); it brakes to a hover when the plan is older than the
+//! limit (default 0.3 s), marked unsafe, or the link is gone (no plan comes:
+//! the held one goes stale). The core's last-resort CBF safety filter runs on
+//! every command, on the latest obstacle forecast (`petrel/<d>/obstacles`) and
+//! state estimate (`petrel/<d>/state`). This crate links neither the model
+//! nor candle.
+
+use anyhow::Result;
+use petrel_core::edge::{CommandReason, EdgeController, EdgeSettings};
+use petrel_core::prediction::ObstacleForecast;
+use petrel_msgs::{keys, pb};
+use petrel_service::{accept, announce, put, Shutdown, Stats, ZContext};
+use std::time::{Duration, Instant};
+use zenoh::Session;
+
+#[derive(Clone, Debug)]
+pub struct EdgeConfig {
+    pub drone: String,
+    pub dim: usize,
+    pub id: String,
+    /// Commands per second when no plan arrives (a plan is answered at once).
+    pub rate_hz: f64,
+    pub settings: EdgeSettings,
+}
+
+fn reason_name(r: CommandReason) -> &'static str {
+    match r {
+        CommandReason::Tracking => "tracking",
+        CommandReason::NoPlan => "no_plan",
+        CommandReason::Stale => "stale",
+        CommandReason::Unsafe => "unsafe",
+        CommandReason::Filtered => "filtered",
+    }
+}
+
+struct Edge {
+    controller: EdgeController,
+    started: Instant,
+    position: Option<Vec<f64>>,
+    forecast: Option<ObstacleForecast>,
+    plan_seq: u64,
+    plan_time_s: f64,
+    last_reason: Option<CommandReason>,
+}
+
+impl Edge {
+    fn now(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    fn command(&mut self, drone: &str, stats: &Stats) -> pb::VelocityCommand {
+        let now = self.now();
+        let position = self.position.clone().unwrap_or_default();
+        let forecast = self.forecast.as_ref().filter(|_| !position.is_empty());
+        let (u, reason) = self.controller.command(now, &position, forecast);
+        let hover = !matches!(reason, CommandReason::Tracking | CommandReason::Filtered);
+        if self.last_reason != Some(reason) {
+            match reason {
+                CommandReason::Stale => tracing::warn!("plan {} is stale: braking to a hover", self.plan_seq),
+                CommandReason::Unsafe => tracing::warn!("plan {} is marked unsafe: braking to a hover", self.plan_seq),
+                _ => tracing::debug!("edge: {}", reason_name(reason)),
+            }
+            self.last_reason = Some(reason);
+        }
+        stats.add("commands", 1.0);
+        stats.add(&format!("commands:{}", reason_name(reason)), 1.0);
+        stats.set_state(reason_name(reason), format!("plan {}", self.plan_seq));
+        pb::VelocityCommand {
+            header: Some(petrel_msgs::header(drone, self.plan_seq, self.plan_time_s)),
+            velocity: u,
+            hover,
+            reason: reason_name(reason).into(),
+        }
+    }
+}
+
+pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Result<()> {
+    let stats = Stats::default();
+    stats.set_state("no_plan", "");
+    let d = &config.drone;
+    let subscribe = |key: String| {
+        let s = session.clone();
+        async move {
+            s.declare_subscriber(key.clone())
+                .await
+                .zctx(|| format!("subscribing to {key}"))
+        }
+    };
+    let plans = subscribe(keys::plan(d)).await?;
+    let states = subscribe(keys::state(d)).await?;
+    let obstacles = subscribe(keys::obstacles(d)).await?;
+    let _presence = announce(&session, "edge", &config.id, d, keys::status(d, "edge"), stats.clone()).await?;
+    let cmd_key = keys::cmd(d);
+    let mut edge = Edge {
+        controller: EdgeController::new(config.settings.clone(), config.dim),
+        started: Instant::now(),
+        position: None,
+        forecast: None,
+        plan_seq: 0,
+        plan_time_s: 0.0,
+        last_reason: None,
+    };
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz.max(1.0)));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    // Besides the ticks, a wake-up just past the moment the held plan goes
+    // stale, so braking starts at the limit whatever the tick's phase.
+    let stale_after = Duration::from_secs_f64(config.settings.stale_after) + Duration::from_millis(1);
+    let mut stale_at: Option<tokio::time::Instant> = None;
+    loop {
+        let stale_wakeup = async {
+            match stale_at {
+                Some(t) => tokio::time::sleep_until(t).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = shutdown.wait() => break,
+            _ = tick.tick() => {
+                let m = edge.command(d, &stats);
+                put(&session, &cmd_key, &m).await;
+            }
+            _ = stale_wakeup => {
+                stale_at = None;
+                let m = edge.command(d, &stats);
+                put(&session, &cmd_key, &m).await;
+            }
+            s = plans.recv_async() => {
+                let Ok(s) = s else { break };
+                stats.add("plans", 1.0);
+                if let Some((stamp, traj, safe)) = accept(&s, &stats, "Plan", |m: pb::Plan| petrel_msgs::plan(&m, d, config.dim)) {
+                    if stamp.seq < edge.plan_seq {
+                        stats.add("out_of_order", 1.0);
+                        continue;
+                    }
+                    let now = edge.now();
+                    edge.controller.set_plan(traj, safe, now);
+                    stale_at = Some(tokio::time::Instant::now() + stale_after);
+                    edge.plan_seq = stamp.seq;
+                    edge.plan_time_s = stamp.time_s;
+                    // Answer a new plan at once with its first control.
+                    let m = edge.command(d, &stats);
+                    put(&session, &cmd_key, &m).await;
+                }
+            }
+            s = states.recv_async() => {
+                let Ok(s) = s else { break };
+                if let Some(st) = accept(&s, &stats, "StateEstimate", |m: pb::StateEstimate| petrel_msgs::state_estimate(&m, d, config.dim)) {
+                    edge.position = Some(st.position);
+                }
+            }
+            s = obstacles.recv_async() => {
+                let Ok(s) = s else { break };
+                if let Some((_, f)) = accept(&s, &stats, "ObstacleForecast", |m: pb::ObstacleForecast| petrel_msgs::forecast(&m, d, config.dim)) {
+                    edge.forecast = Some(f);
+                }
+            }
+        }
+    }
+    // A last hover command on the way out.
+    let mut stop = edge.command(d, &stats);
+    stop.velocity = vec![0.0; config.dim];
+    stop.hover = true;
+    stop.reason = "shutdown".into();
+    put(&session, &cmd_key, &stop).await;
+    Ok(())
+}

@@ -1,0 +1,157 @@
+//! The zenoh round trip of one projection request, against the same batch
+//! projected in-process. The batches are real: recorded from D-SafeMPC's
+//! reverse process on the static scenario (B = 8, H = 32). The remote path is
+//! the sampler's own (`RemoteProjector`: encode, query, project on a replica,
+//! reply, decode, verify), through an in-process router on loopback TCP.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use petrel_core::diffusion::planner::{preset, DiffusionPlanner};
+use petrel_core::eval::{run_trial, TrialOptions};
+use petrel_core::problem::PlanningProblem;
+use petrel_core::projection::{ParallelProjector, ProjectionError, ProjectionReport, ProjectionSettings, Projector};
+use petrel_core::scenario::Scenario;
+use petrel_core::trajectory::Trajectory;
+use petrel_mission::Services;
+use petrel_sampler::RemoteProjector;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+type Batch = (
+    PlanningProblem,
+    ProjectionSettings,
+    Vec<Trajectory>,
+    Vec<Option<Trajectory>>,
+);
+
+/// Projects locally and keeps a copy of every batch.
+struct Recorder {
+    inner: ParallelProjector,
+    batches: Arc<Mutex<Vec<Batch>>>,
+}
+
+impl Projector for Recorder {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        warm: Option<&Trajectory>,
+    ) -> ProjectionReport {
+        self.inner.project(problem, settings, target, warm)
+    }
+
+    fn project_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
+    ) -> Result<Vec<ProjectionReport>, ProjectionError> {
+        self.batches
+            .lock()
+            .unwrap()
+            .push((problem.clone(), settings.clone(), targets.to_vec(), warms.to_vec()));
+        self.inner.project_batch(problem, settings, targets, warms)
+    }
+}
+
+fn recorded_batches() -> Vec<Batch> {
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    std::env::set_current_dir(&root).unwrap();
+    let sc = Scenario::load(root.join("scenarios/static.toml")).unwrap();
+    let batches = Arc::new(Mutex::new(Vec::new()));
+    let rec = Recorder {
+        inner: ParallelProjector::new(2),
+        batches: batches.clone(),
+    };
+    let mut planner = DiffusionPlanner::with_projector("dsafempc", preset("dsafempc").unwrap(), Box::new(rec)).unwrap();
+    let mut short = sc.clone();
+    short.max_steps = 5;
+    run_trial(&short, &mut planner, 0, 0, &TrialOptions::default()).unwrap();
+    let all = batches.lock().unwrap().clone();
+    // Every 10th batch: early (noisy) and late (nearly clean) denoising steps.
+    all.into_iter().step_by(10).collect()
+}
+
+fn roundtrip(c: &mut Criterion) {
+    let batches = recorded_batches();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let mut services = rt.block_on(Services::new(None)).unwrap();
+    for id in ["a", "b", "c"] {
+        rt.block_on(services.start_projector(id)).unwrap();
+    }
+    let session = rt.block_on(services.session()).unwrap();
+    let stats = petrel_service::Stats::default();
+    let mut remote = RemoteProjector::new(&session, "d1", Duration::from_secs(5), 1, stats.clone()).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(stats.get("projectors"), 3.0, "the replicas are not all alive");
+
+    let mut g = c.benchmark_group("projection_request");
+    g.sample_size(30).measurement_time(Duration::from_secs(4));
+    let mut local1 = ParallelProjector::new(1);
+    g.bench_function("in_process_1_thread", |b| {
+        b.iter(|| {
+            for (p, s, t, w) in &batches {
+                local1.project_batch(p, s, t, w).unwrap();
+            }
+        })
+    });
+    let mut local2 = ParallelProjector::new(2);
+    g.bench_function("in_process_2_threads", |b| {
+        b.iter(|| {
+            for (p, s, t, w) in &batches {
+                local2.project_batch(p, s, t, w).unwrap();
+            }
+        })
+    });
+    g.bench_function("zenoh_3_replicas", |b| {
+        b.iter(|| {
+            for (p, s, t, w) in &batches {
+                remote.project_batch(p, s, t, w).unwrap();
+            }
+        })
+    });
+    for id in ["projector-b", "projector-c"] {
+        let r = services.take(id).unwrap();
+        rt.block_on(r.stop()).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(stats.get("projectors"), 1.0);
+    g.bench_function("zenoh_1_replica", |b| {
+        b.iter(|| {
+            for (p, s, t, w) in &batches {
+                remote.project_batch(p, s, t, w).unwrap();
+            }
+        })
+    });
+    // The transport alone: a batch of one trivial candidate (the goal itself).
+    let (p, s, t, _) = &batches[0];
+    let mut hover = t[0].clone();
+    for k in 0..=hover.horizon {
+        for a in 0..hover.dim {
+            hover.positions[k * hover.dim + a] = p.p0[a];
+        }
+    }
+    hover.controls.iter_mut().for_each(|u| *u = 0.0);
+    let one = vec![hover];
+    g.bench_function("zenoh_1_replica_trivial_candidate", |b| {
+        b.iter(|| remote.project_batch(p, s, &one, &[None]).unwrap())
+    });
+    g.bench_function("in_process_trivial_candidate", |b| {
+        b.iter(|| local1.project_batch(p, s, &one, &[None]).unwrap())
+    });
+    g.finish();
+    eprintln!(
+        "{} batches per iteration; fallbacks {}",
+        batches.len(),
+        stats.get("fallback_shards")
+    );
+    drop(remote);
+    rt.block_on(services.shutdown()).unwrap();
+}
+
+criterion_group!(benches, roundtrip);
+criterion_main!(benches);

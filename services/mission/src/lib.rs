@@ -1,0 +1,269 @@
+//! A whole mission in one process (`petrel run`, and the end-to-end tests):
+//! a zenoh router session on loopback, then every service on its own client
+//! session connected to it — relay, tracker, projection replicas, sampler,
+//! edge — and the simulator flying the scenario to its end. The same
+//! services run as separate processes with no code change.
+
+use anyhow::{anyhow, Context, Result};
+use petrel_core::edge::EdgeSettings;
+use petrel_core::eval::TrialResult;
+use petrel_core::planner::PlannerConfig;
+use petrel_core::problem::MissionSpec;
+use petrel_core::relay::RelaySettings;
+use petrel_core::scenario::Scenario;
+use petrel_edge::EdgeConfig;
+use petrel_projector::ProjectorConfig;
+use petrel_relay::RelayConfig;
+use petrel_sampler::{SamplerConfig, SamplerStatsHandle};
+use petrel_service::{open, Mode, Shutdown, ShutdownTrigger, ZenohArgs};
+use petrel_sim::{Pace, SimConfig};
+use petrel_tracker::{TrackerConfig, TrackerKind};
+use std::time::Duration;
+use tokio::task::JoinHandle;
+use zenoh::Session;
+
+/// What to fly, and how the services are set up.
+#[derive(Clone, Debug)]
+pub struct MissionConfig {
+    pub drone: String,
+    pub scenario: Scenario,
+    pub planner: String,
+    pub planner_config: PlannerConfig,
+    pub seed: u64,
+    pub trial: u64,
+    /// Projection replicas to start (0: the sampler projects locally).
+    pub projectors: usize,
+    pub tracker: TrackerKind,
+    pub pace: Pace,
+    pub edge: EdgeSettings,
+    /// Connect to this router instead of starting one in the process.
+    pub router: Option<String>,
+    pub relay: RelaySettings,
+}
+
+impl MissionConfig {
+    pub fn new(scenario: Scenario, planner: &str, seed: u64, trial: u64) -> Self {
+        let edge = EdgeSettings {
+            dt: scenario.dt,
+            u_max: scenario.robot.u_max,
+            robot_radius: scenario.robot.radius,
+            ..EdgeSettings::default()
+        };
+        MissionConfig {
+            drone: "d1".into(),
+            scenario,
+            planner: planner.into(),
+            planner_config: PlannerConfig::default(),
+            seed,
+            trial,
+            projectors: 1,
+            // The simulator's detection ids are the obstacles' own: the per-id
+            // Kalman tracker is `petrel eval`'s, so the mission matches it.
+            tracker: TrackerKind::Ids,
+            pace: Pace::Lockstep,
+            edge,
+            router: None,
+            relay: exact_state_relay(),
+        }
+    }
+}
+
+/// The relay's settings for the simulator, whose raw state is exact: no
+/// measurement noise in the filter, so the estimate is the state itself (as
+/// `petrel eval` plans from it); the gate and the rate limit stay.
+pub fn exact_state_relay() -> RelaySettings {
+    let mut r = RelaySettings::default();
+    r.filter.measurement_noise = 0.0;
+    r
+}
+
+/// One running service.
+pub struct Running {
+    pub name: String,
+    trigger: ShutdownTrigger,
+    session: Session,
+    task: JoinHandle<Result<()>>,
+}
+
+impl Running {
+    /// Stops the service and closes its session (its liveliness token goes).
+    pub async fn stop(self) -> Result<()> {
+        self.trigger.trigger();
+        let r = tokio::time::timeout(Duration::from_secs(10), self.task)
+            .await
+            .map_err(|_| anyhow!("{} did not stop within 10 s", self.name))?;
+        let _ = self.session.close().await;
+        r.map_err(|e| anyhow!("{} panicked: {e}", self.name))?
+            .with_context(|| format!("{} failed", self.name))
+    }
+
+    /// Kills the service the hard way: the task is aborted and the session
+    /// closed, with no clean undeclaration.
+    pub async fn kill(self) {
+        self.task.abort();
+        let _ = self.session.close().await;
+    }
+}
+
+/// The services of a mission, on one router.
+pub struct Services {
+    pub endpoint: String,
+    router: Option<Session>,
+    pub running: Vec<Running>,
+    pub sampler_stats: Option<SamplerStatsHandle>,
+}
+
+/// A free loopback TCP port (bound and released; the router takes it next).
+fn free_port() -> Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("while looking for a free port")?;
+    Ok(l.local_addr()?.port())
+}
+
+impl Services {
+    /// A router on loopback, or the one at `endpoint`.
+    pub async fn new(endpoint: Option<String>) -> Result<Services> {
+        let (endpoint, router) = match endpoint {
+            Some(e) => (e, None),
+            None => {
+                let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+                let args = ZenohArgs {
+                    mode: Some(Mode::Router),
+                    listen: vec![endpoint.clone()],
+                    ..ZenohArgs::default()
+                };
+                let router = open(&args).await.context("while starting the in-process router")?;
+                (endpoint, Some(router))
+            }
+        };
+        Ok(Services {
+            endpoint,
+            router,
+            running: Vec::new(),
+            sampler_stats: None,
+        })
+    }
+
+    /// A new client session on the router.
+    pub async fn session(&self) -> Result<Session> {
+        open(&ZenohArgs::client_of(&self.endpoint)).await
+    }
+
+    /// Starts `f` on its own session.
+    pub async fn spawn<F, Fut>(&mut self, name: &str, f: F) -> Result<()>
+    where
+        F: FnOnce(Session, Shutdown) -> Fut,
+        Fut: std::future::Future<Output = Result<()>> + Send + 'static,
+    {
+        let session = self.session().await?;
+        let (trigger, shutdown) = Shutdown::new();
+        let task = tokio::spawn(f(session.clone(), shutdown));
+        self.running.push(Running {
+            name: name.to_string(),
+            trigger,
+            session,
+            task,
+        });
+        Ok(())
+    }
+
+    /// Takes a running service out (to stop or kill it).
+    pub fn take(&mut self, name: &str) -> Option<Running> {
+        let i = self.running.iter().position(|r| r.name == name)?;
+        Some(self.running.remove(i))
+    }
+
+    /// Starts projection replica `id` with `threads` projection threads.
+    pub async fn start_projector_with(&mut self, id: &str, threads: usize) -> Result<()> {
+        let config = ProjectorConfig {
+            id: id.to_string(),
+            threads: threads.max(1),
+        };
+        self.spawn(&format!("projector-{id}"), |s, stop| {
+            petrel_projector::run(s, config, stop)
+        })
+        .await
+    }
+
+    /// Starts projection replica `id` with one thread.
+    pub async fn start_projector(&mut self, id: &str) -> Result<()> {
+        self.start_projector_with(id, 1).await
+    }
+
+    /// Starts every service but the simulator for `m`.
+    pub async fn start_all(&mut self, m: &MissionConfig) -> Result<()> {
+        let (d, sc) = (m.drone.clone(), &m.scenario);
+        let relay = RelayConfig {
+            drone: d.clone(),
+            dim: sc.dim,
+            id: "0".into(),
+            settings: m.relay.clone(),
+        };
+        self.spawn("relay", |s, stop| petrel_relay::run(s, relay, stop)).await?;
+        let mut tracker = TrackerConfig::new(&d, sc.dim, sc.dt, sc.sensing.position_noise);
+        tracker.kind = m.tracker;
+        self.spawn("tracker", |s, stop| petrel_tracker::run(s, tracker, stop))
+            .await?;
+        // The replicas share this machine's cores.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        for i in 0..m.projectors {
+            self.start_projector_with(&i.to_string(), cores / m.projectors).await?;
+        }
+        let edge = EdgeConfig {
+            drone: d.clone(),
+            dim: sc.dim,
+            id: "0".into(),
+            rate_hz: 20.0,
+            settings: m.edge.clone(),
+        };
+        self.spawn("edge", |s, stop| petrel_edge::run(s, edge, stop)).await?;
+        let mut sampler = SamplerConfig::new(&d, MissionSpec::from(sc), &m.planner);
+        sampler.planner_config = m.planner_config.clone();
+        sampler.seed = m.seed;
+        sampler.trial = m.trial;
+        sampler.remote_projection = m.projectors > 0;
+        let handle = SamplerStatsHandle::default();
+        self.sampler_stats = Some(handle.clone());
+        self.spawn("sampler", |s, stop| petrel_sampler::run_with(s, sampler, stop, handle))
+            .await?;
+        Ok(())
+    }
+
+    /// Stops every service and the router.
+    pub async fn shutdown(mut self) -> Result<()> {
+        let mut first_error = None;
+        for r in self.running.drain(..).rev() {
+            if let Err(e) = r.stop().await {
+                tracing::warn!("{e:#}");
+                first_error.get_or_insert(e);
+            }
+        }
+        if let Some(router) = self.router.take() {
+            let _ = router.close().await;
+        }
+        first_error.map_or(Ok(()), Err)
+    }
+}
+
+/// The simulator's configuration for `m`.
+pub fn sim_config(m: &MissionConfig) -> SimConfig {
+    let mut sim = SimConfig::new(&m.drone, m.scenario.clone(), m.seed, m.trial);
+    sim.pace = m.pace;
+    if m.projectors > 0 {
+        sim.wait_for.push("projector".into());
+    }
+    sim
+}
+
+/// Flies mission `m` with every service in this process.
+pub async fn fly(m: &MissionConfig) -> Result<TrialResult> {
+    let mut services = Services::new(m.router.clone()).await?;
+    services.start_all(m).await?;
+    let session = services.session().await?;
+    let (_trigger, shutdown) = Shutdown::new();
+    let result = petrel_sim::run(session.clone(), sim_config(m), shutdown).await;
+    let _ = session.close().await;
+    let stopped = services.shutdown().await;
+    let result = result?;
+    stopped?;
+    Ok(result)
+}

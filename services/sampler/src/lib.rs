@@ -1,0 +1,467 @@
+//! `petrel-sampler`: holds the diffusion model and runs the core's planner
+//! (D-SafeMPC by default) on the bus. It takes the state estimate
+//! (`petrel/<d>/state`), the obstacle forecast (`petrel/<d>/obstacles`) and
+//! the goal (`petrel/<d>/goal`), and publishes the plan (`petrel/<d>/plan`).
+//! Every batch projection of the reverse process goes to the projection
+//! replicas alive on the bus ([`RemoteProjector`]): sharded across them, each
+//! shard under a deadline, with the local projection as the fallback for a
+//! shard whose replica is slow, refuses, or dies.
+//!
+//! Planning runs on its own thread (it is CPU work, and the remote projector
+//! blocks on zenoh's synchronous API); the async tasks only decode and hand
+//! inputs over. A plan answers the state it was made from: its header carries
+//! the state's sequence number.
+
+use anyhow::{anyhow, Result};
+use petrel_core::eval::planner_seed;
+use petrel_core::planner::{self, Observation, Planner, PlannerConfig};
+use petrel_core::prediction::ObstacleForecast;
+use petrel_core::problem::{MissionSpec, PlanningProblem};
+use petrel_core::projection::{
+    true_violation, ParallelProjector, ProjectionError, ProjectionReport, ProjectionSettings, Projector,
+};
+use petrel_core::trajectory::Trajectory;
+use petrel_msgs::{keys, pb, Stamp, State};
+use petrel_service::{accept, announce, Shutdown, Stats, ZContext};
+use std::collections::{BTreeSet, HashMap};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+/// Settings of the sampler service.
+#[derive(Clone, Debug)]
+pub struct SamplerConfig {
+    pub drone: String,
+    pub id: String,
+    pub mission: MissionSpec,
+    pub planner: String,
+    pub planner_config: PlannerConfig,
+    /// The planner's seed is `planner_seed(seed, trial)`, as in `petrel eval`.
+    pub seed: u64,
+    pub trial: u64,
+    /// Shard projections over the live replicas (else all local).
+    pub remote_projection: bool,
+    /// How long one shard may take before the local projection redoes it.
+    pub projection_deadline: Duration,
+    /// Threads of the local (fallback) projection.
+    pub local_threads: usize,
+    /// How long to wait for the forecast of a state's step before planning
+    /// with the latest one.
+    pub forecast_wait: Duration,
+}
+
+impl SamplerConfig {
+    pub fn new(drone: &str, mission: MissionSpec, planner: &str) -> Self {
+        SamplerConfig {
+            drone: drone.into(),
+            id: "0".into(),
+            mission,
+            planner: planner.into(),
+            planner_config: PlannerConfig::default(),
+            seed: 0,
+            trial: 0,
+            remote_projection: true,
+            projection_deadline: Duration::from_millis(250),
+            local_threads: 2,
+            forecast_wait: Duration::from_millis(200),
+        }
+    }
+}
+
+/// A projector that shards each batch over the projection replicas alive on
+/// the bus (`petrel/alive/projector/<id>`, found through a liveliness
+/// subscriber), under a deadline, and projects locally what does not come
+/// back in time. A remote report is only taken as safe when its trajectory
+/// passes the core's own check of the true constraints here.
+pub struct RemoteProjector {
+    session: Session,
+    drone: String,
+    live: Arc<Mutex<BTreeSet<String>>>,
+    /// Replicas that missed a deadline are skipped until this time.
+    suspended: HashMap<String, Instant>,
+    local: ParallelProjector,
+    deadline: Duration,
+    stats: Stats,
+    seq: u64,
+    _liveliness: zenoh::pubsub::Subscriber<()>,
+}
+
+impl RemoteProjector {
+    pub fn new(session: &Session, drone: &str, deadline: Duration, local_threads: usize, stats: Stats) -> Result<Self> {
+        let live = Arc::new(Mutex::new(BTreeSet::new()));
+        let (l, st) = (live.clone(), stats.clone());
+        let sub = session
+            .liveliness()
+            .declare_subscriber(keys::ALIVE_PROJECTORS)
+            .history(true)
+            .callback(move |s| {
+                let id = s.key_expr().as_str().rsplit('/').next().unwrap_or_default().to_string();
+                let mut set = l.lock().unwrap_or_else(|p| p.into_inner());
+                match s.kind() {
+                    SampleKind::Put => {
+                        tracing::info!("projector {id} is alive");
+                        set.insert(id);
+                    }
+                    SampleKind::Delete => {
+                        tracing::warn!("projector {id} is gone");
+                        set.remove(&id);
+                    }
+                }
+                st.set("projectors", set.len() as f64);
+            })
+            .wait()
+            .zctx(|| "subscribing to the projectors' liveliness".into())?;
+        Ok(RemoteProjector {
+            session: session.clone(),
+            drone: drone.into(),
+            live,
+            suspended: HashMap::new(),
+            local: ParallelProjector::new(local_threads),
+            deadline,
+            stats,
+            seq: 0,
+            _liveliness: sub,
+        })
+    }
+
+    /// The replicas to use now.
+    fn replicas(&mut self) -> Vec<String> {
+        let now = Instant::now();
+        self.suspended.retain(|_, until| *until > now);
+        let live = self.live.lock().unwrap_or_else(|p| p.into_inner());
+        live.iter()
+            .filter(|id| !self.suspended.contains_key(*id))
+            .cloned()
+            .collect()
+    }
+
+    /// Waits for one shard's reply and checks it.
+    fn receive(
+        &self,
+        replies: &zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>,
+        until: Instant,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        expected: usize,
+    ) -> Result<Vec<ProjectionReport>, String> {
+        let left = until.saturating_duration_since(Instant::now());
+        let reply = match replies.recv_timeout(left) {
+            Ok(Some(r)) => r,
+            Ok(None) => return Err("no reply before the deadline".into()),
+            Err(e) => return Err(format!("the query ended without a reply: {e}")),
+        };
+        let sample = reply
+            .result()
+            .map_err(|e| format!("the replica answered an error: {:?}", e.payload().to_bytes()))?;
+        let m: pb::ProjectReply = petrel_msgs::decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())?;
+        let mut reports = petrel_msgs::project_reply(&m, problem, expected).map_err(|e| e.to_string())?;
+        for r in &mut reports {
+            if r.safe && true_violation(problem, &r.trajectory, true) > settings.feasibility_tolerance {
+                self.stats.add("remote_unverified", 1.0);
+                r.safe = false;
+            }
+        }
+        Ok(reports)
+    }
+}
+
+impl Projector for RemoteProjector {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        warm: Option<&Trajectory>,
+    ) -> ProjectionReport {
+        self.local.project(problem, settings, target, warm)
+    }
+
+    fn project_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
+    ) -> Result<Vec<ProjectionReport>, ProjectionError> {
+        let replicas = self.replicas();
+        let n = targets.len();
+        if replicas.is_empty() || n == 0 {
+            self.stats.add("local_batches", 1.0);
+            return self.local.project_batch(problem, settings, targets, warms);
+        }
+        let shards = replicas.len().min(n);
+        let chunk = n.div_ceil(shards);
+        let until = Instant::now() + self.deadline;
+        let mut pending = Vec::with_capacity(shards);
+        for (i, id) in replicas.iter().take(shards).enumerate() {
+            let range = i * chunk..((i + 1) * chunk).min(n);
+            if range.is_empty() {
+                continue;
+            }
+            self.seq += 1;
+            let w: Vec<Option<Trajectory>> = range.clone().map(|k| warms.get(k).cloned().flatten()).collect();
+            let request = petrel_msgs::project_request(
+                petrel_msgs::header(&self.drone, self.seq, 0.0),
+                problem,
+                settings,
+                &targets[range.clone()],
+                &w,
+            );
+            let sent = self
+                .session
+                .get(keys::projector(id))
+                .payload(petrel_msgs::encode(&request))
+                .timeout(self.deadline)
+                .wait();
+            pending.push((id.clone(), range, sent));
+        }
+        let mut out: Vec<Option<ProjectionReport>> = vec![None; n];
+        for (id, range, sent) in pending {
+            let got = match &sent {
+                Ok(replies) => self.receive(replies, until, problem, settings, range.len()),
+                Err(e) => Err(format!("the query could not be sent: {e}")),
+            };
+            match got {
+                Ok(reports) => {
+                    self.stats.add("remote_shards", 1.0);
+                    for (slot, r) in out[range].iter_mut().zip(reports) {
+                        *slot = Some(r);
+                    }
+                }
+                Err(why) => {
+                    tracing::warn!("projector {id}: {why}; projecting its shard locally");
+                    self.stats.add("fallback_shards", 1.0);
+                    self.suspended.insert(id, Instant::now() + Duration::from_secs(1));
+                    let w: Vec<Option<Trajectory>> = range.clone().map(|k| warms.get(k).cloned().flatten()).collect();
+                    let reports = self
+                        .local
+                        .project_batch(problem, settings, &targets[range.clone()], &w)?;
+                    for (slot, r) in out[range].iter_mut().zip(reports) {
+                        *slot = Some(r);
+                    }
+                }
+            }
+        }
+        // Targets past the shards (none, by construction) are projected here.
+        for (k, slot) in out.iter_mut().enumerate() {
+            if slot.is_none() {
+                *slot = Some(
+                    self.local
+                        .project(problem, settings, &targets[k], warms.get(k).and_then(|w| w.as_ref())),
+                );
+            }
+        }
+        Ok(out.into_iter().map(|r| r.expect("every slot filled")).collect())
+    }
+}
+
+/// What the async side hands to the planning thread.
+enum Input {
+    State(State),
+    Forecast(Stamp, ObstacleForecast),
+    Goal(Vec<f64>),
+}
+
+fn inside(mission: &MissionSpec, p: &[f64]) -> bool {
+    (0..mission.dim).all(|a| p[a] >= mission.bounds_min[a] && p[a] <= mission.bounds_max[a])
+}
+
+/// The planning thread: plans on every new state once the goal and the
+/// state's forecast are there, and publishes the plan.
+fn plan_loop(
+    inputs: mpsc::Receiver<Input>,
+    mut planner: Box<dyn Planner>,
+    config: SamplerConfig,
+    session: Session,
+    stats: Stats,
+    stop: Arc<AtomicBool>,
+) {
+    let d = config.drone.clone();
+    let mission = &config.mission;
+    let plan_key = keys::plan(&d);
+    let mut goal: Option<Vec<f64>> = None;
+    let mut forecast: Option<(Stamp, ObstacleForecast)> = None;
+    let mut state: Option<(State, Instant)> = None;
+    let mut last_planned = 0u64;
+    let mut durations: Vec<f64> = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        let mut batch = Vec::new();
+        match inputs.recv_timeout(Duration::from_millis(20)) {
+            Ok(i) => batch.push(i),
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        // Take everything queued before deciding, so a plan uses the newest inputs.
+        batch.extend(inputs.try_iter());
+        for input in batch {
+            match input {
+                Input::State(s) => {
+                    if s.stamp.seq > last_planned || s.stamp.seq == 0 {
+                        state = Some((s, Instant::now()));
+                    }
+                }
+                Input::Forecast(st, f) => forecast = Some((st, f)),
+                Input::Goal(g) => {
+                    if inside(mission, &g) {
+                        tracing::info!("new goal {g:?}");
+                        stats.set_state("planning", format!("goal {g:?}"));
+                        goal = Some(g);
+                    } else {
+                        tracing::warn!(
+                            "refused goal {g:?}: outside the workspace [{:?}, {:?}]",
+                            mission.bounds_min,
+                            mission.bounds_max
+                        );
+                        stats.add("refused_goals", 1.0);
+                        stats.set_state(
+                            if goal.is_some() { "planning" } else { "waiting" },
+                            format!("refused goal {g:?}: outside the workspace"),
+                        );
+                    }
+                }
+            }
+        }
+        let (Some(g), Some((s, arrived))) = (goal.as_ref(), state.as_ref()) else {
+            continue;
+        };
+        if s.stamp.seq != 0 && s.stamp.seq <= last_planned {
+            continue;
+        }
+        let Some((fst, f)) = forecast.as_ref() else {
+            continue;
+        };
+        if fst.seq < s.stamp.seq && arrived.elapsed() < config.forecast_wait {
+            continue;
+        }
+        let obs = Observation {
+            time: s.stamp.time_s,
+            position: &s.position,
+            goal: g,
+            forecast: f,
+        };
+        let started = Instant::now();
+        match planner.plan(mission, &obs) {
+            Ok(plan) => {
+                let ms = started.elapsed().as_secs_f64() * 1e3;
+                durations.push(ms);
+                let m = pb::Plan {
+                    header: Some(petrel_msgs::header(&d, s.stamp.seq, s.stamp.time_s)),
+                    trajectory: Some((&plan.trajectory).into()),
+                    safe: plan.safe,
+                    planning_ms: ms,
+                    planner: config.planner.clone(),
+                    denoise_ms: plan.times.denoise,
+                    guidance_ms: plan.times.guidance,
+                    projection_ms: plan.times.projection,
+                    selection_ms: plan.times.selection,
+                };
+                if let Err(e) = session.put(&plan_key, petrel_msgs::encode(&m)).wait() {
+                    tracing::warn!("could not publish the plan: {e}");
+                }
+                stats.add("plans", 1.0);
+                if !plan.safe {
+                    stats.add("unsafe_plans", 1.0);
+                }
+                stats.set("last_plan_ms", ms);
+                stats.set("mean_plan_ms", durations.iter().sum::<f64>() / durations.len() as f64);
+                stats.set("last_seq", s.stamp.seq as f64);
+                stats.set_state("planning", format!("goal {g:?}"));
+            }
+            Err(e) => {
+                tracing::warn!("planning failed for state {}: {e}", s.stamp.seq);
+                stats.add("planning_errors", 1.0);
+                stats.set_state("error", e.to_string());
+            }
+        }
+        last_planned = s.stamp.seq;
+        state = None;
+    }
+}
+
+/// The sampler's statistics, readable from outside (tests, `petrel run`).
+pub type SamplerStatsHandle = Stats;
+
+/// Runs the sampler until `shutdown`.
+pub async fn run(session: Session, config: SamplerConfig, shutdown: Shutdown) -> Result<()> {
+    run_with(session, config, shutdown, Stats::default()).await
+}
+
+/// [`run`], keeping its statistics in `stats`.
+pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdown, stats: Stats) -> Result<()> {
+    stats.set_state("waiting", "no goal yet");
+    let d = config.drone.clone();
+    let dim = config.mission.dim;
+    let mut planner = if config.remote_projection {
+        let remote = RemoteProjector::new(
+            &session,
+            &d,
+            config.projection_deadline,
+            config.local_threads,
+            stats.clone(),
+        )?;
+        planner::build_with_projector(&config.planner, &config.planner_config, Box::new(remote))?
+    } else {
+        planner::build(&config.planner, &config.planner_config)?
+    };
+    planner.reset(planner_seed(config.seed, config.trial));
+    let subscribe = |key: String| {
+        let s = session.clone();
+        async move {
+            s.declare_subscriber(key.clone())
+                .await
+                .zctx(|| format!("subscribing to {key}"))
+        }
+    };
+    let states = subscribe(keys::state(&d)).await?;
+    let forecasts = subscribe(keys::obstacles(&d)).await?;
+    let goals = subscribe(keys::goal(&d)).await?;
+    let (tx, rx) = mpsc::channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let thread = {
+        let (session, stats, stop, config) = (session.clone(), stats.clone(), stop.clone(), config.clone());
+        std::thread::Builder::new()
+            .name("petrel-planning".into())
+            .spawn(move || plan_loop(rx, planner, config, session, stats, stop))?
+    };
+    let _presence = announce(
+        &session,
+        "sampler",
+        &config.id,
+        &d,
+        keys::status(&d, "sampler"),
+        stats.clone(),
+    )
+    .await?;
+    tracing::info!("sampler ready: {} for drone {d}", config.planner);
+    loop {
+        let input = tokio::select! {
+            _ = shutdown.wait() => break,
+            s = states.recv_async() => {
+                let Ok(s) = s else { break };
+                accept(&s, &stats, "StateEstimate", |m: pb::StateEstimate| petrel_msgs::state_estimate(&m, &d, dim)).map(Input::State)
+            }
+            s = forecasts.recv_async() => {
+                let Ok(s) = s else { break };
+                accept(&s, &stats, "ObstacleForecast", |m: pb::ObstacleForecast| petrel_msgs::forecast(&m, &d, dim))
+                    .map(|(st, f)| Input::Forecast(st, f))
+            }
+            s = goals.recv_async() => {
+                let Ok(s) = s else { break };
+                accept(&s, &stats, "Goal", |m: pb::Goal| petrel_msgs::goal(&m, &d, dim)).map(|(_, g)| Input::Goal(g))
+            }
+        };
+        if let Some(i) = input {
+            if tx.send(i).is_err() {
+                break;
+            }
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    drop(tx);
+    tokio::task::spawn_blocking(move || thread.join())
+        .await?
+        .map_err(|_| anyhow!("the planning thread panicked"))?;
+    Ok(())
+}

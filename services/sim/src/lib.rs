@@ -1,0 +1,217 @@
+//! `petrel-sim`: plays a scenario's drone and obstacles over the bus, so a
+//! whole mission runs closed-loop with no hardware. Each step it publishes
+//! the obstacles' noisy detections (`petrel/<d>/obstacles/detections`) and the
+//! drone's raw state (`petrel/<d>/state/raw`), takes the edge's velocity
+//! command (`petrel/<d>/cmd`), and steps the core's [`Simulator`]; the core's
+//! [`TrialRecorder`] judges every step exactly as `petrel eval` does.
+//!
+//! Pacing: `lockstep` (default) steps as soon as the command answering the
+//! step's state arrives (its header carries the state's sequence number), or
+//! after `step_timeout` with the latest command received, so a mission is
+//! reproducible whatever the machine's speed; `realtime` steps every `dt` of
+//! wall time with the latest command, as a vehicle would.
+
+use anyhow::{bail, Result};
+use petrel_core::eval::{TrialRecorder, TrialResult};
+use petrel_core::planner::StageTimes;
+use petrel_core::scenario::Scenario;
+use petrel_core::sim::Simulator;
+use petrel_msgs::{keys, pb};
+use petrel_service::{accept, announce, put, wait_for_services, Shutdown, Stats, ZContext};
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+use zenoh::Session;
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Pace {
+    #[default]
+    Lockstep,
+    Realtime,
+}
+
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    pub drone: String,
+    pub scenario: Scenario,
+    pub seed: u64,
+    pub trial: u64,
+    pub pace: Pace,
+    /// Lockstep: how long to wait for the command answering a state before
+    /// stepping with the latest command.
+    pub step_timeout: Duration,
+    /// Services that must be alive before the first step (names of
+    /// `petrel/alive/<service>/<id>`), and how long to wait for them.
+    pub wait_for: Vec<String>,
+    pub wait_timeout: Duration,
+    /// Publish the trial's goal before the first step (as an operator would).
+    pub publish_goal: bool,
+}
+
+impl SimConfig {
+    pub fn new(drone: &str, scenario: Scenario, seed: u64, trial: u64) -> Self {
+        SimConfig {
+            drone: drone.into(),
+            scenario,
+            seed,
+            trial,
+            pace: Pace::Lockstep,
+            step_timeout: Duration::from_secs(5),
+            wait_for: ["relay", "tracker", "sampler", "edge"].map(String::from).to_vec(),
+            wait_timeout: Duration::from_secs(60),
+            publish_goal: true,
+        }
+    }
+}
+
+/// Flies the mission to its end and returns the trial, judged as `petrel eval` judges.
+pub async fn run(session: Session, config: SimConfig, shutdown: Shutdown) -> Result<TrialResult> {
+    let stats = Stats::default();
+    stats.set_state("waiting", "for the services");
+    let d = &config.drone;
+    let scenario = &config.scenario;
+    let dim = scenario.dim;
+    let cmds = session
+        .declare_subscriber(keys::cmd(d))
+        .await
+        .zctx(|| "subscribing to the commands".into())?;
+    let plans = session
+        .declare_subscriber(keys::plan(d))
+        .await
+        .zctx(|| "subscribing to the plans".into())?;
+    let _presence = announce(&session, "sim", "0", d, keys::status(d, "sim"), stats.clone()).await?;
+    wait_for_services(&session, &config.wait_for, config.wait_timeout, &shutdown).await?;
+
+    let mut sim = Simulator::new(scenario, config.seed, config.trial);
+    let mut rec = TrialRecorder::new(scenario, &sim, config.seed, config.trial, false);
+    if config.publish_goal {
+        let goal = pb::Goal {
+            header: Some(petrel_msgs::header(d, 0, 0.0)),
+            position: sim.world.goal.clone(),
+        };
+        put(&session, &keys::goal(d), &goal).await;
+    }
+    tracing::info!(
+        "flying {} seed {} trial {}: start {:?}, goal {:?}",
+        scenario.name,
+        config.seed,
+        config.trial,
+        sim.world.start,
+        sim.world.goal
+    );
+    stats.set_state("flying", "");
+    let (det_key, raw_key) = (keys::detections(d), keys::state_raw(d));
+    let mut latest: Vec<f64> = vec![0.0; dim];
+    let mut latest_reason = String::from("none");
+    let mut stages: HashMap<u64, StageTimes> = HashMap::new();
+    while !rec.done(&sim) {
+        if shutdown.is_set() {
+            bail!("stopped at step {}", sim.steps());
+        }
+        let seq = sim.steps() as u64 + 1;
+        let t = sim.time();
+        let detections = pb::Detections {
+            header: Some(petrel_msgs::header(d, seq, t)),
+            detections: sim
+                .measure()
+                .into_iter()
+                .map(|m| pb::Detection {
+                    id: m.id as u32,
+                    position: m.position,
+                    radius: m.radius,
+                })
+                .collect(),
+        };
+        put(&session, &det_key, &detections).await;
+        let state = pb::DroneState {
+            header: Some(petrel_msgs::header(d, seq, t)),
+            position: sim.drone_position().to_vec(),
+            velocity: latest.clone(),
+        };
+        put(&session, &raw_key, &state).await;
+        let published = Instant::now();
+        let deadline = match config.pace {
+            Pace::Lockstep => published + config.step_timeout,
+            Pace::Realtime => published + Duration::from_secs_f64(scenario.dt),
+        };
+        let mut answered: Option<f64> = None;
+        loop {
+            if config.pace == Pace::Lockstep && answered.is_some() {
+                break;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            tokio::select! {
+                _ = shutdown.wait() => break,
+                _ = tokio::time::sleep(deadline - now) => break,
+                s = cmds.recv_async() => {
+                    let Ok(s) = s else { break };
+                    let parsed = accept(&s, &stats, "VelocityCommand", |m: pb::VelocityCommand| {
+                        petrel_msgs::velocity_command(&m, d, dim).map(|(st, u)| (st, u, m.reason))
+                    });
+                    if let Some((st, u, reason)) = parsed {
+                        latest = u;
+                        latest_reason = reason;
+                        if st.seq == seq && answered.is_none() {
+                            answered = Some(published.elapsed().as_secs_f64() * 1e3);
+                        }
+                    }
+                }
+                s = plans.recv_async() => {
+                    let Ok(s) = s else { break };
+                    if let Some((st, times)) = accept(&s, &stats, "Plan", |m: pb::Plan| {
+                        petrel_msgs::plan(&m, d, dim).map(|(st, _, _)| (st, StageTimes {
+                            denoise: m.denoise_ms, guidance: m.guidance_ms,
+                            projection: m.projection_ms, selection: m.selection_ms,
+                        }))
+                    }) {
+                        stages.insert(st.seq, times);
+                    }
+                }
+            }
+        }
+        let ms = match answered {
+            Some(ms) => ms,
+            None => {
+                stats.add("steps_without_answer", 1.0);
+                published.elapsed().as_secs_f64() * 1e3
+            }
+        };
+        let safe = latest_reason != "unsafe";
+        let times = stages.remove(&seq).unwrap_or_default();
+        rec.command(&sim, &latest, ms, safe, times, None);
+        sim.step(&latest);
+        rec.stepped(&sim);
+        stats.set("step", sim.steps() as f64);
+        if sim.steps().is_multiple_of(50) {
+            tracing::info!("step {}: drone at {:?}", sim.steps(), sim.drone_position());
+        }
+    }
+    let result = rec.finish(&sim);
+    let s = &result.summary;
+    stats.set_state(
+        "done",
+        format!(
+            "goal reached {}, collision {}, {} steps",
+            s.goal_reached, s.collision, s.steps
+        ),
+    );
+    Ok(result)
+}
+
+/// Writes `result.json` (the format of `petrel eval`, one trial) and
+/// `log.json` (every step, for plots) into `dir`.
+pub fn write_report(dir: &std::path::Path, scenario: &str, planner: &str, result: &TrialResult) -> Result<()> {
+    use anyhow::Context;
+    std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
+    let eval = petrel_core::eval::EvalResult::aggregate(scenario, planner, 1, 1, vec![result.summary.clone()]);
+    for (name, text) in [
+        ("result.json", serde_json::to_string_pretty(&eval)?),
+        ("log.json", serde_json::to_string(&result.log)?),
+    ] {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| format!("while writing {}", p.display()))?;
+    }
+    Ok(())
+}

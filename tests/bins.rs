@@ -1,0 +1,85 @@
+//! The service binaries: their help answers, and bad input is refused with a
+//! clear error before anything touches the bus.
+
+use petrel_system_tests::{bin, free_port, wait_for_port};
+use std::path::Path;
+use std::process::Command;
+
+fn run(exe: &Path, args: &[&str]) -> (bool, String) {
+    let out = Command::new(exe).args(args).output().expect("running the binary");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+#[test]
+fn every_binary_explains_itself_and_its_keys() {
+    for (name, key) in [
+        ("petrel-relay", "petrel/<d>/state/raw"),
+        ("petrel-tracker", "petrel/<d>/obstacles/detections"),
+        ("petrel-projector", "petrel/svc/projector/<id>"),
+        ("petrel-edge", "petrel/<d>/cmd"),
+        ("petrel-sim", "petrel/<d>/state/raw"),
+        ("petrel-ctl", "status"),
+        ("petrel-router", "zenohd"),
+    ] {
+        let (ok, text) = run(&bin(name), &["--help"]);
+        assert!(ok, "{name} --help failed: {text}");
+        assert!(text.contains(key), "{name} --help does not mention {key}: {text}");
+        if name != "petrel-ctl" {
+            for flag in ["--mode", "--connect", "--listen", "--config", "--cfg"] {
+                assert!(text.contains(flag), "{name} lacks the shared flag {flag}");
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_input_is_refused_with_a_clear_error() {
+    let (ok, text) = run(&bin("petrel-relay"), &["--dim", "5"]);
+    assert!(!ok && text.contains("--dim must be 2 or 3"), "{text}");
+    let (ok, text) = run(&bin("petrel-edge"), &["--dim", "2", "--drone", "a/b"]);
+    assert!(!ok && text.contains("not one key chunk"), "{text}");
+    let (ok, text) = run(&bin("petrel-sim"), &["--scenario", "no/such/file.toml"]);
+    assert!(!ok && text.contains("no/such/file.toml"), "{text}");
+    let (ok, text) = run(&bin("petrel-tracker"), &["--dim", "2", "--dt=-1"]);
+    assert!(!ok && text.contains("--dt"), "{text}");
+    let (ok, text) = run(&bin("petrel-relay"), &["--dim", "2", "--cfg", "nonsense"]);
+    assert!(!ok && text.contains("KEY:VALUE"), "{text}");
+    let (ok, text) = run(&bin("petrel-ctl"), &["goal", "1"]);
+    assert!(!ok, "a one-coordinate goal was accepted: {text}");
+}
+
+#[test]
+fn a_service_stops_cleanly_on_sigterm() {
+    use std::time::{Duration, Instant};
+    let port = free_port();
+    let mut child = Command::new(bin("petrel-relay"))
+        .args(["--dim", "2", "--listen", &format!("tcp/127.0.0.1:{port}")])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_port(port, "the relay");
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("the relay did not stop within 10 s of SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let err = std::io::read_to_string(child.stderr.take().unwrap()).unwrap();
+    assert!(status.success(), "exit {status} after SIGTERM: {err}");
+    assert!(err.contains("shutting down"), "{err}");
+}

@@ -1,0 +1,267 @@
+//! End-to-end over real zenoh sessions on loopback: every service on its own
+//! session through an in-process router. Every await is under a timeout.
+
+use petrel_core::eval::{run_trial, TrialOptions};
+use petrel_core::planner;
+use petrel_mission::{fly, sim_config, MissionConfig, Services};
+use petrel_msgs::{keys, pb};
+use petrel_service::Shutdown;
+use petrel_sim::{self as sim, Pace};
+use petrel_system_tests::{scenario, within};
+use std::time::Duration;
+use zenoh::Session;
+
+fn first_difference(a: &[Vec<f64>], b: &[Vec<f64>], tol: f64) -> Option<usize> {
+    (0..a.len().max(b.len())).find(|&k| match (a.get(k), b.get(k)) {
+        (Some(x), Some(y)) => x.iter().zip(y).any(|(p, q)| (p - q).abs() > tol),
+        _ => true,
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
+    for planner_name in ["mpc-only", "dsafempc"] {
+        let sc = scenario("dynamic-1");
+        let mut p = planner::build(planner_name, &Default::default()).unwrap();
+        let local = run_trial(&sc, p.as_mut(), 0, 0, &TrialOptions::default()).unwrap();
+        let m = MissionConfig::new(sc.clone(), planner_name, 0, 0);
+        let bus = within(120, "the mission", fly(&m)).await.expect("the mission flies");
+        let k = first_difference(&local.log.commands, &bus.log.commands, 1e-6);
+        if let Some(k) = k {
+            panic!(
+                "{planner_name}: commands differ first at step {k}: eval {:?}, services {:?}",
+                local.log.commands.get(k),
+                bus.log.commands.get(k)
+            );
+        }
+        assert_eq!(local.summary.steps, bus.summary.steps);
+        assert_eq!(local.summary.goal_reached, bus.summary.goal_reached);
+        assert!(bus.summary.goal_reached && !bus.summary.collision);
+    }
+}
+
+/// The status of `service` of drone d1, over the bus.
+async fn status(session: &Session, service: &str) -> pb::Status {
+    let all = within(
+        10,
+        "a status query",
+        petrel_ctl::statuses(session, "d1", Duration::from_secs(2)),
+    )
+    .await
+    .unwrap();
+    let names: Vec<String> = all.iter().map(|s| s.service.clone()).collect();
+    all.into_iter()
+        .find(|s| s.service == service)
+        .unwrap_or_else(|| panic!("no status from {service} (answers from {names:?})"))
+}
+
+fn stat(s: &pb::Status, key: &str) -> f64 {
+    s.stats.get(key).copied().unwrap_or(0.0)
+}
+
+/// Waits (polling its status, at most 10 s) until `service` counts `key` at least `n` times.
+async fn counted(session: &Session, service: &str, key: &str, n: f64) {
+    within(10, &format!("{service} counting {key} >= {n}"), async {
+        loop {
+            let s = status(session, service).await;
+            if stat(&s, key) >= n {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+}
+
+/// Waits until the sampler has made `n` plans.
+async fn plans_made(services: &Services, n: f64) {
+    let stats = services.sampler_stats.clone().unwrap();
+    within(60, "the first plans", async {
+        while stats.get("plans") < n {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_projection_replica_killed_mid_mission_does_not_stop_it() {
+    let mut m = MissionConfig::new(scenario("dynamic-2"), "dsafempc", 1, 0);
+    m.projectors = 2;
+    let mut services = within(30, "starting", Services::new(None)).await.unwrap();
+    within(30, "starting the services", services.start_all(&m))
+        .await
+        .unwrap();
+    let session = services.session().await.unwrap();
+    let (_t, shutdown) = Shutdown::new();
+    let flight = tokio::spawn(sim::run(session.clone(), sim_config(&m), shutdown));
+    plans_made(&services, 10.0).await;
+    let stats = services.sampler_stats.clone().unwrap();
+    let remote_before = stats.get("remote_shards");
+    assert!(remote_before > 0.0, "the replicas took no shard before the kill");
+    services.take("projector-0").unwrap().kill().await;
+    let r = within(180, "the rest of the mission", flight)
+        .await
+        .unwrap()
+        .expect("the mission completes");
+    assert!(r.summary.goal_reached && !r.summary.collision, "{:?}", r.summary);
+    assert!(
+        stats.get("remote_shards") > remote_before,
+        "the surviving replica took no shard after the kill"
+    );
+    // The survivor is the only projector alive.
+    let live = petrel_service::alive(&session, Duration::from_secs(2)).await.unwrap();
+    let projectors: Vec<_> = live.iter().filter(|(s, _)| s == "projector").collect();
+    assert_eq!(projectors.len(), 1, "{live:?}");
+    within(30, "stopping", services.shutdown()).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_sampler_that_stops_publishing_makes_the_edge_brake_within_the_limit() {
+    let mut sc = scenario("dynamic-1");
+    sc.max_steps = 45;
+    let mut m = MissionConfig::new(sc, "mpc-only", 0, 0);
+    m.pace = Pace::Realtime;
+    m.projectors = 0;
+    let limit = m.edge.stale_after;
+    let mut services = within(30, "starting", Services::new(None)).await.unwrap();
+    within(30, "starting the services", services.start_all(&m))
+        .await
+        .unwrap();
+    let session = services.session().await.unwrap();
+    let plans = session.declare_subscriber(keys::plan("d1")).await.unwrap();
+    let cmds = session.declare_subscriber(keys::cmd("d1")).await.unwrap();
+    let (_t, shutdown) = Shutdown::new();
+    let flight = tokio::spawn(sim::run(session.clone(), sim_config(&m), shutdown));
+    plans_made(&services, 15.0).await;
+    within(10, "stopping the sampler", services.take("sampler").unwrap().stop())
+        .await
+        .unwrap();
+    // The last plan's stamp, then the first braking command after it.
+    let mut last_plan_us = 0;
+    while let Ok(Some(s)) = plans.try_recv() {
+        let p: pb::Plan = petrel_msgs::decode(&s.payload().to_bytes()).unwrap();
+        last_plan_us = p.header.unwrap().stamp_us;
+    }
+    assert!(last_plan_us > 0);
+    let brake_us = within(5, "a braking command", async {
+        loop {
+            let s = cmds.recv_async().await.unwrap();
+            let c: pb::VelocityCommand = petrel_msgs::decode(&s.payload().to_bytes()).unwrap();
+            let h = c.header.unwrap();
+            if c.hover && c.reason == "stale" && h.stamp_us > last_plan_us {
+                return h.stamp_us;
+            }
+        }
+    })
+    .await;
+    let waited = (brake_us - last_plan_us) as f64 * 1e-6;
+    eprintln!("the edge braked {waited:.3} s after the last plan (limit {limit} s)");
+    // The edge wakes up at the limit; 50 ms is left for the scheduling of a
+    // loaded machine.
+    assert!(
+        waited <= limit + 0.05,
+        "the edge braked {waited:.3} s after the last plan (limit {limit} s)"
+    );
+    let r = within(60, "the rest of the flight", flight).await.unwrap().unwrap();
+    assert!(!r.summary.collision, "{:?}", r.summary);
+    // Braked to a hover: the last commands are zero.
+    let last = r.log.commands.last().unwrap();
+    assert!(last.iter().all(|u| u.abs() < 1e-9), "still moving: {last:?}");
+    let edge = status(&session, "edge").await;
+    assert!(stat(&edge, "commands:stale") > 0.0);
+    within(30, "stopping", services.shutdown()).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn malformed_payloads_on_every_key_are_logged_counted_and_survived() {
+    let m = MissionConfig::new(scenario("static"), "mpc-only", 0, 0);
+    let mut services = within(30, "starting", Services::new(None)).await.unwrap();
+    within(30, "starting the services", services.start_all(&m))
+        .await
+        .unwrap();
+    let session = services.session().await.unwrap();
+    within(
+        30,
+        "the services",
+        petrel_service::wait_for_services(
+            &session,
+            &sim_config(&m).wait_for,
+            Duration::from_secs(20),
+            &Shutdown::new().1,
+        ),
+    )
+    .await
+    .unwrap();
+    let garbage = vec![0xff, 0x01, 0xfe, 0x07, 0x80];
+    let subscribed = [
+        keys::state_raw("d1"),
+        keys::detections("d1"),
+        keys::state("d1"),
+        keys::obstacles("d1"),
+        keys::goal("d1"),
+        keys::plan("d1"),
+    ];
+    for k in &subscribed {
+        session.put(k, garbage.clone()).await.unwrap();
+    }
+    // Valid protobuf, invalid content: a NaN, the wrong dimension, another drone.
+    let nan = pb::DroneState {
+        header: Some(petrel_msgs::header("d1", 1, 0.0)),
+        position: vec![f64::NAN, 1.0],
+        velocity: vec![],
+    };
+    session
+        .put(keys::state_raw("d1"), petrel_msgs::encode(&nan))
+        .await
+        .unwrap();
+    let wrong_dim = pb::Goal {
+        header: Some(petrel_msgs::header("d1", 1, 0.0)),
+        position: vec![1.0, 2.0, 3.0],
+    };
+    session
+        .put(keys::goal("d1"), petrel_msgs::encode(&wrong_dim))
+        .await
+        .unwrap();
+    let other = pb::Goal {
+        header: Some(petrel_msgs::header("d7", 1, 0.0)),
+        position: vec![1.0, 2.0],
+    };
+    session
+        .put(keys::goal("d1"), petrel_msgs::encode(&other))
+        .await
+        .unwrap();
+    // A goal outside the workspace is refused by the sampler.
+    petrel_ctl::set_goal(&session, "d1", &[-100.0, 5.0]).await.unwrap();
+    // Garbage to a projection replica gets an error reply, not silence.
+    let replies = session
+        .get(keys::projector("0"))
+        .payload(garbage.clone())
+        .timeout(Duration::from_secs(5))
+        .await
+        .unwrap();
+    let reply = within(10, "the projector's reply", replies.recv_async()).await.unwrap();
+    let r: pb::ProjectReply = petrel_msgs::decode(&reply.result().unwrap().payload().to_bytes()).unwrap();
+    assert!(!r.error.is_empty());
+    // Every service counts what it refused (polled: the puts are asynchronous).
+    for (service, key, at_least) in [
+        ("relay", "malformed", 2.0),
+        ("tracker", "malformed", 1.0),
+        ("sampler", "malformed", 5.0),
+        ("sampler", "refused_goals", 1.0),
+        ("edge", "malformed", 3.0),
+        ("projector", "malformed", 1.0),
+    ] {
+        counted(&session, service, key, at_least).await;
+    }
+    // ... and every service still works: the mission flies, and the
+    // simulator survives garbage on its own keys in flight.
+    let (_t, shutdown) = Shutdown::new();
+    let flight = tokio::spawn(sim::run(session.clone(), sim_config(&m), shutdown));
+    plans_made(&services, 3.0).await;
+    session.put(keys::cmd("d1"), garbage.clone()).await.unwrap();
+    counted(&session, "sim", "malformed", 1.0).await;
+    let r = within(120, "the mission", flight).await.unwrap().unwrap();
+    assert!(r.summary.goal_reached && !r.summary.collision, "{:?}", r.summary);
+    within(30, "stopping", services.shutdown()).await.unwrap();
+}

@@ -1,0 +1,97 @@
+//! The Python operator tool (tools/petrel_op.py, eclipse-zenoh 1.10.2 and
+//! protobuf classes generated from proto/) against a live mission.
+
+use petrel_mission::{sim_config, MissionConfig, Services};
+use petrel_service::Shutdown;
+use petrel_sim::{self as sim, Pace};
+use petrel_system_tests::{root, scenario, within};
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Duration;
+
+/// `$PETREL_PYTHON`, else the virtual environment `.ci/run` makes.
+fn python() -> PathBuf {
+    let p = std::env::var_os("PETREL_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("tools/.venv/bin/python"));
+    assert!(
+        p.exists(),
+        "{} is missing: python3 -m venv tools/.venv && tools/.venv/bin/pip install -r tools/requirements.txt",
+        p.display()
+    );
+    p
+}
+
+fn op(endpoint: &str, args: &[&str]) -> String {
+    let out = Command::new(python())
+        .arg(root().join("tools/petrel_op.py"))
+        .args(["--connect", endpoint])
+        .args(args)
+        .output()
+        .expect("running the Python tool");
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "petrel_op.py {args:?} failed: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn the_python_tool_lists_reads_status_and_sets_a_goal_on_a_live_mission() {
+    let sc = scenario("static");
+    let mut m = MissionConfig::new(sc, "mpc-only", 0, 0);
+    m.pace = Pace::Realtime;
+    let mut services = within(30, "starting", Services::new(None)).await.unwrap();
+    within(30, "starting the services", services.start_all(&m))
+        .await
+        .unwrap();
+    let session = services.session().await.unwrap();
+    let (stop_sim, shutdown) = Shutdown::new();
+    let flight = tokio::spawn(sim::run(session.clone(), sim_config(&m), shutdown));
+    let stats = services.sampler_stats.clone().unwrap();
+    within(60, "the first plans", async {
+        while stats.get("plans") < 3.0 {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await;
+    let ep = services.endpoint.clone();
+    let (ep2, ep3, ep4) = (ep.clone(), ep.clone(), ep.clone());
+    let listed = tokio::task::spawn_blocking(move || op(&ep2, &["list"])).await.unwrap();
+    for svc in ["relay", "tracker", "projector", "sampler", "edge", "sim"] {
+        assert!(listed.contains(svc), "{svc} not listed:\n{listed}");
+    }
+    let status = tokio::task::spawn_blocking(move || op(&ep3, &["status", "--json"]))
+        .await
+        .unwrap();
+    let sampler: serde_json::Value = status
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["service"] == "sampler")
+        .unwrap_or_else(|| panic!("no sampler status:\n{status}"));
+    assert!(sampler["stats"]["plans"].as_f64().unwrap() >= 3.0, "{sampler}");
+    tokio::task::spawn_blocking(move || op(&ep4, &["goal", "5.5", "4.5"]))
+        .await
+        .unwrap();
+    let got = within(10, "the sampler taking the Python tool's goal", async {
+        loop {
+            let all = petrel_ctl::statuses(&session, "d1", Duration::from_secs(1))
+                .await
+                .unwrap();
+            if let Some(s) = all
+                .iter()
+                .find(|s| s.service == "sampler" && s.message.contains("[5.5, 4.5]"))
+            {
+                return s.message.clone();
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await;
+    assert!(got.contains("goal"));
+    stop_sim.trigger();
+    let _ = tokio::time::timeout(Duration::from_secs(30), flight).await;
+    within(30, "stopping", services.shutdown()).await.unwrap();
+}
