@@ -3,7 +3,8 @@
 //! Scenarios and their seeded trials, the simulator, the safety functions of
 //! DESIGN §1 (clearance, log-sum-exp `h`, discrete-time CBF/CLF conditions and
 //! their analytic control gradients), obstacle prediction, the Clarabel MPC
-//! projection (paper eq. 2), the planners and the evaluation harness.
+//! projection (paper eq. 2), the global guide's cost-to-go, the planners and the
+//! evaluation harness.
 
 pub mod collect;
 #[cfg(feature = "diffusion")]
@@ -11,6 +12,7 @@ pub mod diffusion;
 pub mod edge;
 pub mod eval;
 pub mod geometry;
+pub mod guide;
 pub mod joystick;
 pub mod planner;
 pub mod prediction;
