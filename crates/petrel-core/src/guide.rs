@@ -969,7 +969,8 @@ impl CostToGo {
         let mut g = [0.0; 3];
         // Every iteration moves by at most `step`; a stalled descent ends at
         // the iteration cap.
-        let cap = (4.0 * max_len / step).ceil() as usize + 8;
+        // (bounded by the grid's size too, for a huge `max_len` from a pocket).
+        let cap = ((4.0 * max_len / step).ceil() as usize).min(4 * self.values.len()) + 8;
         for _ in 0..cap {
             let left = max_len - arc;
             if left <= 1e-12 {

@@ -401,6 +401,8 @@ fn enclosed_start_is_refused_and_its_open_twin_is_not() {
         other => panic!("{other:?}"),
     }
     assert!(e.to_string().contains("enclosed by the inflated obstacles"), "{e}");
+    // The descent from there ends (it cannot reach the goal).
+    assert_ne!(g.path(&[3.0, 3.0], f64::MAX).last().unwrap(), &vec![8.0, 8.0]);
     // The values there are still finite (the extension), for a guidance
     // that samples there.
     assert!(g.value(&[3.0, 3.0]).is_finite());
