@@ -8,7 +8,8 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use petrel_core::eval::{run_trial, EvalResult, TrialOptions};
-use petrel_core::planner::{self, planner_names, PlannerConfig};
+use petrel_core::planner;
+use petrel_core::registry::{self, planner_names, PlannerConfig};
 use petrel_core::scenario::{Scenario, ScenarioError};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -171,7 +172,11 @@ fn is_input_error(e: &anyhow::Error) -> bool {
         c.downcast_ref::<ScenarioError>().is_some()
             || matches!(
                 c.downcast_ref::<planner::PlannerError>(),
-                Some(planner::PlannerError::Unknown { .. } | planner::PlannerError::InvalidSettings(_))
+                Some(
+                    planner::PlannerError::Unknown { .. }
+                        | planner::PlannerError::InvalidSettings(_)
+                        | planner::PlannerError::Settings(_)
+                )
             )
             || c.downcast_ref::<toml::de::Error>().is_some()
             || c.downcast_ref::<InputError>().is_some()
@@ -228,7 +233,7 @@ pub(crate) fn run_eval(
     trials_per_seed: u64,
     bar: &ProgressBar,
 ) -> Result<EvalResult> {
-    let mut planner = planner::build(planner_name, config)?;
+    let mut planner = registry::build(planner_name, config)?;
     let options = TrialOptions::default();
     let mut trials = Vec::with_capacity((seeds * trials_per_seed) as usize);
     let (mut gr, mut done) = (0, 0);
@@ -282,7 +287,7 @@ fn eval(a: EvalArgs) -> Result<()> {
     let scenario = Scenario::load(&a.planner.scenario)?;
     let config = load_config(a.planner.config.as_deref())?;
     // Build once up front so that a bad name or setting fails before any work.
-    planner::build(&a.planner.planner, &config)?;
+    registry::build(&a.planner.planner, &config)?;
     let bar = progress_bar(
         a.seeds * a.trials,
         format!("{} on {}", a.planner.planner, scenario.name),
@@ -311,7 +316,7 @@ fn eval(a: EvalArgs) -> Result<()> {
 fn plot_cmd(a: PlotArgs) -> Result<()> {
     let scenario = Scenario::load(&a.planner.scenario)?;
     let config = load_config(a.planner.config.as_deref())?;
-    let mut planner = planner::build(&a.planner.planner, &config)?;
+    let mut planner = registry::build(&a.planner.planner, &config)?;
     let options = TrialOptions {
         record_plans: a.candidates_at.is_some(),
         ..TrialOptions::default()
@@ -462,7 +467,7 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
     use petrel_core::eval::TimeStats;
     let scenario = Scenario::load(&a.planner.scenario)?;
     let config = load_config(a.planner.config.as_deref())?;
-    let mut planner = planner::build(&a.planner.planner, &config)?;
+    let mut planner = registry::build(&a.planner.planner, &config)?;
     let bar = ProgressBar::new(a.actions as u64);
     bar.set_style(
         ProgressStyle::with_template("bench [{elapsed_precise}] {wide_bar} {pos}/{len} actions").expect("static"),

@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use petrel_bus::sim::{write_report, Pace};
 use petrel_bus::tracker::TrackerKind;
-use petrel_core::planner::planner_names;
+use petrel_core::registry::planner_names;
 use petrel_core::scenario::Scenario;
 use petrel_sampler::mission::{fly, MissionConfig};
 use std::path::PathBuf;
@@ -51,7 +51,7 @@ pub struct RunArgs {
 pub fn run(a: RunArgs) -> Result<()> {
     let scenario = Scenario::load(&a.scenario)?;
     let planner_config = crate::load_config(a.config.as_deref())?;
-    petrel_core::planner::build(&a.planner, &planner_config)?;
+    petrel_core::registry::build(&a.planner, &planner_config)?;
     if a.stale_after.is_nan() || a.stale_after <= 0.0 {
         return Err(crate::InputError(format!("--stale-after must be positive, got {}", a.stale_after)).into());
     }

@@ -7,7 +7,7 @@ use crate::{load_config, plot, progress_bar, run_eval, write_json};
 use anyhow::{Context, Result};
 use clap::Args;
 use petrel_core::eval::{run_trial, EvalResult, TimeStats, TrialOptions};
-use petrel_core::planner::{self, planner_names};
+use petrel_core::registry::{self, planner_names};
 use petrel_core::scenario::Scenario;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -65,7 +65,7 @@ pub fn run(a: TableArgs) -> Result<()> {
     };
     let config = load_config(a.config.as_deref())?;
     for p in &planners {
-        planner::build(p, &config)?;
+        registry::build(p, &config)?;
     }
     let results_dir = a.out.join("results");
     let mut results: Vec<Vec<EvalResult>> = Vec::new();
@@ -263,8 +263,8 @@ fn fig2(path: &Path, planners: &[String], results: &[Vec<EvalResult>]) -> Result
 }
 
 /// Fig. 1: one trial of `planner` with the candidates of one step.
-fn fig1(path: &Path, s: &Scenario, planner_name: &str, config: &planner::PlannerConfig, step: usize) -> Result<()> {
-    let mut planner = planner::build(planner_name, config)?;
+fn fig1(path: &Path, s: &Scenario, planner_name: &str, config: &registry::PlannerConfig, step: usize) -> Result<()> {
+    let mut planner = registry::build(planner_name, config)?;
     let options = TrialOptions {
         record_plans: true,
         ..TrialOptions::default()

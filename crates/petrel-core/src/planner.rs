@@ -1,10 +1,12 @@
 //! Planners: one interface for `petrel eval` and the services. A planner takes
 //! the measured position, the goal and the obstacle forecast, and returns a
-//! plan whose first control is executed (receding horizon).
+//! plan whose first control is executed (receding horizon). The planners are
+//! in `mpc_only` and `diffusion`; `registry` builds them by name.
 
 use crate::prediction::ObstacleForecast;
-use crate::problem::{MarginSettings, MissionSpec, PlanningProblem};
-use crate::projection::{ClarabelProjector, ProjectionError, ProjectionSettings, Projector};
+use crate::problem::MissionSpec;
+use crate::projection::ProjectionError;
+use crate::settings::SettingsError;
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -27,6 +29,31 @@ pub struct StageTimes {
     pub selection: f64,
 }
 
+/// A stage of a planning call (the fields of [`StageTimes`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    Denoise,
+    Guidance,
+    Projection,
+    Selection,
+}
+
+impl StageTimes {
+    /// Runs `f` and adds its wall time to `stage`.
+    pub fn time<R>(&mut self, stage: Stage, f: impl FnOnce() -> R) -> R {
+        let start = Instant::now();
+        let r = f();
+        let ms = start.elapsed().as_secs_f64() * 1e3;
+        *match stage {
+            Stage::Denoise => &mut self.denoise,
+            Stage::Guidance => &mut self.guidance,
+            Stage::Projection => &mut self.projection,
+            Stage::Selection => &mut self.selection,
+        } += ms;
+        r
+    }
+}
+
 /// A plan: the selected trajectory, its first control, whether it is known
 /// safe, and the candidates it was chosen from.
 #[derive(Clone, Debug, PartialEq)]
@@ -46,6 +73,8 @@ pub enum PlannerError {
     InvalidObservation(String),
     #[error("invalid planner settings: {0}")]
     InvalidSettings(String),
+    #[error("invalid planner settings: {0}")]
+    Settings(#[from] SettingsError),
     #[error(transparent)]
     Projection(#[from] ProjectionError),
     #[error("diffusion model: {0}")]
@@ -118,186 +147,4 @@ pub fn truncate_forecast(f: &ObstacleForecast, horizon: usize) -> ObstacleForeca
         o.sigma.truncate(horizon + 1);
     }
     out
-}
-
-/// Settings of `mpc-only`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct MpcOnlySettings {
-    pub horizon: usize,
-    pub margins: MarginSettings,
-    pub projection: ProjectionSettings,
-}
-
-impl Default for MpcOnlySettings {
-    fn default() -> Self {
-        MpcOnlySettings {
-            horizon: 32,
-            margins: MarginSettings::default(),
-            projection: ProjectionSettings::default(),
-        }
-    }
-}
-
-/// `mpc-only`: the projection alone, no diffusion. The reference is the
-/// straight line toward the goal; the linearisation point is the previous plan
-/// shifted by one step (which keeps the side of each obstacle), or the line.
-pub struct MpcOnly {
-    settings: MpcOnlySettings,
-    projector: Box<dyn Projector>,
-    previous: Option<Trajectory>,
-}
-
-impl MpcOnly {
-    pub fn new(settings: MpcOnlySettings) -> Self {
-        Self::with_projector(settings, Box::new(ClarabelProjector::new()))
-    }
-
-    pub fn with_projector(settings: MpcOnlySettings, projector: Box<dyn Projector>) -> Self {
-        MpcOnly {
-            settings,
-            projector,
-            previous: None,
-        }
-    }
-}
-
-impl Planner for MpcOnly {
-    fn name(&self) -> &str {
-        "mpc-only"
-    }
-
-    fn horizon(&self) -> usize {
-        self.settings.horizon
-    }
-
-    fn reset(&mut self, _seed: u64) {
-        self.previous = None;
-    }
-
-    fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
-        let h = self.settings.horizon;
-        validate_observation(mission, obs, h)?;
-        let forecast = truncate_forecast(obs.forecast, h);
-        let problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &self.settings.margins);
-        let start = Instant::now();
-        let line = Trajectory::straight_line(obs.position, obs.goal, h, mission.dt, mission.u_max);
-        let warm = self.previous.as_ref().map(|p| p.shifted(obs.position));
-        let mut report = self
-            .projector
-            .project(&problem, &self.settings.projection, &line, warm.as_ref());
-        if !report.safe && warm.is_some() {
-            // The shifted plan may have led into a dead end: try the line.
-            let again = self.projector.project(&problem, &self.settings.projection, &line, None);
-            if again.safe || again.max_violation < report.max_violation {
-                report = again;
-            }
-        }
-        let projection = start.elapsed().as_secs_f64() * 1e3;
-        let trajectory = report.trajectory;
-        self.previous = Some(trajectory.clone());
-        Ok(Plan {
-            command: trajectory.control(0).to_vec(),
-            safe: report.safe,
-            candidates: vec![trajectory.clone()],
-            trajectory,
-            times: StageTimes {
-                projection,
-                ..StageTimes::default()
-            },
-        })
-    }
-}
-
-/// The planners this build knows.
-pub fn planner_names() -> Vec<&'static str> {
-    let names = vec!["mpc-only"];
-    #[cfg(feature = "diffusion")]
-    let names = [names.as_slice(), crate::diffusion::planner::DIFFUSION_PLANNERS].concat();
-    names
-}
-
-/// Settings of every planner, readable from one TOML file: a table per
-/// planner name, each field optional over the planner's preset.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct PlannerConfig {
-    #[serde(flatten)]
-    pub tables: std::collections::BTreeMap<String, toml::Table>,
-}
-
-impl PlannerConfig {
-    /// The preset `base` with the table of `name` laid over it.
-    pub fn settings<T: Serialize + serde::de::DeserializeOwned>(&self, name: &str, base: T) -> Result<T, PlannerError> {
-        let Some(table) = self.tables.get(name) else {
-            return Ok(base);
-        };
-        let mut merged = toml::Table::try_from(&base).map_err(|e| PlannerError::InvalidSettings(e.to_string()))?;
-        merge(&mut merged, table);
-        toml::Value::Table(merged)
-            .try_into()
-            .map_err(|e: toml::de::Error| PlannerError::InvalidSettings(format!("[{name}]: {}", e.to_string().trim())))
-    }
-}
-
-fn merge(into: &mut toml::Table, over: &toml::Table) {
-    for (k, v) in over {
-        match (into.get_mut(k), v) {
-            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
-            _ => {
-                into.insert(k.clone(), v.clone());
-            }
-        }
-    }
-}
-
-fn check_tables(config: &PlannerConfig) -> Result<(), PlannerError> {
-    for key in config.tables.keys() {
-        if !planner_names().contains(&key.as_str()) {
-            return Err(PlannerError::InvalidSettings(format!(
-                "a table for unknown planner `{key}`"
-            )));
-        }
-    }
-    Ok(())
-}
-
-/// Builds planner `name` with `projector` doing the diffusion planners'
-/// batch projections (the services' remote, sharded projector); `mpc-only`
-/// keeps its own local projector.
-pub fn build_with_projector(
-    name: &str,
-    config: &PlannerConfig,
-    projector: Box<dyn Projector>,
-) -> Result<Box<dyn Planner>, PlannerError> {
-    #[cfg(feature = "diffusion")]
-    if let Some(p) = crate::diffusion::planner::preset(name) {
-        check_tables(config)?;
-        let settings = config.settings(name, p)?;
-        return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::with_projector(
-            name, settings, projector,
-        )?));
-    }
-    let _ = projector;
-    build(name, config)
-}
-
-/// Builds a planner by name.
-pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, PlannerError> {
-    check_tables(config)?;
-    if name == "mpc-only" {
-        return Ok(Box::new(MpcOnly::new(
-            config.settings(name, MpcOnlySettings::default())?,
-        )));
-    }
-    #[cfg(feature = "diffusion")]
-    if let Some(p) = crate::diffusion::planner::preset(name) {
-        let settings = config.settings(name, p)?;
-        return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::new(
-            name, settings,
-        )?));
-    }
-    Err(PlannerError::Unknown {
-        name: name.to_string(),
-        known: planner_names().join(", "),
-    })
 }

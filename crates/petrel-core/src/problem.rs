@@ -4,6 +4,7 @@
 
 use crate::prediction::ObstacleForecast;
 use crate::scenario::Scenario;
+use crate::settings::{non_negative, SettingsError};
 use serde::{Deserialize, Serialize};
 
 /// What a planner knows of the mission besides the obstacles: the vehicle,
@@ -63,6 +64,17 @@ impl Default for MarginSettings {
             uncertainty_cap: 0.25,
             bounds_inset: 0.02,
         }
+    }
+}
+
+impl MarginSettings {
+    /// Every margin is a finite length `>= 0`.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        non_negative("extra", self.extra)?;
+        non_negative("tightening", self.tightening)?;
+        non_negative("uncertainty_sigmas", self.uncertainty_sigmas)?;
+        non_negative("uncertainty_cap", self.uncertainty_cap)?;
+        non_negative("bounds_inset", self.bounds_inset)
     }
 }
 

@@ -19,6 +19,7 @@
 
 use crate::geometry::{dist, dot, norm, perpendicular};
 use crate::problem::PlanningProblem;
+use crate::settings::{check, non_negative, positive, SettingsError};
 use crate::trajectory::Trajectory;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -71,6 +72,28 @@ impl Default for ProjectionSettings {
             max_solver_iterations: 100,
             clip_target_controls: true,
         }
+    }
+}
+
+impl ProjectionSettings {
+    /// The weights and tolerances are finite and not negative; `Q` is
+    /// positive definite (`control_weight > 0`: the structured solver inverts
+    /// `G`); the slack penalty and the neighbourhood are positive. An
+    /// `scp_iterations` of 0 runs one iteration.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        positive("neighbourhood", self.neighbourhood)?;
+        non_negative("position_weight", self.position_weight)?;
+        positive("control_weight", self.control_weight)?;
+        positive("slack_penalty", self.slack_penalty)?;
+        non_negative("feasibility_tolerance", self.feasibility_tolerance)?;
+        non_negative("convergence_tolerance", self.convergence_tolerance)?;
+        non_negative("row_backoff", self.row_backoff)?;
+        check(
+            self.max_solver_iterations > 0,
+            "max_solver_iterations",
+            self.max_solver_iterations,
+            "at least 1",
+        )
     }
 }
 

@@ -1,0 +1,109 @@
+//! `mpc-only` (DESIGN §2): the MPC projection of paper eq. (2) alone, no
+//! diffusion, from a straight-line reference. The baseline that shows what
+//! the diffusion prior adds.
+
+use crate::planner::{
+    truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
+};
+use crate::problem::{MarginSettings, MissionSpec, PlanningProblem};
+use crate::projection::{ClarabelProjector, ProjectionSettings, Projector};
+use crate::settings::{check, SettingsError};
+use crate::trajectory::Trajectory;
+use serde::{Deserialize, Serialize};
+
+/// Settings of `mpc-only`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MpcOnlySettings {
+    pub horizon: usize,
+    pub margins: MarginSettings,
+    pub projection: ProjectionSettings,
+}
+
+impl MpcOnlySettings {
+    /// A positive horizon, valid margins and projection settings.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        check(self.horizon > 0, "horizon", self.horizon, "at least 1")?;
+        self.margins.validate().map_err(|e| e.within("margins"))?;
+        self.projection.validate().map_err(|e| e.within("projection"))
+    }
+}
+
+impl Default for MpcOnlySettings {
+    fn default() -> Self {
+        MpcOnlySettings {
+            horizon: 32,
+            margins: MarginSettings::default(),
+            projection: ProjectionSettings::default(),
+        }
+    }
+}
+
+/// `mpc-only`: the projection alone, no diffusion. The reference is the
+/// straight line toward the goal; the linearisation point is the previous plan
+/// shifted by one step (which keeps the side of each obstacle), or the line.
+pub struct MpcOnly {
+    settings: MpcOnlySettings,
+    projector: Box<dyn Projector>,
+    previous: Option<Trajectory>,
+}
+
+impl MpcOnly {
+    pub fn new(settings: MpcOnlySettings) -> Self {
+        Self::with_projector(settings, Box::new(ClarabelProjector::new()))
+    }
+
+    pub fn with_projector(settings: MpcOnlySettings, projector: Box<dyn Projector>) -> Self {
+        MpcOnly {
+            settings,
+            projector,
+            previous: None,
+        }
+    }
+}
+
+impl Planner for MpcOnly {
+    fn name(&self) -> &str {
+        "mpc-only"
+    }
+
+    fn horizon(&self) -> usize {
+        self.settings.horizon
+    }
+
+    fn reset(&mut self, _seed: u64) {
+        self.previous = None;
+    }
+
+    fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
+        let h = self.settings.horizon;
+        validate_observation(mission, obs, h)?;
+        let forecast = truncate_forecast(obs.forecast, h);
+        let problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &self.settings.margins);
+        let mut times = StageTimes::default();
+        let report = times.time(Stage::Projection, || {
+            let line = Trajectory::straight_line(obs.position, obs.goal, h, mission.dt, mission.u_max);
+            let warm = self.previous.as_ref().map(|p| p.shifted(obs.position));
+            let report = self
+                .projector
+                .project(&problem, &self.settings.projection, &line, warm.as_ref());
+            if !report.safe && warm.is_some() {
+                // The shifted plan may have led into a dead end: try the line.
+                let again = self.projector.project(&problem, &self.settings.projection, &line, None);
+                if again.safe || again.max_violation < report.max_violation {
+                    return again;
+                }
+            }
+            report
+        });
+        let trajectory = report.trajectory;
+        self.previous = Some(trajectory.clone());
+        Ok(Plan {
+            command: trajectory.control(0).to_vec(),
+            safe: report.safe,
+            candidates: vec![trajectory.clone()],
+            trajectory,
+            times,
+        })
+    }
+}
