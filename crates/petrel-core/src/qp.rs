@@ -272,33 +272,11 @@ impl GiProblem<'_> {
         let mut rhs: Vec<f64> = Vec::new();
         let mut r: Vec<f64> = Vec::new();
         let mut iterations = 0u32;
-        let tol = |b: f64| 1e-10 * (1.0 + b.abs());
         loop {
             self.slacks(&u, &mut slacks);
-            // The most violated row.
-            let mut p = usize::MAX;
-            let mut worst = 0.0;
-            for (i, s) in slacks.iter().enumerate() {
-                if *s < worst && !is_active[i] && *s < -tol(self.b[i]) {
-                    worst = *s;
-                    p = i;
-                }
-            }
-            if p == usize::MAX {
-                // An active control bound holds with equality: set it
-                // exactly, so that rounding cannot leave |u| a hair above
-                // the bound.
-                for &j in &active {
-                    if let GiRow::Control { index, sign } = self.rows[j] {
-                        u[index] = sign * self.b[j];
-                    }
-                }
-                return GiResult {
-                    u,
-                    status: GiStatus::Solved,
-                    iterations,
-                };
-            }
+            let Some(p) = self.most_violated(&slacks, &is_active) else {
+                return self.solved(u, &active, iterations);
+            };
             let row = &self.rows[p];
             self.ginv_row(row, &mut hn);
             let diag = self.m_entry(row, row);
@@ -306,11 +284,7 @@ impl GiProblem<'_> {
             loop {
                 iterations += 1;
                 if iterations > max_iterations {
-                    return GiResult {
-                        u,
-                        status: GiStatus::IterationLimit,
-                        iterations,
-                    };
+                    return GiResult::new(u, GiStatus::IterationLimit, iterations);
                 }
                 // r = M^-1 N' G^-1 n_p ; z = G^-1 n_p - (G^-1 N) r
                 rhs.clear();
@@ -323,28 +297,14 @@ impl GiProblem<'_> {
                         *zi -= rk * gi;
                     }
                 }
-                // Dual step: the first active multiplier to reach zero.
-                let (mut t1, mut drop) = (f64::INFINITY, usize::MAX);
-                for (k, rk) in r.iter().enumerate() {
-                    if *rk > 1e-12 {
-                        let t = mult[k] / rk;
-                        if t < t1 {
-                            t1 = t;
-                            drop = k;
-                        }
-                    }
-                }
+                let (t1, drop) = dual_step(&mult, &r);
                 // n_p' z = n_p' G^-1 n_p - (N' G^-1 n_p)' r.
                 let zn = diag - rhs.iter().zip(&r).map(|(a, b)| a * b).sum::<f64>();
                 let sp = self.dot_row(row, &u) - self.b[p];
                 let t2 = if zn > 1e-12 { -sp / zn } else { f64::INFINITY };
                 let t = t1.min(t2);
                 if !t.is_finite() {
-                    return GiResult {
-                        u,
-                        status: GiStatus::Infeasible,
-                        iterations,
-                    };
+                    return GiResult::new(u, GiStatus::Infeasible, iterations);
                 }
                 for (k, rk) in r.iter().enumerate() {
                     mult[k] -= t * rk;
@@ -358,11 +318,7 @@ impl GiProblem<'_> {
                 if t2 <= t1 {
                     // Full step: p joins the active set.
                     if !chol.push(&rhs, diag) {
-                        return GiResult {
-                            u,
-                            status: GiStatus::IterationLimit,
-                            iterations,
-                        };
+                        return GiResult::new(u, GiStatus::IterationLimit, iterations);
                     }
                     active.push(p);
                     is_active[p] = true;
@@ -375,15 +331,61 @@ impl GiProblem<'_> {
                 mult.remove(drop);
                 gn.remove(drop);
                 if !chol.remove(drop) {
-                    return GiResult {
-                        u,
-                        status: GiStatus::IterationLimit,
-                        iterations,
-                    };
+                    return GiResult::new(u, GiStatus::IterationLimit, iterations);
                 }
             }
         }
     }
+}
+
+impl GiProblem<'_> {
+    /// The most violated row that is not active, if one is violated beyond the tolerance.
+    fn most_violated(&self, slacks: &[f64], is_active: &[bool]) -> Option<usize> {
+        let tol = |b: f64| 1e-10 * (1.0 + b.abs());
+        let mut p = None;
+        let mut worst = 0.0;
+        for (i, s) in slacks.iter().enumerate() {
+            if *s < worst && !is_active[i] && *s < -tol(self.b[i]) {
+                worst = *s;
+                p = Some(i);
+            }
+        }
+        p
+    }
+
+    /// The solution once every row holds. An active control bound holds
+    /// with equality: it is set exactly, so that rounding cannot leave `|u|`
+    /// a hair above the bound.
+    fn solved(&self, mut u: Vec<f64>, active: &[usize], iterations: u32) -> GiResult {
+        for &j in active {
+            if let GiRow::Control { index, sign } = self.rows[j] {
+                u[index] = sign * self.b[j];
+            }
+        }
+        GiResult::new(u, GiStatus::Solved, iterations)
+    }
+}
+
+impl GiResult {
+    fn new(u: Vec<f64>, status: GiStatus, iterations: u32) -> Self {
+        GiResult { u, status, iterations }
+    }
+}
+
+/// The dual step length: the first active multiplier to reach zero along
+/// `-r`, and its index (infinite and `usize::MAX` when none does).
+fn dual_step(mult: &[f64], r: &[f64]) -> (f64, usize) {
+    let (mut t1, mut drop) = (f64::INFINITY, usize::MAX);
+    for (k, rk) in r.iter().enumerate() {
+        if *rk > 1e-12 {
+            let t = mult[k] / rk;
+            if t < t1 {
+                t1 = t;
+                drop = k;
+            }
+        }
+    }
+    (t1, drop)
 }
 
 /// A lower Cholesky factor that grows by one row at a time.

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 pub fn planner_names() -> Vec<&'static str> {
     let names = vec!["mpc-only"];
     #[cfg(feature = "diffusion")]
-    let names = [names.as_slice(), crate::diffusion::planner::DIFFUSION_PLANNERS].concat();
+    let names = [names.as_slice(), crate::diffusion::presets::DIFFUSION_PLANNERS].concat();
     names
 }
 
@@ -69,9 +69,10 @@ pub fn build_with_projector(
     projector: Box<dyn Projector>,
 ) -> Result<Box<dyn Planner>, PlannerError> {
     #[cfg(feature = "diffusion")]
-    if let Some(p) = crate::diffusion::planner::preset(name) {
+    if let Some(p) = crate::diffusion::presets::preset(name) {
         check_tables(config)?;
         let settings = config.settings(name, p)?;
+        settings.validate()?;
         return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::with_projector(
             name, settings, projector,
         )?));
@@ -89,8 +90,9 @@ pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, Pla
         return Ok(Box::new(MpcOnly::new(settings)));
     }
     #[cfg(feature = "diffusion")]
-    if let Some(p) = crate::diffusion::planner::preset(name) {
+    if let Some(p) = crate::diffusion::presets::preset(name) {
         let settings = config.settings(name, p)?;
+        settings.validate()?;
         return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::new(
             name, settings,
         )?));
@@ -119,7 +121,9 @@ mod tests {
             PlannerError::Settings(s) => assert_eq!(s.field, "projection.slack_penalty"),
             e => panic!("{e}"),
         }
-        let e = build("mpc-only", &config("[mpc-only]\nhorizon = 0")).err().expect("H = 0");
+        let e = build("mpc-only", &config("[mpc-only]\nhorizon = 0"))
+            .err()
+            .expect("H = 0");
         assert!(e.to_string().contains("`horizon` = 0"), "{e}");
     }
 

@@ -3,13 +3,16 @@
 //! D-SafeMPC plan is feasible.
 
 use petrel_core::collect::{collect, CollectSettings, Dataset};
-use petrel_core::diffusion::planner::{load_model, preset, DiffusionPlanner, DIFFUSION_PLANNERS};
+use petrel_core::diffusion::planner::{load_model, DiffusionPlanner};
+use petrel_core::diffusion::presets::{preset, DIFFUSION_PLANNERS};
+use petrel_core::diffusion::settings::DiffusionSettings;
 use petrel_core::diffusion::train::{train, TrainSettings};
 use petrel_core::diffusion::{DiffusionModel, ModelError};
-use petrel_core::planner::{Observation, Planner};
+use petrel_core::planner::{Observation, Planner, PlannerError};
 use petrel_core::prediction::{ObstacleForecast, PredictedObstacle};
 use petrel_core::problem::{MarginSettings, MissionSpec, PlanningProblem};
-use petrel_core::projection::true_violation;
+use petrel_core::projection::{true_violation, ProjectionSettings};
+use petrel_core::registry::{self, PlannerConfig};
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -283,4 +286,42 @@ fn plans_do_not_depend_on_the_thread_count() {
             assert_eq!(a.command, b.command);
         }
     }
+}
+
+#[test]
+fn diffusion_settings_are_validated_with_the_field_named() {
+    for name in DIFFUSION_PLANNERS {
+        preset(name)
+            .unwrap()
+            .validate()
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+    let d = preset("dsafempc").unwrap();
+    let e = DiffusionSettings {
+        gamma: 0.0,
+        ..d.clone()
+    }
+    .validate()
+    .unwrap_err();
+    assert_eq!((e.field.as_str(), e.value.as_str()), ("gamma", "0"));
+    let e = DiffusionSettings {
+        projection: ProjectionSettings {
+            control_weight: 0.0,
+            ..ProjectionSettings::default()
+        },
+        ..d.clone()
+    }
+    .validate()
+    .unwrap_err();
+    assert_eq!(e.field, "projection.control_weight");
+    assert!(matches!(
+        DiffusionPlanner::new("dsafempc", DiffusionSettings { candidates: 0, ..d }),
+        Err(PlannerError::Settings(_))
+    ));
+    // Through the registry, from a TOML table over the preset.
+    let config: PlannerConfig = toml::from_str("[dpcc-r]\nthreshold = 1.5").unwrap();
+    let e = registry::build("dpcc-r", &config)
+        .err()
+        .expect("theta = 1.5 was accepted");
+    assert!(e.to_string().contains("`threshold` = 1.5"), "{e}");
 }

@@ -2,6 +2,11 @@
 //! A schedule is a small trait; the cosine one follows Nichol & Dhariwal
 //! (2021): `alpha_bar(t) = cos^2(((t/K + s) / (1 + s)) * pi/2)`, `s = 0.008`,
 //! `beta_t = min(1 - alpha_bar(t) / alpha_bar(t-1), max_beta)`.
+//! A reverse step's update is a method of [`ReverseStep`] (candle's
+//! `DDIMScheduler::step`): the clean estimate, the DDPM posterior mean, the
+//! DDIM update and the posterior noise.
+
+use serde::{Deserialize, Serialize};
 
 /// Per-step quantities of a discrete noise schedule, indexed `i = 1..=K`
 /// (index 0 of each vector is step 1).
@@ -24,6 +29,92 @@ pub trait NoiseSchedule {
     /// `beta~_i = (1 - alpha_bar_{i-1}) / (1 - alpha_bar_i) * beta_i`.
     fn posterior_variance(&self, i: usize) -> f64 {
         (1.0 - self.alpha_bar_prev(i)) / (1.0 - self.alpha_bar(i)) * self.beta(i)
+    }
+}
+
+/// The sampler of the reverse process.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sampler {
+    /// Ancestral DDPM: the posterior mean of `q(x_{i-1} | x_i, x0)` plus its noise.
+    Ddpm,
+    /// Deterministic DDIM (eta = 0).
+    Ddim,
+}
+
+/// The coefficients of reverse step `i` of a schedule.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReverseStep {
+    pub i: usize,
+    pub alpha_bar: f64,
+    pub alpha_bar_prev: f64,
+    pub beta: f64,
+}
+
+impl ReverseStep {
+    pub fn new(schedule: &impl NoiseSchedule, i: usize) -> Self {
+        ReverseStep {
+            i,
+            alpha_bar: schedule.alpha_bar(i),
+            alpha_bar_prev: schedule.alpha_bar_prev(i),
+            beta: schedule.beta(i),
+        }
+    }
+
+    /// The clean estimate `x0 = (x_i - sqrt(1 - alpha_bar) eps) / sqrt(alpha_bar)`,
+    /// clipped to `[-clip, clip]` (Diffuser's `clip_denoised`).
+    pub fn x0_estimate(&self, x: &[f32], eps: &[f32], clip: f64) -> Vec<f32> {
+        let ab = self.alpha_bar;
+        x.iter()
+            .zip(eps)
+            .map(|(&xi, &ei)| ((xi as f64 - (1.0 - ab).sqrt() * ei as f64) / ab.sqrt()).clamp(-clip, clip) as f32)
+            .collect()
+    }
+
+    /// The mean of the posterior `q(x_{i-1} | x_i, x0)` (DDPM).
+    pub fn posterior_mean(&self, x: &[f32], x0: &[f32]) -> Vec<f32> {
+        let (ab, ab_prev, beta) = (self.alpha_bar, self.alpha_bar_prev, self.beta);
+        let alpha = 1.0 - beta;
+        let c1 = ab_prev.sqrt() * beta / (1.0 - ab);
+        let c2 = alpha.sqrt() * (1.0 - ab_prev) / (1.0 - ab);
+        x.iter()
+            .zip(x0)
+            .map(|(&xi, &x0i)| (c1 * x0i as f64 + c2 * xi as f64) as f32)
+            .collect()
+    }
+
+    /// The deterministic DDIM update `sqrt(alpha_bar_prev) x0 + sqrt(1 - alpha_bar_prev) eps`.
+    pub fn ddim_update(&self, x0: &[f32], eps: &[f32]) -> Vec<f32> {
+        let ab_prev = self.alpha_bar_prev;
+        x0.iter()
+            .zip(eps)
+            .map(|(&x0i, &ei)| (ab_prev.sqrt() * x0i as f64 + (1.0 - ab_prev).sqrt() * ei as f64) as f32)
+            .collect()
+    }
+
+    /// `beta~_i`, as [`NoiseSchedule::posterior_variance`].
+    pub fn posterior_variance(&self) -> f64 {
+        (1.0 - self.alpha_bar_prev) / (1.0 - self.alpha_bar) * self.beta
+    }
+}
+
+impl Sampler {
+    /// `x_{i-1}` before its noise, from `x_i`, the predicted noise and the clean estimate.
+    pub fn update(self, step: &ReverseStep, x: &[f32], eps: &[f32], x0: &[f32]) -> Vec<f32> {
+        match self {
+            Sampler::Ddpm => step.posterior_mean(x, x0),
+            Sampler::Ddim => step.ddim_update(x0, eps),
+        }
+    }
+
+    /// The standard deviation of the noise added at `step` (none at the
+    /// last step and for DDIM), `noise_scale` times the posterior's.
+    pub fn noise_std(self, step: &ReverseStep, noise_scale: f64) -> f64 {
+        if step.i > 1 && self == Sampler::Ddpm {
+            noise_scale * step.posterior_variance().sqrt()
+        } else {
+            0.0
+        }
     }
 }
 
@@ -125,5 +216,33 @@ mod tests {
         let prod: f64 = (1..=20).map(|i| 1.0 - s.beta(i)).product();
         assert!((prod - s.alpha_bar(20)).abs() < 1e-15);
         assert!((s.posterior_variance(1)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn reverse_steps_match_the_schedule_and_invert_the_forward_process() {
+        let s = CosineSchedule::new(20);
+        for i in [1, 7, 20] {
+            let step = ReverseStep::new(&s, i);
+            assert_eq!(step.posterior_variance(), s.posterior_variance(i));
+            // x_i built from a known x0 and eps gives back x0 (unclipped).
+            let (x0, eps) = ([0.5f32, -1.25, 2.0], [0.3f32, -0.7, 1.1]);
+            let x: Vec<f32> = x0
+                .iter()
+                .zip(&eps)
+                .map(|(a, e)| (step.alpha_bar.sqrt() * *a as f64 + (1.0 - step.alpha_bar).sqrt() * *e as f64) as f32)
+                .collect();
+            if i < 20 {
+                for (a, b) in step.x0_estimate(&x, &eps, 10.0).iter().zip(&x0) {
+                    assert!((a - b).abs() < 1e-3, "step {i}: {a} vs {b}");
+                }
+            }
+            // DDIM adds no noise; the DDPM update is finite.
+            let ones = [1.0f32; 3];
+            assert_eq!(Sampler::Ddim.noise_std(&step, 1.0), 0.0);
+            let m = Sampler::Ddpm.update(&step, &ones, &ones, &ones);
+            assert!(m.iter().all(|v| v.is_finite()));
+        }
+        assert_eq!(Sampler::Ddpm.noise_std(&ReverseStep::new(&s, 1), 1.0), 0.0);
+        assert!(Sampler::Ddpm.noise_std(&ReverseStep::new(&s, 2), 1.0) > 0.0);
     }
 }

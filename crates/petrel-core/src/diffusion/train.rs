@@ -164,17 +164,7 @@ pub fn train(
     let n_val = ((dataset.episodes.len() as f64 * settings.validation_fraction).ceil() as usize)
         .clamp(1, dataset.episodes.len().saturating_sub(1).max(1));
     let (val_eps, train_eps) = dataset.episodes.split_at(n_val.min(dataset.episodes.len()));
-    // Normalisation statistics from the training windows.
-    let mut fit_samples = Vec::new();
-    let d = layout.len();
-    let mut cond = vec![0.0; layout.cond_len()];
-    for _ in 0..20_000.min(50 * train_eps.len()) {
-        let e = &train_eps[rng.random_range(0..train_eps.len())];
-        let mut x = vec![0.0; d];
-        episode_window(e, rng.random_range(0..e.steps()), layout, &mut x, &mut cond);
-        fit_samples.push(x);
-    }
-    let normalizer = Normalizer::fit(&fit_samples, settings.cond_scale);
+    let normalizer = fit_normalizer(train_eps, layout, settings.cond_scale, &mut rng);
     let config = DenoiserConfig {
         dim,
         horizon: settings.horizon,
@@ -239,14 +229,7 @@ pub fn train(
     let mut ema = f64::NAN;
     let mut last_val = f64::NAN;
     for step in 1..=settings.steps {
-        // Linear warm-up, then cosine decay.
-        let lr = if step <= settings.warmup {
-            settings.lr * step as f64 / settings.warmup.max(1) as f64
-        } else {
-            let f = (step - settings.warmup) as f64 / (settings.steps - settings.warmup).max(1) as f64;
-            settings.lr_min + 0.5 * (settings.lr - settings.lr_min) * (1.0 + (std::f64::consts::PI * f).cos())
-        };
-        opt.set_learning_rate(lr);
+        opt.set_learning_rate(learning_rate(settings, step));
         let b = train_sampler.batch(&mut rng, settings.batch)?;
         let pred = model.net.forward(&b.x, &b.t, &b.cond)?;
         let loss = masked_mse(&pred, &b)?;
@@ -267,6 +250,46 @@ pub fn train(
     }
     manifest.final_train_loss = ema;
     manifest.final_validation_loss = last_val;
+    write_model(&varmap, &mut manifest, out, &stem)?;
+    Ok(manifest)
+}
+
+/// Normalisation statistics from random windows of the training episodes.
+fn fit_normalizer(
+    train_eps: &[crate::collect::Episode],
+    layout: Layout,
+    cond_scale: f64,
+    rng: &mut ChaCha8Rng,
+) -> Normalizer {
+    let mut fit_samples = Vec::new();
+    let d = layout.len();
+    let mut cond = vec![0.0; layout.cond_len()];
+    for _ in 0..20_000.min(50 * train_eps.len()) {
+        let e = &train_eps[rng.random_range(0..train_eps.len())];
+        let mut x = vec![0.0; d];
+        episode_window(e, rng.random_range(0..e.steps()), layout, &mut x, &mut cond);
+        fit_samples.push(x);
+    }
+    Normalizer::fit(&fit_samples, cond_scale)
+}
+
+/// The learning rate of `step`: a linear warm-up, then cosine decay.
+fn learning_rate(settings: &TrainSettings, step: usize) -> f64 {
+    if step <= settings.warmup {
+        settings.lr * step as f64 / settings.warmup.max(1) as f64
+    } else {
+        let f = (step - settings.warmup) as f64 / (settings.steps - settings.warmup).max(1) as f64;
+        settings.lr_min + 0.5 * (settings.lr - settings.lr_min) * (1.0 + (std::f64::consts::PI * f).cos())
+    }
+}
+
+/// Writes the weights, their hash in `manifest`, and the manifest next to them.
+fn write_model(
+    varmap: &candle_nn::VarMap,
+    manifest: &mut ModelManifest,
+    out: &Path,
+    stem: &str,
+) -> Result<(), ModelError> {
     let weights = out.with_file_name(&manifest.weights_file);
     if let Some(dir) = weights.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| ModelError::Io {
@@ -292,5 +315,5 @@ pub fn train(
         file: manifest_path.display().to_string(),
         source,
     })?;
-    Ok(manifest)
+    Ok(())
 }

@@ -1,0 +1,219 @@
+//! The settings of the diffusion planners (DESIGN §2): which guidance, when
+//! the projection runs, which sampler and how one candidate is selected,
+//! with the paper-faithful defaults of D-SafeMPC. Every row of Table I is a
+//! preset of these (`presets.rs`).
+
+pub use super::schedule::Sampler;
+use crate::problem::MarginSettings;
+use crate::projection::ProjectionSettings;
+use crate::settings::{check, non_negative, positive, SettingsError};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// Which guidance acts on the reverse process.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Guidance {
+    None,
+    /// Discrete-time CBF/CLF on the posterior mean, every step (eq. 1).
+    CbfClf,
+    /// CoBL-Diffusion's form: continuous-time CBF/CLF conditions on the
+    /// rolled-out positions, the three most violated obstacles weighted
+    /// 3, 2, 1, each step's gradient rescaled to the control's norm, on a DDIM
+    /// sampler. The curvature term of `d/du (grad h . u)` is dropped.
+    Cobl,
+    /// Gradient of a constraint cost (squared keep-out and box violations) on
+    /// the predicted clean trajectory, steps `i <= threshold * K`.
+    CostGradient,
+}
+
+/// When the projection runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ProjectionMode {
+    None,
+    EveryStep,
+    /// Steps `i <= threshold * K` (DPCC).
+    Threshold,
+    /// Once, after the last step.
+    PostProcess,
+}
+
+impl ProjectionMode {
+    /// Whether the projection runs at reverse step `i` (`threshold_step = round(theta K)`).
+    pub fn acts_at(self, i: usize, threshold_step: usize) -> bool {
+        match self {
+            ProjectionMode::None => false,
+            ProjectionMode::EveryStep => true,
+            ProjectionMode::Threshold => i <= threshold_step,
+            ProjectionMode::PostProcess => i == 1,
+        }
+    }
+}
+
+/// How one candidate is chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Selection {
+    /// Candidate 0.
+    First,
+    /// Feasible candidates first, then the lowest cost (see `CostWeights`).
+    FeasibleLowestCost,
+    /// The least accumulated projection distance (DPCC-C).
+    LeastProjection,
+    /// Closest to the previous plan shifted by one step (DPCC-T).
+    ClosestToPrevious,
+}
+
+/// The selection cost `J = goal * mean_k |p_k - g| + projection * sum_i ||tau_i - tau~_i||^2_Q / K`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CostWeights {
+    pub goal: f64,
+    pub projection: f64,
+}
+
+impl Default for CostWeights {
+    fn default() -> Self {
+        CostWeights {
+            goal: 1.0,
+            projection: 0.05,
+        }
+    }
+}
+
+/// Every setting of a diffusion planner, with the paper-faithful defaults of
+/// D-SafeMPC.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DiffusionSettings {
+    /// Candidates B.
+    pub candidates: usize,
+    /// Horizon H and diffusion steps K (must match the model).
+    pub horizon: usize,
+    pub steps: usize,
+    pub sampler: Sampler,
+    /// Scale of the sampling noise (DPCC's public code uses 0.5).
+    pub noise_scale: f64,
+    pub guidance: Guidance,
+    /// CBF rate `gamma`, CLF rate `alpha`, log-sum-exp sharpness `kappa`.
+    pub gamma: f64,
+    pub alpha: f64,
+    pub kappa: f64,
+    /// `lambda_l` (fixed).
+    pub lambda_l: f64,
+    /// `lambda_c = lambda_c0 * (1 + |sum_k min(0, psi_k)| / violation_scale) * sqrt(alpha_bar_{i-1})`,
+    /// capped at `lambda_c_max`: it grows with the size of the violation and
+    /// shrinks with the noise level.
+    pub lambda_c0: f64,
+    pub lambda_c_max: f64,
+    pub violation_scale: f64,
+    /// Adaptive `lambda_c` (false: `lambda_c0` at every step; for the ablation).
+    pub adaptive_lambda_c: bool,
+    /// Step size of the constraint-cost and CoBL guidance.
+    pub cost_step: f64,
+    /// `theta`: guidance/projection acts on steps `i <= theta * K` where it is thresholded.
+    pub threshold: f64,
+    pub projection_mode: ProjectionMode,
+    /// Guide and project the clean estimate `x0` of each step and put the
+    /// projected trajectory back through the posterior `q(x_{i-1} | x_i, x0)`
+    /// (true, D-SafeMPC: the next step's input stays at its noise level), or
+    /// project the noisy sample `x_{i-1}` itself (false, DPCC's code).
+    pub project_clean_estimate: bool,
+    pub projection: ProjectionSettings,
+    /// SCP iterations of the projections at the denoising steps before the
+    /// last (unset: `projection.scp_iterations`). Each of them is still
+    /// judged on the true constraints; the last step's projection, whose
+    /// trajectory is flown, always runs the full SCP.
+    pub intermediate_scp_iterations: Option<usize>,
+    /// Threads the candidates' projections are spread over.
+    pub projection_threads: usize,
+    pub selection: Selection,
+    pub cost: CostWeights,
+    pub margins: MarginSettings,
+    /// Model manifests (default: `petrel-2d.json` / `petrel-3d.json` in the model directory).
+    pub model_dir: Option<PathBuf>,
+}
+
+impl Default for DiffusionSettings {
+    fn default() -> Self {
+        DiffusionSettings {
+            candidates: 8,
+            horizon: 32,
+            steps: 20,
+            sampler: Sampler::Ddpm,
+            noise_scale: 0.5,
+            guidance: Guidance::CbfClf,
+            gamma: 0.2,
+            alpha: 0.05,
+            kappa: 10.0,
+            lambda_l: 0.02,
+            lambda_c0: 2.0,
+            lambda_c_max: 20.0,
+            violation_scale: 0.1,
+            adaptive_lambda_c: true,
+            cost_step: 0.5,
+            threshold: 0.5,
+            projection_mode: ProjectionMode::EveryStep,
+            project_clean_estimate: true,
+            projection: ProjectionSettings::default(),
+            intermediate_scp_iterations: None,
+            projection_threads: 2,
+            selection: Selection::FeasibleLowestCost,
+            cost: CostWeights::default(),
+            margins: MarginSettings::default(),
+            model_dir: None,
+        }
+    }
+}
+
+impl DiffusionSettings {
+    /// The step `round(theta K)` at and below which thresholded guidance and
+    /// projection act.
+    pub fn threshold_step(&self) -> usize {
+        (self.threshold * self.steps as f64).round() as usize
+    }
+
+    /// Positive sizes, `theta` in [0, 1], `gamma` and `alpha` in (0, 1],
+    /// finite non-negative gains, and valid nested settings.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        check(self.candidates > 0, "candidates", self.candidates, "at least 1")?;
+        check(self.horizon > 0, "horizon", self.horizon, "at least 1")?;
+        check(self.steps > 0, "steps", self.steps, "at least 1")?;
+        non_negative("noise_scale", self.noise_scale)?;
+        check(
+            self.gamma > 0.0 && self.gamma <= 1.0,
+            "gamma",
+            self.gamma,
+            "a number in (0, 1]",
+        )?;
+        check(
+            self.alpha > 0.0 && self.alpha <= 1.0,
+            "alpha",
+            self.alpha,
+            "a number in (0, 1]",
+        )?;
+        positive("kappa", self.kappa)?;
+        non_negative("lambda_l", self.lambda_l)?;
+        non_negative("lambda_c0", self.lambda_c0)?;
+        non_negative("lambda_c_max", self.lambda_c_max)?;
+        positive("violation_scale", self.violation_scale)?;
+        non_negative("cost_step", self.cost_step)?;
+        check(
+            (0.0..=1.0).contains(&self.threshold),
+            "threshold",
+            self.threshold,
+            "a number in [0, 1]",
+        )?;
+        self.projection.validate().map_err(|e| e.within("projection"))?;
+        check(
+            self.projection_threads > 0,
+            "projection_threads",
+            self.projection_threads,
+            "at least 1",
+        )?;
+        non_negative("cost.goal", self.cost.goal)?;
+        non_negative("cost.projection", self.cost.projection)?;
+        self.margins.validate().map_err(|e| e.within("margins"))
+    }
+}
