@@ -2,7 +2,7 @@
 //! session through an in-process router. Every await is under a timeout.
 
 use petrel_core::eval::{run_trial, TrialOptions};
-use petrel_core::planner;
+use petrel_core::registry;
 use petrel_mission::{fly, sim_config, MissionConfig, Services};
 use petrel_msgs::{keys, pb};
 use petrel_service::Shutdown;
@@ -22,7 +22,7 @@ fn first_difference(a: &[Vec<f64>], b: &[Vec<f64>], tol: f64) -> Option<usize> {
 async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
     for planner_name in ["mpc-only", "dsafempc"] {
         let sc = scenario("dynamic-1");
-        let mut p = planner::build(planner_name, &Default::default()).unwrap();
+        let mut p = registry::build(planner_name, &Default::default()).unwrap();
         let local = run_trial(&sc, p.as_mut(), 0, 0, &TrialOptions::default()).unwrap();
         let m = MissionConfig::new(sc.clone(), planner_name, 0, 0);
         let bus = within(120, "the mission", fly(&m)).await.expect("the mission flies");

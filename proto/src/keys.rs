@@ -1,61 +1,203 @@
-//! Every key expression of the bus (DESIGN §4), in one place; `<d>` is the
-//! drone id. The README's table lists them.
+//! Every key expression of the bus (DESIGN §4), in one place, as zenoh's
+//! typed key formats (`kedefine!`): one formatter and one `parse` per key, so
+//! no service builds or splits a key by hand. `<d>` is the drone id; the
+//! README's table lists them.
 
-/// `petrel/<d>/state/raw`: edge or simulator -> relay (DroneState).
-pub fn state_raw(d: &str) -> String {
-    format!("petrel/{d}/state/raw")
-}
-/// `petrel/<d>/state`: relay -> sampler, edge (StateEstimate).
-pub fn state(d: &str) -> String {
-    format!("petrel/{d}/state")
-}
-/// `petrel/<d>/obstacles/detections`: sensors or simulator -> tracker (Detections).
-pub fn detections(d: &str) -> String {
-    format!("petrel/{d}/obstacles/detections")
-}
-/// `petrel/<d>/obstacles`: tracker -> sampler, edge (ObstacleForecast).
-pub fn obstacles(d: &str) -> String {
-    format!("petrel/{d}/obstacles")
-}
-/// `petrel/<d>/goal`: operator -> sampler (Goal).
-pub fn goal(d: &str) -> String {
-    format!("petrel/{d}/goal")
-}
-/// `petrel/<d>/plan`: sampler -> edge (Plan).
-pub fn plan(d: &str) -> String {
-    format!("petrel/{d}/plan")
-}
-/// `petrel/<d>/cmd`: edge -> vehicle or simulator (VelocityCommand).
-pub fn cmd(d: &str) -> String {
-    format!("petrel/{d}/cmd")
-}
-/// `petrel/<d>/status/<service>` queryable (Status); query `petrel/<d>/status/**`.
-pub fn status(d: &str, service: &str) -> String {
-    format!("petrel/{d}/status/{service}")
-}
-/// `petrel/svc/projector/<id>` queryable (ProjectRequest -> ProjectReply).
-pub fn projector(id: &str) -> String {
-    format!("petrel/svc/projector/{id}")
-}
-/// `petrel/alive/<service>/<id>` liveliness token.
-pub fn alive(service: &str, id: &str) -> String {
-    format!("petrel/alive/{service}/{id}")
-}
-/// Every live projector: `petrel/alive/projector/*`.
-pub const ALIVE_PROJECTORS: &str = "petrel/alive/projector/*";
+use zenoh::key_expr::format::{kedefine, keformat};
+use zenoh::key_expr::{keyexpr, OwnedKeyExpr};
+
+// The formats (the macro takes no doc comments):
+kedefine!(
+    // `petrel/<d>/state/raw`: edge or simulator -> relay (DroneState).
+    pub state_raw_format: "petrel/${drone:*}/state/raw",
+    // `petrel/<d>/state`: relay -> sampler, edge (StateEstimate).
+    pub state_format: "petrel/${drone:*}/state",
+    // `petrel/<d>/obstacles/detections`: sensors or simulator -> tracker (Detections).
+    pub detections_format: "petrel/${drone:*}/obstacles/detections",
+    // `petrel/<d>/obstacles`: tracker -> sampler, edge (ObstacleForecast).
+    pub obstacles_format: "petrel/${drone:*}/obstacles",
+    // `petrel/<d>/goal`: operator -> sampler (Goal).
+    pub goal_format: "petrel/${drone:*}/goal",
+    // `petrel/<d>/plan`: sampler -> edge (Plan).
+    pub plan_format: "petrel/${drone:*}/plan",
+    // `petrel/<d>/cmd`: edge -> vehicle or simulator (VelocityCommand).
+    pub cmd_format: "petrel/${drone:*}/cmd",
+    // `petrel/<d>/status/<service>` queryable (Status).
+    pub status_format: "petrel/${drone:*}/status/${service:*}",
+    // `petrel/svc/projector/<id>` queryable (ProjectRequest -> ProjectReply).
+    pub projector_format: "petrel/svc/projector/${id:*}",
+    // `petrel/alive/<service>/<id>` liveliness token.
+    pub alive_format: "petrel/alive/${service:*}/${id:*}",
+);
 
 /// A drone id is one key chunk: no `/`, `*`, `$`, `?` or `#`, not empty.
 pub fn valid_drone_id(d: &str) -> bool {
     !d.is_empty() && !d.contains(['/', '*', '$', '?', '#'])
 }
 
+/// Formats a key of one chunk `drone`. A drone id that is not one chunk
+/// (checked by every binary at start, see [`valid_drone_id`]) cannot give a
+/// key: the formatter refuses it, and this panics naming it.
+fn with_drone(
+    result: Result<OwnedKeyExpr, impl std::fmt::Display>,
+    what: &str,
+    d: &str,
+) -> String {
+    match result {
+        Ok(k) => k.to_string(),
+        Err(e) => panic!("drone id `{d}` cannot make the {what} key: {e}"),
+    }
+}
+
+macro_rules! drone_key {
+    ($(#[$doc:meta])* $name:ident, $format:ident) => {
+        $(#[$doc])*
+        pub fn $name(d: &str) -> String {
+            with_drone(keformat!($format::formatter(), drone = d), stringify!($name), d)
+        }
+    };
+}
+
+drone_key!(
+    /// `petrel/<d>/state/raw`.
+    state_raw,
+    state_raw_format
+);
+drone_key!(
+    /// `petrel/<d>/state`.
+    state,
+    state_format
+);
+drone_key!(
+    /// `petrel/<d>/obstacles/detections`.
+    detections,
+    detections_format
+);
+drone_key!(
+    /// `petrel/<d>/obstacles`.
+    obstacles,
+    obstacles_format
+);
+drone_key!(
+    /// `petrel/<d>/goal`.
+    goal,
+    goal_format
+);
+drone_key!(
+    /// `petrel/<d>/plan`.
+    plan,
+    plan_format
+);
+drone_key!(
+    /// `petrel/<d>/cmd`.
+    cmd,
+    cmd_format
+);
+
+/// `petrel/<d>/status/<service>`; query `petrel/<d>/status/**` for all.
+pub fn status(d: &str, service: &str) -> String {
+    with_drone(keformat!(status_format::formatter(), drone = d, service), "status", d)
+}
+
+/// `petrel/svc/projector/<id>`.
+pub fn projector(id: &str) -> String {
+    with_drone(keformat!(projector_format::formatter(), id), "projector", id)
+}
+
+/// `petrel/alive/<service>/<id>`.
+pub fn alive(service: &str, id: &str) -> String {
+    with_drone(keformat!(alive_format::formatter(), service, id), "alive", id)
+}
+
+/// Every live projector: `petrel/alive/projector/*`.
+pub const ALIVE_PROJECTORS: &str = "petrel/alive/projector/*";
+
+/// `(service, id)` of a liveliness key `petrel/alive/<service>/<id>`.
+pub fn parse_alive(key: &str) -> Option<(String, String)> {
+    let k = keyexpr::new(key).ok()?;
+    let p = alive_format::parse(k).ok()?;
+    Some((p.service().to_string(), p.id().to_string()))
+}
+
+/// What a key of a drone carries, by its format (DESIGN §4's table).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DroneKey {
+    StateRaw,
+    State,
+    Detections,
+    Obstacles,
+    Goal,
+    Plan,
+    Cmd,
+    Status,
+}
+
+/// Which of a drone's keys `key` is, and the drone's id.
+pub fn parse_drone_key(key: &str) -> Option<(DroneKey, String)> {
+    let k = keyexpr::new(key).ok()?;
+    macro_rules! try_format {
+        ($($format:ident => $kind:expr),*) => {
+            $(if let Ok(p) = $format::parse(k) {
+                return Some(($kind, p.drone().to_string()));
+            })*
+        };
+    }
+    try_format!(
+        state_raw_format => DroneKey::StateRaw,
+        state_format => DroneKey::State,
+        detections_format => DroneKey::Detections,
+        obstacles_format => DroneKey::Obstacles,
+        goal_format => DroneKey::Goal,
+        plan_format => DroneKey::Plan,
+        cmd_format => DroneKey::Cmd,
+        status_format => DroneKey::Status
+    );
+    None
+}
+
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
     fn keys_follow_the_design_table() {
-        assert_eq!(super::state_raw("d1"), "petrel/d1/state/raw");
-        assert_eq!(super::projector("a"), "petrel/svc/projector/a");
-        assert_eq!(super::alive("projector", "a"), "petrel/alive/projector/a");
-        assert!(super::valid_drone_id("drone-7") && !super::valid_drone_id("a/b") && !super::valid_drone_id(""));
+        assert_eq!(state_raw("d1"), "petrel/d1/state/raw");
+        assert_eq!(state("d1"), "petrel/d1/state");
+        assert_eq!(detections("d1"), "petrel/d1/obstacles/detections");
+        assert_eq!(obstacles("d1"), "petrel/d1/obstacles");
+        assert_eq!(goal("d1"), "petrel/d1/goal");
+        assert_eq!(plan("d1"), "petrel/d1/plan");
+        assert_eq!(cmd("d1"), "petrel/d1/cmd");
+        assert_eq!(status("d1", "edge"), "petrel/d1/status/edge");
+        assert_eq!(projector("a"), "petrel/svc/projector/a");
+        assert_eq!(alive("projector", "a"), "petrel/alive/projector/a");
+        assert!(valid_drone_id("drone-7") && !valid_drone_id("a/b") && !valid_drone_id(""));
+    }
+
+    #[test]
+    fn keys_parse_back_to_what_made_them() {
+        assert_eq!(parse_alive(&alive("projector", "r2")), Some(("projector".into(), "r2".into())));
+        assert_eq!(parse_alive("petrel/alive/projector"), None);
+        assert_eq!(parse_alive("petrel/d1/plan"), None);
+        for (key, kind) in [
+            (state_raw("x"), DroneKey::StateRaw),
+            (state("x"), DroneKey::State),
+            (detections("x"), DroneKey::Detections),
+            (obstacles("x"), DroneKey::Obstacles),
+            (goal("x"), DroneKey::Goal),
+            (plan("x"), DroneKey::Plan),
+            (cmd("x"), DroneKey::Cmd),
+            (status("x", "sim"), DroneKey::Status),
+        ] {
+            assert_eq!(parse_drone_key(&key), Some((kind, "x".to_string())), "{key}");
+        }
+        assert_eq!(parse_drone_key("petrel/svc/projector/a"), None);
+        assert_eq!(parse_drone_key("petrel/x/unknown"), None);
+    }
+
+    #[test]
+    #[should_panic(expected = "cannot make the plan key")]
+    fn a_drone_id_of_two_chunks_cannot_make_a_key() {
+        plan("a/b");
     }
 }

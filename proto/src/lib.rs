@@ -30,6 +30,8 @@ pub enum MessageError {
     UnknownDrone { expected: String, got: String },
     #[error("{0}")]
     Invalid(String),
+    #[error(transparent)]
+    Settings(#[from] petrel_core::SettingsError),
 }
 
 /// Encodes any wire message.
@@ -231,7 +233,7 @@ impl TryFrom<&pb::PlanningProblem> for PlanningProblem {
                     required: k.required.clone(),
                 })
             })
-            .collect::<Result<_, _>>()?;
+            .collect::<Result<_, MessageError>>()?;
         Ok(PlanningProblem {
             dim: d,
             horizon: h,
@@ -299,6 +301,46 @@ impl TryFrom<&pb::ProjectionReport> for ProjectionReport {
     }
 }
 
+impl From<&ProjectionSettings> for pb::ProjectionSettings {
+    fn from(s: &ProjectionSettings) -> Self {
+        pb::ProjectionSettings {
+            scp_iterations: s.scp_iterations.min(u32::MAX as usize) as u32,
+            neighbourhood: s.neighbourhood,
+            position_weight: s.position_weight,
+            control_weight: s.control_weight,
+            with_dynamics: s.with_dynamics,
+            slack_penalty: s.slack_penalty,
+            feasibility_tolerance: s.feasibility_tolerance,
+            convergence_tolerance: s.convergence_tolerance,
+            row_backoff: s.row_backoff,
+            max_solver_iterations: s.max_solver_iterations,
+            clip_target_controls: s.clip_target_controls,
+        }
+    }
+}
+
+impl TryFrom<&pb::ProjectionSettings> for ProjectionSettings {
+    type Error = MessageError;
+    /// The settings off the wire, validated as the core validates its own.
+    fn try_from(m: &pb::ProjectionSettings) -> Result<Self, MessageError> {
+        let s = ProjectionSettings {
+            scp_iterations: m.scp_iterations as usize,
+            neighbourhood: m.neighbourhood,
+            position_weight: m.position_weight,
+            control_weight: m.control_weight,
+            with_dynamics: m.with_dynamics,
+            slack_penalty: m.slack_penalty,
+            feasibility_tolerance: m.feasibility_tolerance,
+            convergence_tolerance: m.convergence_tolerance,
+            row_backoff: m.row_backoff,
+            max_solver_iterations: m.max_solver_iterations,
+            clip_target_controls: m.clip_target_controls,
+        };
+        s.validate()?;
+        Ok(s)
+    }
+}
+
 /// A projection request for a batch of candidates.
 pub fn project_request(
     header: pb::Header,
@@ -310,7 +352,7 @@ pub fn project_request(
     pb::ProjectRequest {
         header: Some(header),
         problem: Some(problem.into()),
-        settings_json: serde_json::to_string(settings).unwrap_or_default(),
+        settings: Some(settings.into()),
         targets: targets.iter().map(Into::into).collect(),
         warms: warms
             .iter()
@@ -335,8 +377,11 @@ impl TryFrom<&pb::ProjectRequest> for ProjectJob {
             .as_ref()
             .ok_or_else(|| MessageError::Invalid("request without a problem".into()))?
             .try_into()?;
-        let settings: ProjectionSettings = serde_json::from_str(&r.settings_json)
-            .map_err(|e| MessageError::Invalid(format!("projection settings: {e}")))?;
+        let settings: ProjectionSettings = r
+            .settings
+            .as_ref()
+            .ok_or_else(|| MessageError::Invalid("request without projection settings".into()))?
+            .try_into()?;
         let targets: Vec<Trajectory> = r.targets.iter().map(TryInto::try_into).collect::<Result<_, _>>()?;
         let warms: Vec<Option<Trajectory>> = r
             .warms

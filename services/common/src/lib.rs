@@ -70,12 +70,15 @@ impl ZenohArgs {
     /// The zenoh configuration these flags describe.
     pub fn to_config(&self) -> Result<Config> {
         let mut c = match &self.config {
-            Some(p) => Config::from_file(p).map_err(|e| anyhow!("while reading zenoh config {}: {e}", p.display()))?,
+            Some(p) => Config::from_file(p)
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("while reading the zenoh config {}", p.display()))?,
             None => Config::default(),
         };
         let mut set = |key: &str, value: String| {
             c.insert_json5(key, &value)
-                .map_err(|e| anyhow!("zenoh setting {key} = {value}: {e}"))
+                .map_err(anyhow::Error::from_boxed)
+                .with_context(|| format!("while setting zenoh's {key} = {value}"))
         };
         if let Some(m) = self.mode {
             set("mode", format!("\"{}\"", m.name()))?;
@@ -102,7 +105,8 @@ pub async fn open(args: &ZenohArgs) -> Result<Session> {
     let config = args.to_config()?;
     zenoh::open(config)
         .await
-        .map_err(|e| anyhow!("while opening the zenoh session: {e}"))
+        .map_err(anyhow::Error::from_boxed)
+        .context("while opening the zenoh session")
 }
 
 /// Turns a zenoh error into an `anyhow` one with what was being done.
@@ -112,7 +116,7 @@ pub trait ZContext<T> {
 
 impl<T> ZContext<T> for zenoh::Result<T> {
     fn zctx(self, what: impl FnOnce() -> String) -> Result<T> {
-        self.map_err(|e| anyhow!("while {}: {e}", what()))
+        self.map_err(|e| anyhow::Error::from_boxed(e).context(format!("while {}", what())))
     }
 }
 
@@ -255,11 +259,25 @@ pub fn accept<M, T>(
 where
     M: prost::Message + Default,
 {
-    let bytes = sample.payload().to_bytes();
-    match petrel_msgs::decode::<M>(&bytes).and_then(validate) {
+    accept_bytes(sample.key_expr().as_str(), &sample.payload().to_bytes(), stats, what, validate)
+}
+
+/// [`accept`] on a payload's bytes (the services' logic is tested this way,
+/// with no network).
+pub fn accept_bytes<M, T>(
+    key: &str,
+    bytes: &[u8],
+    stats: &Stats,
+    what: &str,
+    validate: impl FnOnce(M) -> Result<T, MessageError>,
+) -> Option<T>
+where
+    M: prost::Message + Default,
+{
+    match petrel_msgs::decode::<M>(bytes).and_then(validate) {
         Ok(v) => Some(v),
         Err(e) => {
-            tracing::warn!(key = %sample.key_expr(), "refused a {what} message: {e}");
+            tracing::warn!(key, "refused a {what} message: {:#}", anyhow::Error::from(e));
             stats.add("malformed", 1.0);
             stats.add(&format!("malformed:{what}"), 1.0);
             None
@@ -408,10 +426,8 @@ pub async fn alive(session: &Session, timeout: Duration) -> Result<BTreeSet<(Str
     let mut out = BTreeSet::new();
     while let Ok(r) = replies.recv_async().await {
         if let Ok(s) = r.result() {
-            let k = s.key_expr().as_str();
-            let mut parts = k.strip_prefix("petrel/alive/").unwrap_or(k).splitn(2, '/');
-            if let (Some(svc), Some(id)) = (parts.next(), parts.next()) {
-                out.insert((svc.to_string(), id.to_string()));
+            if let Some(service_id) = petrel_msgs::keys::parse_alive(s.key_expr().as_str()) {
+                out.insert(service_id);
             }
         }
     }

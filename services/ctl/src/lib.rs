@@ -68,16 +68,17 @@ pub fn describe(key: &str, bytes: &[u8]) -> String {
             Err(e) => format!("<{e}>"),
         }
     }
-    let tail: Vec<&str> = key.split('/').collect();
-    match tail.as_slice() {
-        ["petrel", _, "state", "raw"] => show::<pb::DroneState>(bytes),
-        ["petrel", _, "state"] => show::<pb::StateEstimate>(bytes),
-        ["petrel", _, "obstacles", "detections"] => show::<pb::Detections>(bytes),
-        ["petrel", _, "obstacles"] => show::<pb::ObstacleForecast>(bytes),
-        ["petrel", _, "goal"] => show::<pb::Goal>(bytes),
-        ["petrel", _, "plan"] => show::<pb::Plan>(bytes),
-        ["petrel", _, "cmd"] => show::<pb::VelocityCommand>(bytes),
-        _ => format!("{} bytes", bytes.len()),
+    use keys::DroneKey::*;
+    match keys::parse_drone_key(key).map(|(kind, _)| kind) {
+        Some(StateRaw) => show::<pb::DroneState>(bytes),
+        Some(State) => show::<pb::StateEstimate>(bytes),
+        Some(Detections) => show::<pb::Detections>(bytes),
+        Some(Obstacles) => show::<pb::ObstacleForecast>(bytes),
+        Some(Goal) => show::<pb::Goal>(bytes),
+        Some(Plan) => show::<pb::Plan>(bytes),
+        Some(Cmd) => show::<pb::VelocityCommand>(bytes),
+        Some(Status) => show::<pb::Status>(bytes),
+        None => format!("{} bytes", bytes.len()),
     }
 }
 

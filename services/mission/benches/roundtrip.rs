@@ -5,7 +5,8 @@
 //! reply, decode, verify), through an in-process router on loopback TCP.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use petrel_core::diffusion::planner::{preset, DiffusionPlanner};
+use petrel_core::diffusion::planner::DiffusionPlanner;
+use petrel_core::diffusion::presets::preset;
 use petrel_core::eval::{run_trial, TrialOptions};
 use petrel_core::problem::PlanningProblem;
 use petrel_core::projection::{ParallelProjector, ProjectionError, ProjectionReport, ProjectionSettings, Projector};

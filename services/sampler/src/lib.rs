@@ -14,7 +14,8 @@
 
 use anyhow::{anyhow, Result};
 use petrel_core::eval::planner_seed;
-use petrel_core::planner::{self, Observation, Planner, PlannerConfig};
+use petrel_core::planner::{Observation, Planner};
+use petrel_core::registry::{self, PlannerConfig};
 use petrel_core::prediction::ObstacleForecast;
 use petrel_core::problem::{MissionSpec, PlanningProblem};
 use petrel_core::projection::{
@@ -29,6 +30,22 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
+
+/// Why a shard did not come back from its replica (it is then projected
+/// locally).
+#[derive(Debug, thiserror::Error)]
+pub enum ShardError {
+    #[error("no reply before the deadline")]
+    Deadline,
+    #[error("the query ended without a reply: {0}")]
+    NoReply(String),
+    #[error("the query could not be sent: {0}")]
+    NotSent(String),
+    #[error("the replica answered an error: {0}")]
+    Refused(String),
+    #[error("the reply was refused")]
+    Reply(#[from] petrel_msgs::MessageError),
+}
 
 /// Settings of the sampler service.
 #[derive(Clone, Debug)]
@@ -97,7 +114,9 @@ impl RemoteProjector {
             .declare_subscriber(keys::ALIVE_PROJECTORS)
             .history(true)
             .callback(move |s| {
-                let id = s.key_expr().as_str().rsplit('/').next().unwrap_or_default().to_string();
+                let Some((_, id)) = keys::parse_alive(s.key_expr().as_str()) else {
+                    return;
+                };
                 let mut set = l.lock().unwrap_or_else(|p| p.into_inner());
                 match s.kind() {
                     SampleKind::Put => {
@@ -145,18 +164,18 @@ impl RemoteProjector {
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         expected: usize,
-    ) -> Result<Vec<ProjectionReport>, String> {
+    ) -> Result<Vec<ProjectionReport>, ShardError> {
         let left = until.saturating_duration_since(Instant::now());
         let reply = match replies.recv_timeout(left) {
             Ok(Some(r)) => r,
-            Ok(None) => return Err("no reply before the deadline".into()),
-            Err(e) => return Err(format!("the query ended without a reply: {e}")),
+            Ok(None) => return Err(ShardError::Deadline),
+            Err(e) => return Err(ShardError::NoReply(e.to_string())),
         };
         let sample = reply
             .result()
-            .map_err(|e| format!("the replica answered an error: {:?}", e.payload().to_bytes()))?;
-        let m: pb::ProjectReply = petrel_msgs::decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())?;
-        let mut reports = petrel_msgs::project_reply(&m, problem, expected).map_err(|e| e.to_string())?;
+            .map_err(|e| ShardError::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()))?;
+        let m: pb::ProjectReply = petrel_msgs::decode(&sample.payload().to_bytes())?;
+        let mut reports = petrel_msgs::project_reply(&m, problem, expected)?;
         for r in &mut reports {
             if r.safe && true_violation(problem, &r.trajectory, true) > settings.feasibility_tolerance {
                 self.stats.add("remote_unverified", 1.0);
@@ -221,7 +240,7 @@ impl Projector for RemoteProjector {
         for (id, range, sent) in pending {
             let got = match &sent {
                 Ok(replies) => self.receive(replies, until, problem, settings, range.len()),
-                Err(e) => Err(format!("the query could not be sent: {e}")),
+                Err(e) => Err(ShardError::NotSent(e.to_string())),
             };
             match got {
                 Ok(reports) => {
@@ -231,7 +250,10 @@ impl Projector for RemoteProjector {
                     }
                 }
                 Err(why) => {
-                    tracing::warn!("projector {id}: {why}; projecting its shard locally");
+                    tracing::warn!(
+                        "projector {id}: {:#}; projecting its shard locally",
+                        anyhow::Error::from(why)
+                    );
                     self.stats.add("fallback_shards", 1.0);
                     self.suspended.insert(id, Instant::now() + Duration::from_secs(1));
                     let w: Vec<Option<Trajectory>> = range.clone().map(|k| warms.get(k).cloned().flatten()).collect();
@@ -401,9 +423,9 @@ pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdow
             config.local_threads,
             stats.clone(),
         )?;
-        planner::build_with_projector(&config.planner, &config.planner_config, Box::new(remote))?
+        registry::build_with_projector(&config.planner, &config.planner_config, Box::new(remote))?
     } else {
-        planner::build(&config.planner, &config.planner_config)?
+        registry::build(&config.planner, &config.planner_config)?
     };
     planner.reset(planner_seed(config.seed, config.trial));
     let subscribe = |key: String| {

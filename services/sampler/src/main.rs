@@ -2,7 +2,7 @@
 use anyhow::Context;
 use clap::Parser;
 use mimalloc::MiMalloc;
-use petrel_core::planner::PlannerConfig;
+use petrel_core::registry::PlannerConfig;
 use petrel_core::problem::MissionSpec;
 use petrel_sampler::{run, SamplerConfig};
 use petrel_service::{serve, ZenohArgs};
@@ -71,6 +71,6 @@ fn main() -> anyhow::Result<()> {
     config.remote_projection = !a.local_projection;
     config.projection_deadline = Duration::from_millis(a.deadline_ms.max(1));
     // Fail on a bad planner name or setting before touching the bus.
-    petrel_core::planner::build(&config.planner, &config.planner_config)?;
+    petrel_core::registry::build(&config.planner, &config.planner_config)?;
     serve(&a.zenoh, |s, stop| run(s, config, stop))
 }
