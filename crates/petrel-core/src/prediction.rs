@@ -5,6 +5,7 @@
 //! margin. The tracker service runs this same code.
 
 use crate::sim::Measurement;
+use nalgebra::{Matrix2, RowVector2, Vector2};
 use serde::{Deserialize, Serialize};
 
 /// One obstacle's forecast: centres `(H+1) x dim` (step 0 is now) and the
@@ -66,40 +67,49 @@ impl Default for TrackerSettings {
     }
 }
 
-/// A per-axis `[position, velocity]` Kalman filter.
+/// A per-axis `[position, velocity]` Kalman filter: `x_{k+1} = F x_k` with
+/// `F = [[1, dt], [0, 1]]`, white-acceleration process noise
+/// `Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]`, and the position measured,
+/// `H = [1, 0]`. The axes are independent (F, Q, H and R are block diagonal
+/// and so the covariance stays block diagonal), so one 2-state filter per axis
+/// is the joint 4- or 6-state filter without its zero blocks (the `kalman`
+/// bench times the joint `SMatrix` form against it).
 #[derive(Clone, Debug)]
 struct AxisFilter {
-    x: [f64; 2],
-    /// Covariance `[[pp, pv], [pv, vv]]`.
-    p: [f64; 3],
+    x: Vector2<f64>,
+    p: Matrix2<f64>,
 }
 
 impl AxisFilter {
+    fn new(z: f64, r: f64, v0: f64) -> Self {
+        AxisFilter {
+            x: Vector2::new(z, 0.0),
+            p: Matrix2::new(r, 0.0, 0.0, v0),
+        }
+    }
+
     fn predict(&mut self, dt: f64, q: f64) {
-        let [pp, pv, vv] = self.p;
-        self.x[0] += dt * self.x[1];
-        self.p = [
-            pp + 2.0 * dt * pv + dt * dt * vv + q * dt.powi(3) / 3.0,
-            pv + dt * vv + q * dt * dt / 2.0,
-            vv + q * dt,
-        ];
+        let f = Matrix2::new(1.0, dt, 0.0, 1.0);
+        let noise = Matrix2::new(q * dt.powi(3) / 3.0, q * dt * dt / 2.0, q * dt * dt / 2.0, q * dt);
+        self.x = f * self.x;
+        self.p = f * self.p * f.transpose() + noise;
     }
 
     fn update(&mut self, z: f64, r: f64) {
-        let [pp, pv, vv] = self.p;
-        let s = pp + r;
-        let (k0, k1) = (pp / s, pv / s);
-        let innovation = z - self.x[0];
-        self.x[0] += k0 * innovation;
-        self.x[1] += k1 * innovation;
-        self.p = [(1.0 - k0) * pp, (1.0 - k0) * pv, vv - k1 * pv];
+        // With H = [1, 0]: H P = the first row of P, P H' its first column.
+        let hp = self.p.row(0).into_owned();
+        let s = hp[0] + r;
+        let gain = self.p.column(0) / s;
+        self.x += gain * (z - self.x[0]);
+        self.p -= gain * hp;
     }
 
     /// Variance of the predicted position `tau` seconds ahead due to the
-    /// estimate alone (position and velocity errors; model error is separate).
+    /// estimate alone (position and velocity errors; model error is
+    /// separate): `g P g'` with `g = H F(tau) = [1, tau]`.
     fn estimate_variance(&self, tau: f64) -> f64 {
-        let [pp, pv, vv] = self.p;
-        (pp + 2.0 * tau * pv + tau * tau * vv).max(0.0)
+        let g = RowVector2::new(1.0, tau);
+        (g * self.p).dot(&g).max(0.0)
     }
 }
 
@@ -175,14 +185,7 @@ impl ObstaclePredictor for KalmanTracker {
                         time,
                         accel: vec![0.0; m.position.len()],
                         updates: 0,
-                        axes: m
-                            .position
-                            .iter()
-                            .map(|z| AxisFilter {
-                                x: [*z, 0.0],
-                                p: [self.r, 0.0, v0],
-                            })
-                            .collect(),
+                        axes: m.position.iter().map(|z| AxisFilter::new(*z, self.r, v0)).collect(),
                     });
                 }
             }
@@ -211,7 +214,7 @@ impl ObstaclePredictor for KalmanTracker {
                     for a in &t.axes {
                         if stationary {
                             centers.push(a.x[0]);
-                            var = var.max(a.p[0]);
+                            var = var.max(a.p[(0, 0)]);
                         } else {
                             centers.push(a.x[0] + tau * a.x[1]);
                             var = var.max(a.estimate_variance(tau));

@@ -9,6 +9,7 @@
 use crate::geometry::dist;
 use crate::prediction::{KalmanTracker, ObstacleForecast, ObstaclePredictor, PredictedObstacle, TrackerSettings};
 use crate::sim::Measurement;
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -84,20 +85,30 @@ pub fn fit_circle(points: &[(f64, Vec<f64>)], s: &AssociationSettings) -> Option
         [axes[0], axes[1]]
     };
     let (i, j) = (plane[0], plane[1]);
-    // Solve [x y 1] [D E F]' = -(x^2 + y^2) in least squares.
-    let mut ata = [[0.0f64; 3]; 3];
-    let mut atb = [0.0f64; 3];
+    // Solve [x y 1] [D E F]' = -(x^2 + y^2) in least squares, by the normal
+    // equations A'A s = A'b (3 x 3).
+    let mut ata = Matrix3::<f64>::zeros();
+    let mut atb = Vector3::<f64>::zeros();
     for (_, p) in points {
-        let row = [p[i], p[j], 1.0];
+        let row = Vector3::new(p[i], p[j], 1.0);
         let rhs = -(p[i] * p[i] + p[j] * p[j]);
-        for r in 0..3 {
-            for c in 0..3 {
-                ata[r][c] += row[r] * row[c];
-            }
-            atb[r] += row[r] * rhs;
-        }
+        ata.ger(1.0, &row, &row, 1.0);
+        atb.axpy(rhs, &row, 1.0);
     }
-    let sol = solve3(ata, atb)?;
+    // Cramer's rule, as before nalgebra: the Kasa normal equations of a
+    // small arc far from the origin are ill-conditioned (F ~ |c|^2 against
+    // r^2), and an LU solve, rounding differently, accepted and refused
+    // other fits near the thresholds (the equivalence test caught it).
+    let det = ata.determinant();
+    if det.abs() < 1e-12 {
+        // A degenerate point set (collinear, or all points equal).
+        return None;
+    }
+    let sol = Vector3::from_fn(|k, _| {
+        let mut m = ata;
+        m.set_column(k, &atb);
+        m.determinant() / det
+    });
     let (cx, cy) = (-sol[0] / 2.0, -sol[1] / 2.0);
     let r2 = cx * cx + cy * cy - sol[2];
     if r2.is_nan() || r2 <= 0.0 {
@@ -163,26 +174,6 @@ pub fn fit_circle(points: &[(f64, Vec<f64>)], s: &AssociationSettings) -> Option
         plane,
         rms,
     })
-}
-
-fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
-    let det = |m: &[[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    };
-    let d = det(&a);
-    if d.abs() < 1e-12 {
-        return None;
-    }
-    let mut out = [0.0; 3];
-    for k in 0..3 {
-        let mut m = a;
-        for r in 0..3 {
-            m[r][k] = b[r];
-        }
-        out[k] = det(&m) / d;
-    }
-    Some(out)
 }
 
 struct Track {
