@@ -265,11 +265,62 @@ fn bench_geometry(c: &mut Criterion) {
     }
 }
 
+/// Old and new alternating in rounds of 20k calls, min and median per call
+/// (`KALMAN_INTERLEAVED=1`): on a loaded machine the criterion rows, run one
+/// after the other, drift more than the difference.
+fn interleaved(_c: &mut Criterion) {
+    if std::env::var("KALMAN_INTERLEAVED").is_err() {
+        return;
+    }
+    let stats = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        (v[0], v[v.len() / 2])
+    };
+    for dim in [2, 3] {
+        let fr = frames(dim, 5, 200, 0.02);
+        let mut new = KalmanTracker::new(TrackerSettings::default(), 0.02);
+        let mut old = OldKalmanTracker::new(TrackerSettings::default(), 0.02);
+        let (mut k, n) = (0usize, 20_000);
+        let (mut to, mut tn, mut fo, mut fn_) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..41 {
+            let k0 = k;
+            let t = std::time::Instant::now();
+            for i in 0..n {
+                old.observe((k0 + i) as f64 * 0.1, black_box(&fr[(k0 + i) % fr.len()]));
+            }
+            to.push(t.elapsed().as_nanos() as f64 / n as f64);
+            let t = std::time::Instant::now();
+            for i in 0..n {
+                new.observe((k0 + i) as f64 * 0.1, black_box(&fr[(k0 + i) % fr.len()]));
+            }
+            tn.push(t.elapsed().as_nanos() as f64 / n as f64);
+            k += n;
+            let now = k as f64 * 0.1;
+            let t = std::time::Instant::now();
+            for _ in 0..n / 10 {
+                black_box(old.forecast(black_box(now), 32, 0.1));
+            }
+            fo.push(t.elapsed().as_nanos() as f64 / (n / 10) as f64);
+            let t = std::time::Instant::now();
+            for _ in 0..n / 10 {
+                black_box(new.forecast(black_box(now), 32, 0.1));
+            }
+            fn_.push(t.elapsed().as_nanos() as f64 / (n / 10) as f64);
+        }
+        for (name, o, nw) in [("observe_5obs", to, tn), ("forecast_5obs_h32", fo, fn_)] {
+            let ((omin, omed), (nmin, nmed)) = (stats(o), stats(nw));
+            println!(
+                "interleaved kalman/{name}_{dim}d: old min {omin:.1} ns median {omed:.1} ns, nalgebra min {nmin:.1} ns median {nmed:.1} ns"
+            );
+        }
+    }
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default()
         .warm_up_time(std::time::Duration::from_secs(1))
         .measurement_time(std::time::Duration::from_secs(3));
-    targets = bench_kalman, bench_tracker, bench_joint, bench_geometry
+    targets = interleaved, bench_kalman, bench_tracker, bench_joint, bench_geometry
 }
 criterion_main!(benches);

@@ -72,8 +72,13 @@ impl Default for TrackerSettings {
 /// `Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]`, and the position measured,
 /// `H = [1, 0]`. The axes are independent (F, Q, H and R are block diagonal
 /// and so the covariance stays block diagonal), so one 2-state filter per axis
-/// is the joint 4- or 6-state filter without its zero blocks (the `kalman`
-/// bench times the joint `SMatrix` form against it).
+/// is the joint 4- or 6-state filter without its zero blocks: the `kalman`
+/// bench measured one predict + update of the joint `SMatrix<4, 4>` /
+/// `SMatrix<6, 6>` form at 141 / 584 ns against 25 / 31 ns for 2 / 3 of
+/// these. Against the closed-form scalar code this replaced, an update of 5
+/// obstacles costs 95 vs 91 ns (2D) and 126 vs 115 ns (3D), interleaved
+/// minimum: F P F' multiplies F's 0 and 1 entries, which the scalar
+/// formulas skipped.
 #[derive(Clone, Debug)]
 struct AxisFilter {
     x: Vector2<f64>,
