@@ -38,11 +38,7 @@ pub fn valid_drone_id(d: &str) -> bool {
 /// Formats a key of one chunk `drone`. A drone id that is not one chunk
 /// (checked by every binary at start, see [`valid_drone_id`]) cannot give a
 /// key: the formatter refuses it, and this panics naming it.
-fn with_drone(
-    result: Result<OwnedKeyExpr, impl std::fmt::Display>,
-    what: &str,
-    d: &str,
-) -> String {
+fn with_drone(result: Result<OwnedKeyExpr, impl std::fmt::Display>, what: &str, d: &str) -> String {
     match result {
         Ok(k) => k.to_string(),
         Err(e) => panic!("drone id `{d}` cannot make the {what} key: {e}"),
@@ -176,7 +172,10 @@ mod tests {
 
     #[test]
     fn keys_parse_back_to_what_made_them() {
-        assert_eq!(parse_alive(&alive("projector", "r2")), Some(("projector".into(), "r2".into())));
+        assert_eq!(
+            parse_alive(&alive("projector", "r2")),
+            Some(("projector".into(), "r2".into()))
+        );
         assert_eq!(parse_alive("petrel/alive/projector"), None);
         assert_eq!(parse_alive("petrel/d1/plan"), None);
         for (key, kind) in [

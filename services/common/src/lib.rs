@@ -259,7 +259,13 @@ pub fn accept<M, T>(
 where
     M: prost::Message + Default,
 {
-    accept_bytes(sample.key_expr().as_str(), &sample.payload().to_bytes(), stats, what, validate)
+    accept_bytes(
+        sample.key_expr().as_str(),
+        &sample.payload().to_bytes(),
+        stats,
+        what,
+        validate,
+    )
 }
 
 /// [`accept`] on a payload's bytes (the services' logic is tested this way,

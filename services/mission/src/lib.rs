@@ -7,8 +7,8 @@
 use anyhow::{anyhow, Context, Result};
 use petrel_core::edge::EdgeSettings;
 use petrel_core::eval::TrialResult;
-use petrel_core::registry::PlannerConfig;
 use petrel_core::problem::MissionSpec;
+use petrel_core::registry::PlannerConfig;
 use petrel_core::relay::RelaySettings;
 use petrel_core::scenario::Scenario;
 use petrel_edge::EdgeConfig;

@@ -41,7 +41,10 @@ impl Relay {
         // The filter runs on the source's clock; the age is the wall-clock
         // time since the raw state was stamped.
         let age = ((now_us - raw.stamp.stamp_us) as f64 * 1e-6).max(0.0);
-        match self.filter.push(raw.stamp.time_s, raw.stamp.time_s + age, &raw.position) {
+        match self
+            .filter
+            .push(raw.stamp.time_s, raw.stamp.time_s + age, &raw.position)
+        {
             RelayOutcome::Publish(e) => {
                 stats.add("published", 1.0);
                 stats.set("age_s", e.age);
@@ -74,7 +77,15 @@ pub async fn run(session: Session, config: RelayConfig, shutdown: Shutdown) -> R
         .declare_subscriber(keys::state_raw(&d))
         .await
         .zctx(|| "subscribing to the raw state".into())?;
-    let _presence = announce(&session, "relay", &config.id, &d, keys::status(&d, "relay"), stats.clone()).await?;
+    let _presence = announce(
+        &session,
+        "relay",
+        &config.id,
+        &d,
+        keys::status(&d, "relay"),
+        stats.clone(),
+    )
+    .await?;
     let mut relay = Relay::new(config, stats);
     let out = keys::state(&d);
     loop {
@@ -127,7 +138,10 @@ mod tests {
             .expect("the first state is published");
         assert_eq!(e.header.as_ref().unwrap().seq, 1);
         assert_eq!(e.position.len(), 2);
-        assert!((e.position[0] - 1.0).abs() < 0.2 && (e.position[1] - 2.0).abs() < 0.2, "{e:?}");
+        assert!(
+            (e.position[0] - 1.0).abs() < 0.2 && (e.position[1] - 2.0).abs() < 0.2,
+            "{e:?}"
+        );
         assert!((e.age_s - 0.03).abs() < 1e-9, "age {}", e.age_s);
         assert_eq!(stats.get("published"), 1.0);
     }
@@ -137,12 +151,18 @@ mod tests {
         let (mut r, stats) = relay();
         let key = keys::state_raw("d1");
         assert!(r.on_raw_state(&key, &[0xff, 0x01, 0xfe], 0).is_none());
-        assert!(r.on_raw_state(&key, &raw(1, 0.0, vec![f64::NAN, 1.0], "d1"), 0).is_none());
-        assert!(r.on_raw_state(&key, &raw(1, 0.0, vec![1.0, 1.0, 1.0], "d1"), 0).is_none());
+        assert!(r
+            .on_raw_state(&key, &raw(1, 0.0, vec![f64::NAN, 1.0], "d1"), 0)
+            .is_none());
+        assert!(r
+            .on_raw_state(&key, &raw(1, 0.0, vec![1.0, 1.0, 1.0], "d1"), 0)
+            .is_none());
         assert!(r.on_raw_state(&key, &raw(1, 0.0, vec![1.0, 1.0], "d7"), 0).is_none());
         assert_eq!(stats.get("malformed"), 4.0);
         assert_eq!(stats.get("published"), 0.0);
         // ... and a good state after them still goes through.
-        assert!(r.on_raw_state(&key, &raw(2, 0.1, vec![1.0, 1.0], "d1"), 1_100_000).is_some());
+        assert!(r
+            .on_raw_state(&key, &raw(2, 0.1, vec![1.0, 1.0], "d1"), 1_100_000)
+            .is_some());
     }
 }

@@ -15,12 +15,12 @@
 use anyhow::{anyhow, Result};
 use petrel_core::eval::planner_seed;
 use petrel_core::planner::{Observation, Planner};
-use petrel_core::registry::{self, PlannerConfig};
 use petrel_core::prediction::ObstacleForecast;
 use petrel_core::problem::{MissionSpec, PlanningProblem};
 use petrel_core::projection::{
     true_violation, ParallelProjector, ProjectionError, ProjectionReport, ProjectionSettings, Projector,
 };
+use petrel_core::registry::{self, PlannerConfig};
 use petrel_core::trajectory::Trajectory;
 use petrel_msgs::{keys, pb, Stamp, State};
 use petrel_service::{accept, announce, Shutdown, Stats, ZContext};

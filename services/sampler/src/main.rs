@@ -2,8 +2,8 @@
 use anyhow::Context;
 use clap::Parser;
 use mimalloc::MiMalloc;
-use petrel_core::registry::PlannerConfig;
 use petrel_core::problem::MissionSpec;
+use petrel_core::registry::PlannerConfig;
 use petrel_sampler::{run, SamplerConfig};
 use petrel_service::{serve, ZenohArgs};
 use std::time::Duration;

@@ -89,7 +89,11 @@ impl Tracker {
             petrel_msgs::detections(&m, &c.drone, c.dim)
         })?;
         if stamp.time_s < self.last_time {
-            tracing::warn!("detections out of order (time {} after {})", stamp.time_s, self.last_time);
+            tracing::warn!(
+                "detections out of order (time {} after {})",
+                stamp.time_s,
+                self.last_time
+            );
             stats.add("out_of_order", 1.0);
             return None;
         }
@@ -117,7 +121,15 @@ pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) ->
         .declare_subscriber(keys::detections(&d))
         .await
         .zctx(|| "subscribing to the detections".into())?;
-    let _presence = announce(&session, "tracker", &config.id, &d, keys::status(&d, "tracker"), stats.clone()).await?;
+    let _presence = announce(
+        &session,
+        "tracker",
+        &config.id,
+        &d,
+        keys::status(&d, "tracker"),
+        stats.clone(),
+    )
+    .await?;
     let mut tracker = Tracker::new(config, stats);
     let out = keys::obstacles(&d);
     loop {
