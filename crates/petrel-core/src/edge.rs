@@ -11,6 +11,7 @@
 
 use crate::geometry::{dist, dot};
 use crate::prediction::ObstacleForecast;
+use crate::settings::{check, non_negative, positive, SettingsError};
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 
@@ -27,6 +28,19 @@ pub struct EdgeSettings {
     pub gamma: f64,
     /// Deceleration used to brake to a hover (m/s^2).
     pub brake: f64,
+}
+
+impl EdgeSettings {
+    /// Every field in its range (a typed error naming the first that is not).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        positive("stale_after", self.stale_after)?;
+        positive("dt", self.dt)?;
+        positive("u_max", self.u_max)?;
+        non_negative("robot_radius", self.robot_radius)?;
+        non_negative("filter_margin", self.filter_margin)?;
+        check(self.gamma > 0.0 && self.gamma <= 1.0, "gamma", self.gamma, "in (0, 1]")?;
+        positive("brake", self.brake)
+    }
 }
 
 impl Default for EdgeSettings {

@@ -4,6 +4,7 @@
 //! forecast carries the position uncertainty, which the planner adds to its
 //! margin. The tracker service runs this same code.
 
+use crate::settings::{check, non_negative, SettingsError};
 use crate::sim::Measurement;
 use nalgebra::{Matrix2, RowVector2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -53,6 +54,17 @@ pub struct TrackerSettings {
     /// `settle_updates` measurements is predicted as stationary.
     pub stationary_speed: f64,
     pub settle_updates: usize,
+}
+
+impl TrackerSettings {
+    /// Every field in its range (a typed error naming the first that is not).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        non_negative("accel_noise", self.accel_noise)?;
+        non_negative("measurement_noise", self.measurement_noise)?;
+        non_negative("initial_velocity_std", self.initial_velocity_std)?;
+        non_negative("stationary_speed", self.stationary_speed)?;
+        check(self.settle_updates >= 1, "settle_updates", self.settle_updates, ">= 1")
+    }
 }
 
 impl Default for TrackerSettings {

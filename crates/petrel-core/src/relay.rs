@@ -4,6 +4,7 @@
 //! the newest raw state behind it.
 
 use crate::prediction::{KalmanTracker, ObstaclePredictor, TrackerSettings};
+use crate::settings::{non_negative, positive, SettingsError};
 use crate::sim::Measurement;
 use serde::{Deserialize, Serialize};
 
@@ -15,6 +16,15 @@ pub struct RelaySettings {
     /// A raw position farther than this from the prediction is refused (m).
     pub gate: f64,
     pub filter: TrackerSettings,
+}
+
+impl RelaySettings {
+    /// Every field in its range (a typed error naming the first that is not).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        non_negative("min_interval", self.min_interval)?;
+        positive("gate", self.gate)?;
+        self.filter.validate().map_err(|e| e.within("filter"))
+    }
 }
 
 impl Default for RelaySettings {

@@ -8,6 +8,7 @@
 
 use crate::geometry::dist;
 use crate::prediction::{KalmanTracker, ObstacleForecast, ObstaclePredictor, PredictedObstacle, TrackerSettings};
+use crate::settings::{check, non_negative, positive, SettingsError};
 use crate::sim::Measurement;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -26,6 +27,23 @@ pub struct AssociationSettings {
     pub max_fit_rms: f64,
     pub min_arc: f64,
     pub max_orbit_radius: f64,
+}
+
+impl AssociationSettings {
+    /// Every field in its range (a typed error naming the first that is not).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        self.filter.validate().map_err(|e| e.within("filter"))?;
+        positive("gate", self.gate)?;
+        check(
+            self.history >= 3,
+            "history",
+            self.history,
+            ">= 3 (a circle needs three points)",
+        )?;
+        positive("max_fit_rms", self.max_fit_rms)?;
+        non_negative("min_arc", self.min_arc)?;
+        positive("max_orbit_radius", self.max_orbit_radius)
+    }
 }
 
 impl Default for AssociationSettings {

@@ -1,5 +1,6 @@
 //! The drone's controller: tracks the latest plan, brakes when it is stale or
 //! unsafe, filters every command through a last-resort CBF.
+use anyhow::Context;
 use clap::Parser;
 use petrel_core::edge::EdgeSettings;
 use petrel_edge::{run, EdgeConfig};
@@ -45,6 +46,7 @@ fn main() -> anyhow::Result<()> {
     if !(settings.stale_after > 0.0 && a.rate > 0.0) {
         anyhow::bail!("--stale-after and --rate must be positive");
     }
+    settings.validate().context("the edge's settings")?;
     let config = EdgeConfig {
         drone: a.mission.drone.clone(),
         dim: a.mission.dim()?,

@@ -1,5 +1,6 @@
 //! The state-estimation relay: raw drone state in, filtered, rate-limited
 //! estimates with their age out.
+use anyhow::Context;
 use clap::Parser;
 use petrel_relay::{run, RelayConfig};
 use petrel_service::{load_settings, serve, MissionArgs, ZenohArgs};
@@ -25,11 +26,13 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     let a = Args::parse();
     a.mission.check_drone()?;
+    let settings: petrel_core::relay::RelaySettings = load_settings(a.settings.as_deref())?;
+    settings.validate().context("the relay's settings")?;
     let config = RelayConfig {
         drone: a.mission.drone.clone(),
         dim: a.mission.dim()?,
         id: a.id,
-        settings: load_settings(a.settings.as_deref())?,
+        settings,
     };
     serve(&a.zenoh, |s, stop| run(s, config, stop))
 }
