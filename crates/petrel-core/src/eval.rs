@@ -13,19 +13,33 @@ use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
+/// Sub-steps per control period at which the judge checks clearance between
+/// knot points: every integration sub-step of the simulator's obstacles, so
+/// the obstacle positions judged are exactly the simulated ones
+/// (`scenarios/FORMAT.md`, "Outcomes of a trial").
+pub const JUDGE_SUBSTEPS: usize = crate::sim::OBSTACLE_SUBSTEPS;
+const _: () = assert!(JUDGE_SUBSTEPS >= 10, "the judge needs at least 10 sub-steps per dt");
+
 /// Why a step was a safety violation or a collision.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum Event {
+    /// The worst clearance to `obstacle` over the period ending at knot
+    /// `step`, at its sub-step `substep` (of [`JUDGE_SUBSTEPS`]; the knot
+    /// itself is `substep == JUDGE_SUBSTEPS`, and step 0 is its knot only).
     Collision {
         step: usize,
         obstacle: usize,
         clearance: f64,
+        #[serde(default)]
+        substep: usize,
     },
     MarginViolation {
         step: usize,
         obstacle: usize,
         clearance: f64,
+        #[serde(default)]
+        substep: usize,
     },
     ControlBound {
         step: usize,
@@ -40,7 +54,45 @@ pub enum Event {
     },
 }
 
-/// One trial's outcome, as written in the result JSON.
+/// The one cause a trial failed for, by precedence: `collision` > `margin` >
+/// `control_bound` > `workspace` > `timeout`; `none` iff the goal was
+/// reached with no safety violation (the trial counts for SCGR).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Failure {
+    None,
+    Collision,
+    Margin,
+    ControlBound,
+    Workspace,
+    Timeout,
+}
+
+impl Failure {
+    pub const ALL: [Failure; 6] = [
+        Failure::None,
+        Failure::Collision,
+        Failure::Margin,
+        Failure::ControlBound,
+        Failure::Workspace,
+        Failure::Timeout,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Failure::None => "none",
+            Failure::Collision => "collision",
+            Failure::Margin => "margin",
+            Failure::ControlBound => "control_bound",
+            Failure::Workspace => "workspace",
+            Failure::Timeout => "timeout",
+        }
+    }
+}
+
+/// One trial's outcome, as written in the result JSON. The fields marked
+/// "absent from older results" load as `None` from results written before
+/// the judge checked between knots.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrialSummary {
     pub seed: u64,
@@ -49,11 +101,29 @@ pub struct TrialSummary {
     pub collision: bool,
     pub safety_violation: bool,
     pub steps: usize,
+    /// Smallest clearance over every judged sub-step (knots included).
     pub min_clearance: f64,
     /// Plans the planner itself flagged unsafe.
     pub unsafe_plans: usize,
     /// Wall time of each planner call that produced an executed control.
     pub time_per_action_ms: Vec<f64>,
+    /// The one cause of failure (absent from older results).
+    #[serde(default)]
+    pub failure: Option<Failure>,
+    /// Smallest clearance at the knot points only, for comparison with
+    /// `min_clearance` (absent from older results).
+    #[serde(default)]
+    pub min_clearance_at_knots: Option<f64>,
+    /// Length of the flown path, m (absent from older results).
+    #[serde(default)]
+    pub path_length: Option<f64>,
+    /// `steps * dt` when the goal was reached, s; null otherwise.
+    #[serde(default)]
+    pub time_to_goal: Option<f64>,
+    /// Mean `|u[k] - u[k-1]|` over consecutive executed commands, m/s; null
+    /// with fewer than two commands (absent from older results).
+    #[serde(default)]
+    pub smoothness: Option<f64>,
 }
 
 /// Everything that happened in a trial, for plots.
@@ -88,34 +158,84 @@ pub struct TrialOptions {
     pub record_plans: bool,
 }
 
-/// Judges the outcome of the current step; returns whether it was a collision.
-fn judge(scenario: &Scenario, sim: &Simulator, step: usize, events: &mut Vec<Event>, min_clearance: &mut f64) -> bool {
-    let mut collided = false;
-    for (j, d) in sim.clearances(scenario.robot.radius).into_iter().enumerate() {
-        *min_clearance = min_clearance.min(d);
+/// What the judge has seen so far of a trial.
+#[derive(Clone, Debug)]
+struct Verdict {
+    min_clearance: f64,
+    min_clearance_at_knots: f64,
+    collision: bool,
+    margin: bool,
+    control_bound: bool,
+    workspace: bool,
+}
+
+/// Judges the motion of the control period that ends at knot `step`: the
+/// drone moves linearly from `from` to `to` (exact for the velocity-controlled
+/// point mass), and the obstacles' true centres along the period are
+/// `path[s]` at sub-step `s = 0..=n` (`path[0]` at the previous knot, already
+/// judged, `path[n]` at this knot). With one entry only (`n = 0`, step 0),
+/// just the knot `to` is judged.
+#[allow(clippy::too_many_arguments)]
+fn judge_period(
+    scenario: &Scenario,
+    radii: &[f64],
+    step: usize,
+    from: &[f64],
+    to: &[f64],
+    path: &[Vec<Vec<f64>>],
+    events: &mut Vec<Event>,
+    v: &mut Verdict,
+) {
+    let n = path.len() - 1;
+    let first = if n == 0 { 0 } else { 1 };
+    // The worst clearance (and its sub-step) to each obstacle.
+    let mut worst = vec![(f64::INFINITY, 0usize); radii.len()];
+    let mut p = vec![0.0; to.len()];
+    for (s, centres) in path.iter().enumerate().skip(first) {
+        let f = if n == 0 { 1.0 } else { s as f64 / n as f64 };
+        for (a, x) in p.iter_mut().enumerate() {
+            *x = from[a] + f * (to[a] - from[a]);
+        }
+        for (j, (c, r)) in centres.iter().zip(radii).enumerate() {
+            let d = dist(&p, c) - scenario.robot.radius - r;
+            if d < worst[j].0 {
+                worst[j] = (d, s);
+            }
+            if s == n {
+                v.min_clearance_at_knots = v.min_clearance_at_knots.min(d);
+            }
+        }
+    }
+    for (j, &(d, s)) in worst.iter().enumerate() {
+        v.min_clearance = v.min_clearance.min(d);
+        let substep = (s * JUDGE_SUBSTEPS).checked_div(n).unwrap_or(JUDGE_SUBSTEPS);
         if d < 0.0 {
-            collided = true;
+            v.collision = true;
             events.push(Event::Collision {
                 step,
                 obstacle: j,
                 clearance: d,
+                substep,
             });
         } else if d < scenario.safety.margin {
+            v.margin = true;
             events.push(Event::MarginViolation {
                 step,
                 obstacle: j,
                 clearance: d,
+                substep,
             });
         }
     }
-    let p = sim.drone_position();
-    if (0..scenario.dim).any(|a| p[a] < scenario.safety.bounds_min[a] || p[a] > scenario.safety.bounds_max[a]) {
+    // The workspace box is convex and the drone moves on a line between
+    // knots: the knots decide.
+    if (0..scenario.dim).any(|a| to[a] < scenario.safety.bounds_min[a] || to[a] > scenario.safety.bounds_max[a]) {
+        v.workspace = true;
         events.push(Event::OutOfBounds {
             step,
-            position: p.to_vec(),
+            position: to.to_vec(),
         });
     }
-    collided
 }
 
 /// The planner's seed of trial `(seed, trial)`: the same in `petrel eval` and
@@ -126,13 +246,16 @@ pub fn planner_seed(seed: u64, trial: u64) -> u64 {
 
 /// Records and judges a trial step by step, whoever runs the loop: the
 /// in-process harness ([`run_trial`]) or the simulator service on the bus.
+/// The `*_state` methods take the states themselves, for trajectories made
+/// by hand; the others read them off a [`Simulator`].
 pub struct TrialRecorder {
     scenario: Scenario,
     seed: u64,
     trial: u64,
     pub log: TrialLog,
-    min_clearance: f64,
-    collision: bool,
+    verdict: Verdict,
+    steps: usize,
+    path_length: f64,
     reached: bool,
     times: Vec<f64>,
     unsafe_plans: usize,
@@ -142,35 +265,80 @@ pub struct TrialRecorder {
 impl TrialRecorder {
     /// Starts recording `sim`, judging its first state.
     pub fn new(scenario: &Scenario, sim: &Simulator, seed: u64, trial: u64, record_plans: bool) -> Self {
+        let radii: Vec<f64> = sim.world.obstacles.iter().map(|o| o.radius).collect();
+        Self::new_state(
+            scenario,
+            (&sim.world.start, &sim.world.goal),
+            sim.drone_position(),
+            &sim.obstacle_positions(),
+            &radii,
+            (seed, trial),
+            record_plans,
+        )
+    }
+
+    /// Starts recording a trial from its first state: the drone at `drone`,
+    /// the obstacles (radii `radii`) centred at `obstacles`.
+    pub fn new_state(
+        scenario: &Scenario,
+        (start, goal): (&[f64], &[f64]),
+        drone: &[f64],
+        obstacles: &[Vec<f64>],
+        radii: &[f64],
+        (seed, trial): (u64, u64),
+        record_plans: bool,
+    ) -> Self {
         let mut r = TrialRecorder {
             scenario: scenario.clone(),
             seed,
             trial,
             log: TrialLog {
-                start: sim.world.start.clone(),
-                goal: sim.world.goal.clone(),
-                positions: vec![sim.drone_position().to_vec()],
-                obstacles: vec![sim.obstacle_positions()],
-                radii: sim.world.obstacles.iter().map(|o| o.radius).collect(),
+                start: start.to_vec(),
+                goal: goal.to_vec(),
+                positions: vec![drone.to_vec()],
+                obstacles: vec![obstacles.to_vec()],
+                radii: radii.to_vec(),
                 commands: Vec::new(),
                 events: Vec::new(),
                 plans: Vec::new(),
                 stage_times: Vec::new(),
             },
-            min_clearance: f64::INFINITY,
-            collision: false,
+            verdict: Verdict {
+                min_clearance: f64::INFINITY,
+                min_clearance_at_knots: f64::INFINITY,
+                collision: false,
+                margin: false,
+                control_bound: false,
+                workspace: false,
+            },
+            steps: 0,
+            path_length: 0.0,
             reached: false,
             times: Vec::new(),
             unsafe_plans: 0,
             record_plans,
         };
-        r.collision = judge(scenario, sim, 0, &mut r.log.events, &mut r.min_clearance);
+        judge_period(
+            scenario,
+            radii,
+            0,
+            drone,
+            drone,
+            &[obstacles.to_vec()],
+            &mut r.log.events,
+            &mut r.verdict,
+        );
         r
     }
 
     /// Whether the trial is over: a collision, the goal, or the step limit.
-    pub fn done(&self, sim: &Simulator) -> bool {
-        self.collision || self.reached || sim.steps() >= self.scenario.max_steps
+    pub fn done(&self, _sim: &Simulator) -> bool {
+        self.over()
+    }
+
+    /// Whether the trial is over: a collision, the goal, or the step limit.
+    pub fn over(&self) -> bool {
+        self.verdict.collision || self.reached || self.steps >= self.scenario.max_steps
     }
 
     /// The command about to be executed at step `sim.steps() + 1`, the time
@@ -178,14 +346,26 @@ impl TrialRecorder {
     /// stage times and candidates when there are any.
     pub fn command(
         &mut self,
-        sim: &Simulator,
+        _sim: &Simulator,
         command: &[f64],
         time_ms: f64,
         safe: bool,
         times: StageTimes,
         plans: Option<(Vec<Trajectory>, Trajectory)>,
     ) {
-        let step = sim.steps() + 1;
+        self.command_state(command, time_ms, safe, times, plans);
+    }
+
+    /// The command about to be executed over the next period (see [`TrialRecorder::command`]).
+    pub fn command_state(
+        &mut self,
+        command: &[f64],
+        time_ms: f64,
+        safe: bool,
+        times: StageTimes,
+        plans: Option<(Vec<Trajectory>, Trajectory)>,
+    ) {
+        let step = self.steps + 1;
         self.times.push(time_ms);
         if !safe {
             self.unsafe_plans += 1;
@@ -195,6 +375,7 @@ impl TrialRecorder {
             .iter()
             .any(|u| u.abs() > self.scenario.robot.u_max + 1e-9 || !u.is_finite())
         {
+            self.verdict.control_bound = true;
             self.log.events.push(Event::ControlBound {
                 step,
                 command: command.to_vec(),
@@ -207,35 +388,81 @@ impl TrialRecorder {
         }
     }
 
-    /// Judges the state after `sim.step`.
+    /// Judges the period just simulated by `sim.step`, up to its new state.
     pub fn stepped(&mut self, sim: &Simulator) {
-        self.log.positions.push(sim.drone_position().to_vec());
-        self.log.obstacles.push(sim.obstacle_positions());
-        self.collision = judge(
-            &self.scenario,
-            sim,
-            sim.steps(),
-            &mut self.log.events,
-            &mut self.min_clearance,
+        self.stepped_state(sim.drone_position(), sim.last_step_obstacle_path());
+    }
+
+    /// Judges one control period: the drone moved in a line from the last
+    /// recorded position to `drone`, and the obstacles' true centres were
+    /// `path[s]` at sub-step `s` of [`JUDGE_SUBSTEPS`] (`path[0]` at the
+    /// previous knot, `path[JUDGE_SUBSTEPS]` now).
+    pub fn stepped_state(&mut self, drone: &[f64], path: &[Vec<Vec<f64>>]) {
+        assert_eq!(
+            path.len(),
+            JUDGE_SUBSTEPS + 1,
+            "the obstacles' path over a period needs every sub-step"
         );
-        if !self.collision && dist(sim.drone_position(), &self.log.goal) <= self.scenario.task.goal_tolerance {
+        self.steps += 1;
+        let from = self.log.positions.last().expect("the first state is recorded").clone();
+        self.path_length += dist(&from, drone);
+        judge_period(
+            &self.scenario,
+            &self.log.radii,
+            self.steps,
+            &from,
+            drone,
+            path,
+            &mut self.log.events,
+            &mut self.verdict,
+        );
+        self.log.positions.push(drone.to_vec());
+        self.log.obstacles.push(path[JUDGE_SUBSTEPS].clone());
+        if !self.verdict.collision && dist(drone, &self.log.goal) <= self.scenario.task.goal_tolerance {
             self.reached = true;
         }
     }
 
-    pub fn finish(self, sim: &Simulator) -> TrialResult {
-        let safety_violation = self.log.events.iter().any(|e| !matches!(e, Event::UnsafePlan { .. }));
+    pub fn finish(self, _sim: &Simulator) -> TrialResult {
+        self.finish_state()
+    }
+
+    pub fn finish_state(self) -> TrialResult {
+        let v = &self.verdict;
+        let goal_reached = self.reached && !v.collision;
+        let safety_violation = v.collision || v.margin || v.control_bound || v.workspace;
+        let failure = if v.collision {
+            Failure::Collision
+        } else if v.margin {
+            Failure::Margin
+        } else if v.control_bound {
+            Failure::ControlBound
+        } else if v.workspace {
+            Failure::Workspace
+        } else if !goal_reached {
+            Failure::Timeout
+        } else {
+            Failure::None
+        };
+        let c = &self.log.commands;
+        let smoothness =
+            (c.len() >= 2).then(|| c.windows(2).map(|w| dist(&w[1], &w[0])).sum::<f64>() / (c.len() - 1) as f64);
         TrialResult {
             summary: TrialSummary {
                 seed: self.seed,
                 trial: self.trial,
-                goal_reached: self.reached && !self.collision,
-                collision: self.collision,
+                goal_reached,
+                collision: v.collision,
                 safety_violation,
-                steps: sim.steps(),
-                min_clearance: self.min_clearance,
+                steps: self.steps,
+                min_clearance: v.min_clearance,
                 unsafe_plans: self.unsafe_plans,
                 time_per_action_ms: self.times,
+                failure: Some(failure),
+                min_clearance_at_knots: Some(v.min_clearance_at_knots),
+                path_length: Some(self.path_length),
+                time_to_goal: goal_reached.then_some(self.steps as f64 * self.scenario.dt),
+                smoothness,
             },
             log: self.log,
         }
@@ -305,6 +532,63 @@ impl MeanStd {
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
         MeanStd { mean, std: var.sqrt() }
     }
+
+    /// Of the finite values; `None` when there are none.
+    pub fn of_finite(xs: impl IntoIterator<Item = f64>) -> Option<Self> {
+        let v: Vec<f64> = xs.into_iter().filter(|x| x.is_finite()).collect();
+        (!v.is_empty()).then(|| MeanStd::of(&v))
+    }
+}
+
+/// Trials per failure cause ([`Failure`]); they add up to all trials.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FailureCounts {
+    pub none: usize,
+    pub collision: usize,
+    pub margin: usize,
+    pub control_bound: usize,
+    pub workspace: usize,
+    pub timeout: usize,
+}
+
+impl FailureCounts {
+    pub fn get(&self, f: Failure) -> usize {
+        match f {
+            Failure::None => self.none,
+            Failure::Collision => self.collision,
+            Failure::Margin => self.margin,
+            Failure::ControlBound => self.control_bound,
+            Failure::Workspace => self.workspace,
+            Failure::Timeout => self.timeout,
+        }
+    }
+
+    fn add(&mut self, f: Failure) {
+        let c = match f {
+            Failure::None => &mut self.none,
+            Failure::Collision => &mut self.collision,
+            Failure::Margin => &mut self.margin,
+            Failure::ControlBound => &mut self.control_bound,
+            Failure::Workspace => &mut self.workspace,
+            Failure::Timeout => &mut self.timeout,
+        };
+        *c += 1;
+    }
+}
+
+/// Quality of flight over the trials that reached the goal (`goal_reached`,
+/// safety violations or not): mean and population std of each trial's value;
+/// `None` when no such trial has one.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FlightQuality {
+    /// Trials that reached the goal, the ones averaged.
+    pub trials: usize,
+    /// m.
+    pub path_length: Option<MeanStd>,
+    /// s.
+    pub time_to_goal: Option<MeanStd>,
+    /// Mean |Δu| per step, m/s.
+    pub smoothness: Option<MeanStd>,
 }
 
 /// Mean, median and 95th percentile.
@@ -353,6 +637,14 @@ pub struct EvalResult {
     pub collisions: usize,
     pub safety_violations: usize,
     pub time_per_action_ms: TimeStats,
+    /// Trials per failure cause; `None` in results written before causes
+    /// were judged (or when any trial lacks its cause).
+    #[serde(default)]
+    pub failures: Option<FailureCounts>,
+    /// Path length, time to goal and smoothness over the trials that
+    /// reached the goal; `None` in results written before they were measured.
+    #[serde(default)]
+    pub quality: Option<FlightQuality>,
     pub trials: Vec<TrialSummary>,
 }
 
@@ -379,6 +671,17 @@ impl EvalResult {
             .iter()
             .flat_map(|t| t.time_per_action_ms.iter().copied())
             .collect();
+        let failures = trials.iter().try_fold(FailureCounts::default(), |mut c, t| {
+            c.add(t.failure?);
+            Some(c)
+        });
+        let reached: Vec<&TrialSummary> = trials.iter().filter(|t| t.goal_reached).collect();
+        let quality = trials.iter().all(|t| t.path_length.is_some()).then(|| FlightQuality {
+            trials: reached.len(),
+            path_length: MeanStd::of_finite(reached.iter().filter_map(|t| t.path_length)),
+            time_to_goal: MeanStd::of_finite(reached.iter().filter_map(|t| t.time_to_goal)),
+            smoothness: MeanStd::of_finite(reached.iter().filter_map(|t| t.smoothness)),
+        });
         EvalResult {
             scenario: scenario.to_string(),
             planner: planner.to_string(),
@@ -389,6 +692,8 @@ impl EvalResult {
             collisions: trials.iter().filter(|t| t.collision).count(),
             safety_violations: trials.iter().filter(|t| t.safety_violation).count(),
             time_per_action_ms: TimeStats::of(&all_times),
+            failures,
+            quality,
             trials,
         }
     }
@@ -409,6 +714,15 @@ mod tests {
             min_clearance: 0.3,
             unsafe_plans: 0,
             time_per_action_ms: vec![1.0, 2.0, 3.0],
+            failure: Some(match (gr, viol) {
+                (true, false) => Failure::None,
+                (_, true) => Failure::Margin,
+                (false, false) => Failure::Timeout,
+            }),
+            min_clearance_at_knots: Some(0.3),
+            path_length: Some(if gr { 10.0 + seed as f64 } else { 1.0 }),
+            time_to_goal: gr.then_some(5.0),
+            smoothness: Some(0.1),
         }
     }
 
@@ -427,6 +741,48 @@ mod tests {
         assert!((r.scgr.mean - 0.5).abs() < 1e-12 && r.scgr.std.abs() < 1e-12);
         assert_eq!(r.safety_violations, 1);
         assert!((r.time_per_action_ms.median - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn failures_are_counted_by_cause_and_quality_is_over_trials_that_reached() {
+        let trials = vec![
+            summary(0, true, false),
+            summary(0, true, true),
+            summary(1, false, false),
+            summary(1, true, false),
+        ];
+        let r = EvalResult::aggregate("s", "p", 2, 2, trials);
+        let f = r.failures.unwrap();
+        assert_eq!((f.none, f.margin, f.timeout), (2, 1, 1));
+        assert_eq!(Failure::ALL.iter().map(|&c| f.get(c)).sum::<usize>(), 4);
+        let q = r.quality.unwrap();
+        // The three trials that reached: path lengths 10, 10 and 11.
+        assert_eq!(q.trials, 3);
+        assert!((q.path_length.unwrap().mean - 31.0 / 3.0).abs() < 1e-12);
+        assert!((q.time_to_goal.unwrap().mean - 5.0).abs() < 1e-12);
+        // Round trip, with a null time to goal.
+        let back: EvalResult = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
+        assert_eq!(back, r);
+        // No trial reached: no quality numbers, and still a JSON that loads.
+        let r = EvalResult::aggregate("s", "p", 1, 1, vec![summary(0, false, false)]);
+        let q = r.quality.unwrap();
+        assert!(q.trials == 0 && q.path_length.is_none() && q.smoothness.is_none());
+        let back: EvalResult = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
+        assert_eq!(back, r);
+    }
+
+    #[test]
+    fn results_written_before_the_failure_causes_still_load() {
+        let file = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../docs/results/table-10x4/dynamic-1--dsafempc.json"
+        );
+        let r: EvalResult = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+        assert!(r.failures.is_none() && r.quality.is_none());
+        assert!(r.trials.iter().all(|t| t.failure.is_none() && t.path_length.is_none()));
+        // Aggregating old trials again keeps the causes unknown.
+        let again = EvalResult::aggregate(&r.scenario, &r.planner, r.seeds, r.trials_per_seed, r.trials);
+        assert!(again.failures.is_none() && again.quality.is_none());
     }
 
     #[test]

@@ -11,7 +11,10 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 /// Integration sub-steps per control period for the obstacles' PD dynamics.
-const OBSTACLE_SUBSTEPS: usize = 20;
+/// The outcome checks sample the obstacles at every one of them
+/// ([`Simulator::last_step_obstacle_path`]), so this is also the judge's
+/// sub-step count between knot points (`scenarios/FORMAT.md`).
+pub const OBSTACLE_SUBSTEPS: usize = 20;
 
 /// One noisy measurement of an obstacle's centre (ids are the scenario's
 /// obstacle indices; the tracker service does its own association).
@@ -37,6 +40,9 @@ pub struct Simulator {
     steps: usize,
     drone: Vec<f64>,
     obstacles: Vec<ObstacleState>,
+    /// The obstacles' true centres at the sub-steps of the last control
+    /// period: `path[s][j]` at `t_k + s dt / OBSTACLE_SUBSTEPS`, s = 0..=N.
+    path: Vec<Vec<Vec<f64>>>,
     rng: ChaCha8Rng,
     noise: Option<Normal<f64>>,
 }
@@ -58,7 +64,8 @@ impl Simulator {
                 let (p, v) = o.motion.reference(0.0);
                 ObstacleState { p, v }
             })
-            .collect();
+            .collect::<Vec<ObstacleState>>();
+        let path = vec![obstacles.iter().map(|o| o.p.clone()).collect()];
         let noise = (scenario.sensing.position_noise > 0.0)
             .then(|| Normal::new(0.0, scenario.sensing.position_noise).expect("validated noise"));
         Simulator {
@@ -69,6 +76,7 @@ impl Simulator {
             time: 0.0,
             steps: 0,
             obstacles,
+            path,
             rng,
             noise,
         }
@@ -90,6 +98,15 @@ impl Simulator {
     /// planner sees [`Simulator::measure`]).
     pub fn obstacle_positions(&self) -> Vec<Vec<f64>> {
         self.obstacles.iter().map(|o| o.p.clone()).collect()
+    }
+
+    /// The obstacles' true centres along the last control period, at its
+    /// `OBSTACLE_SUBSTEPS + 1` integration sub-steps from the previous knot
+    /// (`[0]`) to the current one (`[OBSTACLE_SUBSTEPS]`): the true motion
+    /// between knot points, as simulated. Before the first step, the
+    /// current centres only.
+    pub fn last_step_obstacle_path(&self) -> &[Vec<Vec<f64>>] {
+        &self.path
     }
 
     /// Noisy measurements of every obstacle's centre.
@@ -116,9 +133,11 @@ impl Simulator {
             *p += self.dt * u;
         }
         let h = self.dt / OBSTACLE_SUBSTEPS as f64;
-        for (o, inst) in self.obstacles.iter_mut().zip(&self.world.obstacles) {
-            if let Motion::Orbit { kp, kd, .. } = inst.motion {
-                for s in 0..OBSTACLE_SUBSTEPS {
+        self.path.clear();
+        self.path.push(self.obstacle_positions());
+        for s in 0..OBSTACLE_SUBSTEPS {
+            for (o, inst) in self.obstacles.iter_mut().zip(&self.world.obstacles) {
+                if let Motion::Orbit { kp, kd, .. } = inst.motion {
                     let t = self.time + s as f64 * h;
                     let (r, rv) = inst.motion.reference(t);
                     // Semi-implicit Euler on the PD-controlled double integrator.
@@ -129,6 +148,7 @@ impl Simulator {
                     }
                 }
             }
+            self.path.push(self.obstacle_positions());
         }
         self.time += self.dt;
         self.steps += 1;
@@ -194,6 +214,31 @@ mod tests {
             };
             let err = dist(o, &r);
             assert!((err - bound).abs() < 0.01, "tracking error {err} m, expected {bound} m");
+        }
+    }
+
+    #[test]
+    fn the_obstacle_path_runs_from_the_last_knot_to_this_one() {
+        let s = scenario();
+        let mut sim = Simulator::new(&s, 1, 0);
+        assert_eq!(sim.last_step_obstacle_path(), &[sim.obstacle_positions()]);
+        for _ in 0..3 {
+            let before = sim.obstacle_positions();
+            sim.step(&[0.2, 0.0]);
+            let path = sim.last_step_obstacle_path();
+            assert_eq!(path.len(), OBSTACLE_SUBSTEPS + 1);
+            assert_eq!(path[0], before);
+            assert_eq!(path[OBSTACLE_SUBSTEPS], sim.obstacle_positions());
+            // An orbiting obstacle moves along the sub-steps, not in one jump.
+            let j = sim
+                .world
+                .obstacles
+                .iter()
+                .position(|o| matches!(o.motion, Motion::Orbit { .. }))
+                .unwrap();
+            let hop = dist(&path[0][j], &path[OBSTACLE_SUBSTEPS][j]);
+            let mid = dist(&path[0][j], &path[OBSTACLE_SUBSTEPS / 2][j]);
+            assert!(hop > 0.0 && (mid / hop - 0.5).abs() < 0.05, "hop {hop}, half-way {mid}");
         }
     }
 
