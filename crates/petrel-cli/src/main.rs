@@ -292,7 +292,7 @@ fn eval(a: EvalArgs) -> Result<()> {
     bar.finish_and_clear();
     write_json(&a.out, &result)?;
     eprintln!(
-        "{} on {}: GR {:.2} ± {:.2}, SCGR {:.2} ± {:.2}, collisions {}, safety violations {}, time per action median {:.2} ms (p95 {:.2}) -> {}",
+        "{} on {}: GR {:.2} ± {:.2}, SCGR {:.2} ± {:.2}, collisions {}, safety violations {}, failures {}, {}, min clearance {:.3} m (at knots {:.3} m), time per action median {:.2} ms (p95 {:.2}) -> {}",
         result.planner,
         result.scenario,
         result.gr.mean,
@@ -301,11 +301,54 @@ fn eval(a: EvalArgs) -> Result<()> {
         result.scgr.std,
         result.collisions,
         result.safety_violations,
+        failures_text(&result),
+        quality_text(&result),
+        result.trials.iter().map(|t| t.min_clearance).fold(f64::INFINITY, f64::min),
+        result
+            .trials
+            .iter()
+            .filter_map(|t| t.min_clearance_at_knots)
+            .fold(f64::INFINITY, f64::min),
         result.time_per_action_ms.median,
         result.time_per_action_ms.p95,
         a.out.display()
     );
     Ok(())
+}
+
+/// The failed trials by cause, e.g. "margin 2, timeout 1" ("none" when every
+/// trial succeeded, "n/a" for results from before the causes were judged).
+pub(crate) fn failures_text(r: &EvalResult) -> String {
+    let Some(f) = r.failures else {
+        return "n/a".into();
+    };
+    let parts: Vec<String> = petrel_core::eval::Failure::ALL[1..]
+        .iter()
+        .filter(|&&c| f.get(c) > 0)
+        .map(|&c| format!("{} {}", c.name(), f.get(c)))
+        .collect();
+    if parts.is_empty() {
+        "none".into()
+    } else {
+        parts.join(", ")
+    }
+}
+
+/// Path length, time to goal and smoothness, means over the trials that reached the goal.
+pub(crate) fn quality_text(r: &EvalResult) -> String {
+    let Some(q) = r.quality else {
+        return "flight quality n/a".into();
+    };
+    let m = |x: Option<petrel_core::eval::MeanStd>, unit: &str| {
+        x.map_or("n/a".to_string(), |x| format!("{:.2}{unit}", x.mean))
+    };
+    format!(
+        "over the {} trials at the goal: path {}, time to goal {}, mean |du| {}",
+        q.trials,
+        m(q.path_length, " m"),
+        m(q.time_to_goal, " s"),
+        m(q.smoothness, " m/s")
+    )
 }
 
 fn plot_cmd(a: PlotArgs) -> Result<()> {

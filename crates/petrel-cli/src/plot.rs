@@ -67,12 +67,13 @@ pub fn trial_title(scenario: &str, planner: &str, s: &petrel_core::eval::TrialSu
         } else {
             "goal NOT reached"
         },
-        if s.collision {
-            ", COLLISION"
-        } else if s.safety_violation {
-            ", safety violation"
-        } else {
-            ""
+        match s.failure {
+            Some(petrel_core::eval::Failure::None) => String::new(),
+            Some(f) if s.collision || s.safety_violation => format!(", {}", f.name().to_uppercase()),
+            Some(f) => format!(", {}", f.name()),
+            None if s.collision => ", COLLISION".into(),
+            None if s.safety_violation => ", safety violation".into(),
+            None => String::new(),
         },
         s.steps,
         s.min_clearance

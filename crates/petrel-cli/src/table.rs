@@ -3,10 +3,10 @@
 //! control action per planner, p95 as the error bar) and a Fig. 1 trajectory
 //! plot per scenario with one planning step's candidates drawn faintly.
 
-use crate::{load_config, plot, progress_bar, run_eval, write_json};
+use crate::{failures_text, load_config, plot, progress_bar, run_eval, write_json};
 use anyhow::{Context, Result};
 use clap::Args;
-use petrel_core::eval::{run_trial, EvalResult, TimeStats, TrialOptions};
+use petrel_core::eval::{run_trial, EvalResult, Failure, MeanStd, TimeStats, TrialOptions};
 use petrel_core::planner::{self, planner_names};
 use petrel_core::scenario::Scenario;
 use plotters::prelude::*;
@@ -91,10 +91,11 @@ pub fn run(a: TableArgs) -> Result<()> {
                 }
             };
             eprintln!(
-                "{p:>18} on {:<12} SCGR {} GR {}",
+                "{p:>18} on {:<12} SCGR {} GR {}, failures {}",
                 s.name,
                 cell(r.scgr.mean, r.scgr.std),
-                cell(r.gr.mean, r.gr.std)
+                cell(r.gr.mean, r.gr.std),
+                failures_text(&r)
             );
             row.push(r);
         }
@@ -141,6 +142,16 @@ fn write_tables(out: &Path, planners: &[String], scenarios: &[Scenario], results
             s.name
         ));
     }
+    // The failure causes and the flight quality, after all of Table I's columns.
+    for s in scenarios {
+        for f in Failure::ALL {
+            csv.push_str(&format!(",{}_failure_{}", s.name, f.name()));
+        }
+        csv.push_str(&format!(
+            ",{0}_path_length_mean,{0}_time_to_goal_mean,{0}_smoothness_mean",
+            s.name
+        ));
+    }
     md.push_str("\n|---|");
     md.push_str(&"---|---|".repeat(scenarios.len()));
     md.push('\n');
@@ -175,6 +186,25 @@ fn write_tables(out: &Path, planners: &[String], scenarios: &[Scenario], results
                 r.scgr.mean, r.scgr.std, r.gr.mean, r.gr.std, r.collisions, r.time_per_action_ms.median
             ));
         }
+        for r in row {
+            for f in Failure::ALL {
+                csv.push(',');
+                if let Some(c) = r.failures {
+                    csv.push_str(&c.get(f).to_string());
+                }
+            }
+            let q = r.quality;
+            for x in [
+                q.and_then(|q| q.path_length),
+                q.and_then(|q| q.time_to_goal),
+                q.and_then(|q| q.smoothness),
+            ] {
+                csv.push(',');
+                if let Some(x) = x {
+                    csv.push_str(&format!("{:.4}", x.mean));
+                }
+            }
+        }
         md.push('\n');
         csv.push('\n');
     }
@@ -187,10 +217,74 @@ fn write_tables(out: &Path, planners: &[String], scenarios: &[Scenario], results
         "\nSCGR and GR: mean ± population std over {} seeds of the per-seed fraction of {} trials. **Best**, _second best_ per column.\n",
         n.0, n.1
     ));
+    md.push_str(&failure_table(planners, scenarios, results));
+    md.push_str(&quality_table(planners, scenarios, results));
     std::fs::create_dir_all(out).with_context(|| format!("while creating {}", out.display()))?;
     std::fs::write(out.join("table1.md"), md).context("while writing table1.md")?;
     std::fs::write(out.join("table1.csv"), csv).context("while writing table1.csv")?;
     Ok(())
+}
+
+/// A table of one row per planner and one column per scenario.
+fn grid(
+    planners: &[String],
+    scenarios: &[Scenario],
+    results: &[Vec<EvalResult>],
+    f: impl Fn(&EvalResult) -> String,
+) -> String {
+    let mut md = String::from("| planner |");
+    for s in scenarios {
+        md.push_str(&format!(" {} |", s.name));
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---|".repeat(scenarios.len()));
+    md.push('\n');
+    for (p, row) in planners.iter().zip(results) {
+        md.push_str(&format!("| {p} |"));
+        for r in row {
+            md.push_str(&format!(" {} |", f(r)));
+        }
+        md.push('\n');
+    }
+    md
+}
+
+/// Failed trials by their one cause (`scenarios/FORMAT.md`, "Outcomes").
+fn failure_table(planners: &[String], scenarios: &[Scenario], results: &[Vec<EvalResult>]) -> String {
+    let mut md = String::from("\n### Failures by cause\n\n");
+    md.push_str(&grid(planners, scenarios, results, |r| {
+        let total = r.trials.len();
+        match r.failures {
+            Some(f) if f.none == total => format!("0 of {total}"),
+            Some(f) => format!("{} of {total}: {}", total - f.none, failures_text(r)),
+            None => "n/a".into(),
+        }
+    }));
+    md.push_str(
+        "\nTrials that did not reach the goal safely, of all trials, by their one cause (collision > margin > control_bound > workspace > timeout), clearance judged between knot points too. n/a: a result written before the causes were judged.\n",
+    );
+    md
+}
+
+/// Path length, time to goal and smoothness over the trials that reached the goal.
+fn quality_table(planners: &[String], scenarios: &[Scenario], results: &[Vec<EvalResult>]) -> String {
+    let mut md = String::from("\n### Flight quality\n\n");
+    let m = |x: Option<MeanStd>, digits: usize| x.map_or("–".to_string(), |x| format!("{:.*}", digits, x.mean));
+    md.push_str(&grid(planners, scenarios, results, |r| match r.quality {
+        Some(q) if q.trials > 0 => format!(
+            "{} m · {} s · {} (n = {})",
+            m(q.path_length, 2),
+            m(q.time_to_goal, 1),
+            m(q.smoothness, 3),
+            q.trials
+        ),
+        Some(_) => "no trial reached".into(),
+        None => "n/a".into(),
+    }));
+    md.push_str(
+        "\nPath length · time to goal · smoothness (mean |Δu| between consecutive commands, m/s), each the mean over the n trials that reached the goal (with or without a safety violation). n/a: a result written before these were measured.\n",
+    );
+    md
 }
 
 /// Fig. 2: median time per control action per planner (all scenarios pooled), p95 as the error bar.

@@ -56,8 +56,16 @@ fn main() -> anyhow::Result<()> {
         let r = run(session, config, stop).await?;
         let s = &r.summary;
         println!(
-            "{} seed {} trial {}: goal reached {}, collision {}, safety violation {}, {} steps, min clearance {:.3} m",
-            scenario.name, s.seed, s.trial, s.goal_reached, s.collision, s.safety_violation, s.steps, s.min_clearance
+            "{} seed {} trial {}: goal reached {}, collision {}, safety violation {}, failure {}, {} steps, min clearance {:.3} m",
+            scenario.name,
+            s.seed,
+            s.trial,
+            s.goal_reached,
+            s.collision,
+            s.safety_violation,
+            s.failure.map_or("n/a", |f| f.name()),
+            s.steps,
+            s.min_clearance
         );
         if let Some(dir) = &a.report {
             write_report(dir, &scenario.name, &a.planner, &r).context("while writing the report")?;
