@@ -33,8 +33,10 @@ fn a_setting_out_of_range_is_named_with_its_value() {
     assert_eq!(err.field, "filter.accel_noise");
     assert!(err.to_string().contains("-1"), "{err}");
 
-    let mut a = AssociationSettings::default();
-    a.history = 2;
+    let a = AssociationSettings {
+        history: 2,
+        ..AssociationSettings::default()
+    };
     assert_eq!(a.validate().unwrap_err().field, "history");
     let mut a = AssociationSettings::default();
     a.filter.settle_updates = 0;
