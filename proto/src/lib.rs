@@ -244,6 +244,7 @@ impl TryFrom<&pb::PlanningProblem> for PlanningProblem {
             bounds_min: p.bounds_min.clone(),
             bounds_max: p.bounds_max.clone(),
             keepouts,
+            cost_to_go: None,
         })
     }
 }
@@ -653,6 +654,7 @@ mod tests {
                         .into_iter()
                         .map(|(centers, required)| Keepout { centers, required })
                         .collect(),
+                    cost_to_go: None,
                 })
         })
     }

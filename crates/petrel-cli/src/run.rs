@@ -16,7 +16,7 @@ pub struct RunArgs {
     #[arg(long, short)]
     scenario: PathBuf,
     /// Planner name.
-    #[arg(long, short, default_value = "dsafempc", value_parser = clap::builder::PossibleValuesParser::new(planner_names()))]
+    #[arg(long, short, default_value = "petrel", value_parser = clap::builder::PossibleValuesParser::new(planner_names()))]
     planner: String,
     /// Planner settings (TOML, one table per planner).
     #[arg(long)]

@@ -37,6 +37,7 @@ fn bench(c: &mut Criterion) {
         bounds_min: vec![0.0; 2],
         bounds_max: vec![10.0; 2],
         keepouts,
+        cost_to_go: None,
     };
     let controls: Vec<Vec<f64>> = (0..8)
         .map(|k| {

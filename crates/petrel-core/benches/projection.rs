@@ -55,6 +55,7 @@ fn instance(dim: usize, n_obs: usize, seed: u64) -> (PlanningProblem, Trajectory
         bounds_min: vec![0.0; dim],
         bounds_max: vec![10.0; dim],
         keepouts,
+        cost_to_go: None,
     };
     (problem, t)
 }

@@ -12,6 +12,7 @@ pub mod diffusion;
 pub mod edge;
 pub mod eval;
 pub mod geometry;
+pub mod global_guide;
 pub mod guide;
 pub mod joystick;
 pub mod mpc_only;

@@ -2,10 +2,11 @@
 //! diffusion, from a straight-line reference. The baseline that shows what
 //! the diffusion prior adds.
 
+use crate::global_guide::{geodesic_reference, GeodesicGuide, GlobalGuideSettings};
 use crate::planner::{
     truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
 };
-use crate::problem::{MarginSettings, MissionSpec, PlanningProblem};
+use crate::problem::{MarginSettings, MissionSpec, PlanningProblem, SharedCostToGo};
 use crate::projection::{ClarabelProjector, ProjectionSettings, Projector};
 use crate::settings::{check, SettingsError};
 use crate::trajectory::Trajectory;
@@ -18,6 +19,9 @@ pub struct MpcOnlySettings {
     pub horizon: usize,
     pub margins: MarginSettings,
     pub projection: ProjectionSettings,
+    /// The global guide: with `kind = "geodesic"` the reference follows the
+    /// geodesic path instead of the straight line.
+    pub guide: GlobalGuideSettings,
 }
 
 impl MpcOnlySettings {
@@ -25,6 +29,7 @@ impl MpcOnlySettings {
     pub fn validate(&self) -> Result<(), SettingsError> {
         check(self.horizon > 0, "horizon", self.horizon, "at least 1")?;
         self.margins.validate().map_err(|e| e.within("margins"))?;
+        self.guide.validate().map_err(|e| e.within("guide"))?;
         self.projection.validate().map_err(|e| e.within("projection"))
     }
 }
@@ -35,6 +40,7 @@ impl Default for MpcOnlySettings {
             horizon: 32,
             margins: MarginSettings::default(),
             projection: ProjectionSettings::default(),
+            guide: GlobalGuideSettings::default(),
         }
     }
 }
@@ -46,6 +52,7 @@ pub struct MpcOnly {
     settings: MpcOnlySettings,
     projector: Box<dyn Projector>,
     previous: Option<Trajectory>,
+    geodesic: GeodesicGuide,
 }
 
 impl MpcOnly {
@@ -58,6 +65,7 @@ impl MpcOnly {
             settings,
             projector,
             previous: None,
+            geodesic: GeodesicGuide::default(),
         }
     }
 }
@@ -73,16 +81,28 @@ impl Planner for MpcOnly {
 
     fn reset(&mut self, _seed: u64) {
         self.previous = None;
+        self.geodesic.reset();
     }
 
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
         let h = self.settings.horizon;
         validate_observation(mission, obs, h)?;
         let forecast = truncate_forecast(obs.forecast, h);
-        let problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &self.settings.margins);
+        let mut problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &self.settings.margins);
         let mut times = StageTimes::default();
+        let cost_to_go = if self.settings.guide.is_geodesic() {
+            Some(times.time(Stage::Guidance, || {
+                self.geodesic.update(&self.settings.guide, mission, obs)
+            })?)
+        } else {
+            None
+        };
+        problem.cost_to_go = cost_to_go.clone().map(SharedCostToGo);
         let report = times.time(Stage::Projection, || {
-            let line = Trajectory::straight_line(obs.position, obs.goal, h, mission.dt, mission.u_max);
+            let line = match &cost_to_go {
+                Some(c) => geodesic_reference(c, obs.position, h, mission.dt, mission.u_max, mission.u_max),
+                None => Trajectory::straight_line(obs.position, obs.goal, h, mission.dt, mission.u_max),
+            };
             let warm = self.previous.as_ref().map(|p| p.shifted(obs.position));
             let report = self
                 .projector

@@ -79,6 +79,9 @@ pub enum PlannerError {
     Projection(#[from] ProjectionError),
     #[error("diffusion model: {0}")]
     Model(String),
+    /// The global guide cannot be built, or the goal cannot be reached.
+    #[error("global guide: {0}")]
+    Guide(crate::guide::GuideError),
 }
 
 /// The planner interface.

@@ -107,9 +107,34 @@ pub struct PlanningProblem {
     pub bounds_min: Vec<f64>,
     pub bounds_max: Vec<f64>,
     pub keepouts: Vec<Keepout>,
+    /// The global guide's cost-to-go to `goal` (`guide = "geodesic"`): the
+    /// CLF and the selection cost then use the geodesic distance instead of
+    /// `|p - goal|`. Local to the planner: not sent to remote projectors
+    /// (the projection does not use the goal).
+    #[serde(skip)]
+    pub cost_to_go: Option<SharedCostToGo>,
+}
+
+/// A shared cost-to-go in a problem; equal when it is the same build.
+#[derive(Clone, Debug)]
+pub struct SharedCostToGo(pub std::sync::Arc<crate::guide::CostToGo>);
+
+impl PartialEq for SharedCostToGo {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0)
+    }
 }
 
 impl PlanningProblem {
+    /// The distance to the goal the CLF and the selection use: the
+    /// geodesic one when the problem has a cost-to-go, else `|p - goal|`.
+    pub fn goal_distance(&self, p: &[f64]) -> f64 {
+        match &self.cost_to_go {
+            Some(c) => c.0.value(p),
+            None => crate::geometry::dist(p, &self.goal),
+        }
+    }
+
     /// Builds the problem from the mission, the measured position, the goal and
     /// the obstacle forecast (whose horizon sets `H`).
     pub fn new(
@@ -159,6 +184,7 @@ impl PlanningProblem {
             bounds_min: mission.bounds_min.iter().map(|b| b + inset).collect(),
             bounds_max: mission.bounds_max.iter().map(|b| b - inset).collect(),
             keepouts,
+            cost_to_go: None,
         }
     }
 

@@ -2,7 +2,7 @@
 //! `h(p, k) = -(1/kappa) ln sum_j exp(-kappa d_j(p, k))`, the discrete-time
 //! CBF condition `psi_h(k) = h(p_{k+1}, k+1) - (1 - gamma) h(p_k, k)`, the
 //! discrete-time CLF condition `Phi_V(k) = V(p_{k+1}) - (1 - alpha) V(p_k)` with
-//! `V(p) = |p - g|^2`, and their analytic gradients with respect to the controls
+//! `V(p) = |p - g|^2` (or `T(p)^2`, the geodesic distance, see [`clf_value`]), and their analytic gradients with respect to the controls
 //! through the cumulative-sum dynamics `p_k = p_0 + dt sum_{i<k} u_i`.
 
 use crate::geometry::dist;
@@ -61,12 +61,37 @@ pub fn cbf_condition(problem: &PlanningProblem, controls: &[f64], gamma: f64, ka
     (0..t.horizon).map(|k| h[k + 1] - (1.0 - gamma) * h[k]).collect()
 }
 
+/// The CLF `V(p)`: `|p - g|^2`, or `T(p)^2` with `T` the geodesic distance
+/// of the problem's cost-to-go (`guide = "geodesic"`). The square keeps the
+/// Euclidean CLF's scale where the straight line is free (`T = |p - g|`
+/// there), so `alpha` and `lambda_l` mean the same under both guides.
+pub fn clf_value(problem: &PlanningProblem, p: &[f64]) -> f64 {
+    problem.goal_distance(p).powi(2)
+}
+
+/// `V(p)`, writing `dV/dp` into `grad` (`2 (p - g)`, or `2 T grad T`).
+pub fn clf_value_and_gradient(problem: &PlanningProblem, p: &[f64], grad: &mut [f64]) -> f64 {
+    match &problem.cost_to_go {
+        Some(c) => {
+            let t = c.0.value_and_gradient(p, grad);
+            for g in grad.iter_mut() {
+                *g *= 2.0 * t;
+            }
+            t * t
+        }
+        None => {
+            for a in 0..p.len() {
+                grad[a] = 2.0 * (p[a] - problem.goal[a]);
+            }
+            dist(p, &problem.goal).powi(2)
+        }
+    }
+}
+
 /// `Phi_V(k)` for `k = 0..H-1`.
 pub fn clf_condition(problem: &PlanningProblem, controls: &[f64], alpha: f64) -> Vec<f64> {
     let t = rollout(problem, controls);
-    let v: Vec<f64> = (0..=t.horizon)
-        .map(|k| dist(t.position(k), &problem.goal).powi(2))
-        .collect();
+    let v: Vec<f64> = (0..=t.horizon).map(|k| clf_value(problem, t.position(k))).collect();
     (0..t.horizon).map(|k| v[k + 1] - (1.0 - alpha) * v[k]).collect()
 }
 
@@ -113,16 +138,19 @@ pub fn clf_gradient(problem: &PlanningProblem, controls: &[f64], alpha: f64, wei
     let dim = problem.dim;
     let t = rollout(problem, controls);
     let mut gpos = vec![0.0; (t.horizon + 1) * dim];
+    // dV/dp at every knot.
+    let mut dv = vec![0.0; (t.horizon + 1) * dim];
+    for k in 0..=t.horizon {
+        clf_value_and_gradient(problem, t.position(k), &mut dv[k * dim..(k + 1) * dim]);
+    }
     for k in 0..t.horizon {
         let w = weights[k];
         if w == 0.0 {
             continue;
         }
         for a in 0..dim {
-            let next = 2.0 * (t.position(k + 1)[a] - problem.goal[a]);
-            let now = 2.0 * (t.position(k)[a] - problem.goal[a]);
-            gpos[(k + 1) * dim + a] += w * next;
-            gpos[k * dim + a] -= w * (1.0 - alpha) * now;
+            gpos[(k + 1) * dim + a] += w * dv[(k + 1) * dim + a];
+            gpos[k * dim + a] -= w * (1.0 - alpha) * dv[k * dim + a];
         }
     }
     positions_to_controls(&gpos, dim, t.horizon, problem.dt)
@@ -192,6 +220,7 @@ mod tests {
             bounds_min: vec![-10.0; dim],
             bounds_max: vec![10.0; dim],
             keepouts,
+            cost_to_go: None,
         };
         let controls: Vec<f64> = (0..horizon * dim).map(|_| rng.random_range(-1.0..1.5)).collect();
         let weights: Vec<f64> = (0..horizon).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -242,6 +271,44 @@ mod tests {
                 let g = clf_gradient(&p, &u, 0.1, &w);
                 let f = |u: &[f64]| -> f64 { clf_condition(&p, u, 0.1).iter().zip(&w).map(|(a, b)| a * b).sum() };
                 check_gradient(f, &g, &u);
+            }
+        }
+    }
+
+    #[test]
+    fn geodesic_clf_gradient_matches_finite_differences_2d_and_3d() {
+        for dim in [2, 3] {
+            for seed in 0..3 {
+                let (mut p, u, w) = fixture(dim, seed);
+                // A wall of static spheres between start and goal: the geodesic
+                // distance bends around it.
+                let obstacles: Vec<(Vec<f64>, f64)> = (0..5)
+                    .map(|j| {
+                        let mut c = vec![1.6; dim];
+                        c[1] = 0.6 + 0.35 * j as f64;
+                        (c, 0.3)
+                    })
+                    .collect();
+                let settings = crate::guide::GuideSettings {
+                    resolution: Some(if dim == 2 { 0.05 } else { 0.1 }),
+                    ..Default::default()
+                };
+                let lo = vec![-1.0; dim];
+                let hi = vec![4.0; dim];
+                let c = crate::guide::CostToGo::build(&lo, &hi, &obstacles, 0.2, &p.goal, &settings).expect("a guide");
+                p.cost_to_go = Some(crate::problem::SharedCostToGo(std::sync::Arc::new(c)));
+                // Keep the rollout inside the grid, in smaller steps.
+                let u: Vec<f64> = u.iter().map(|x| 0.5 * x).collect();
+                let g = clf_gradient(&p, &u, 0.1, &w);
+                let f = |u: &[f64]| -> f64 { clf_condition(&p, u, 0.1).iter().zip(&w).map(|(a, b)| a * b).sum() };
+                // The interpolant is multilinear per cell: with eps = 1e-6 no
+                // knot crosses a cell face for these draws.
+                check_gradient(f, &g, &u);
+                // And it differs from the Euclidean CLF (the wall is in the way).
+                let mut e = p.clone();
+                e.cost_to_go = None;
+                let ge = clf_gradient(&e, &u, 0.1, &w);
+                assert!(g.iter().zip(&ge).any(|(a, b)| (a - b).abs() > 1e-3));
             }
         }
     }

@@ -40,6 +40,7 @@ fn problem(p0: Vec<f64>, goal: Vec<f64>, keepouts: Vec<Keepout>, horizon: usize,
         bounds_min: vec![0.0; dim],
         bounds_max: vec![10.0; dim],
         keepouts,
+        cost_to_go: None,
     }
 }
 

@@ -11,7 +11,7 @@ use std::time::Duration;
 #[global_allocator]
 static GLOBAL: MiMalloc = MiMalloc;
 
-/// Petrel diffusion sampler: holds the model, runs the planner (D-SafeMPC by
+/// Petrel diffusion sampler: holds the model, runs the planner (`petrel`, D-SafeMPC with the global guide, by
 /// default) on petrel/<d>/state, petrel/<d>/obstacles and petrel/<d>/goal,
 /// shards every projection over the live projector replicas (with a deadline
 /// and a local fallback), publishes petrel/<d>/plan, answers
@@ -27,7 +27,7 @@ struct Args {
     #[arg(long, default_value = "0")]
     id: String,
     /// The planner (see `petrel eval --help` for the names).
-    #[arg(long, default_value = "dsafempc")]
+    #[arg(long, default_value = "petrel")]
     planner: String,
     /// Planner settings (TOML, a table per planner name).
     #[arg(long = "planner-config")]

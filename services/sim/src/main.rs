@@ -34,7 +34,7 @@ struct Args {
     #[arg(long, default_value_t = 60.0)]
     wait_timeout: f64,
     /// The planner's name, for the report.
-    #[arg(long, default_value = "dsafempc")]
+    #[arg(long, default_value = "petrel")]
     planner: String,
     /// Write result.json and log.json here.
     #[arg(long)]

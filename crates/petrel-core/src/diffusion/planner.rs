@@ -16,10 +16,11 @@ use super::model::DiffusionModel;
 use super::schedule::{CosineSchedule, ReverseStep};
 use super::select::{select, Candidates};
 use super::settings::{DiffusionSettings, Selection};
+use crate::global_guide::{reach, subgoal, GeodesicGuide};
 use crate::planner::{
     truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
 };
-use crate::problem::{MissionSpec, PlanningProblem};
+use crate::problem::{MissionSpec, PlanningProblem, SharedCostToGo};
 use crate::projection::{true_violation, ParallelProjector, ProjectionSettings, Projector};
 use crate::trajectory::Trajectory;
 use rand::SeedableRng;
@@ -91,6 +92,8 @@ pub struct DiffusionPlanner {
     pool: Option<rayon::ThreadPool>,
     rng: ChaCha8Rng,
     previous: Option<Trajectory>,
+    /// The cached cost-to-go of the global guide (`guide.kind = "geodesic"`).
+    geodesic: GeodesicGuide,
 }
 
 impl DiffusionPlanner {
@@ -122,6 +125,7 @@ impl DiffusionPlanner {
             pool,
             rng: ChaCha8Rng::seed_from_u64(0),
             previous: None,
+            geodesic: GeodesicGuide::default(),
         })
     }
 
@@ -385,6 +389,7 @@ impl Planner for DiffusionPlanner {
     fn reset(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.previous = None;
+        self.geodesic.reset();
     }
 
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
@@ -392,9 +397,20 @@ impl Planner for DiffusionPlanner {
         let model = self.model(mission.dim)?;
         let s = &self.settings;
         let forecast = truncate_forecast(obs.forecast, s.horizon);
-        let problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &s.margins);
+        let mut problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &s.margins);
+        // The model's condition: the goal, or with the global guide the
+        // subgoal where the geodesic path leaves the horizon's reach (the
+        // CLF and the selection then follow the geodesic distance).
+        let target = if s.guide.is_geodesic() {
+            let c = self.geodesic.update(&s.guide, mission, obs)?;
+            let sub = subgoal(&c, obs.position, reach(&s.guide, mission, s.horizon));
+            problem.cost_to_go = Some(SharedCostToGo(c));
+            sub
+        } else {
+            obs.goal.to_vec()
+        };
         let b = s.candidates;
-        let codec = Codec::new(&model, Frame::new(obs.position, obs.goal), mission.dt);
+        let codec = Codec::new(&model, Frame::new(obs.position, &target), mission.dt);
         let mut x: Vec<f32> = (0..b * codec.layout.len())
             .map(|_| {
                 let z: f64 = StandardNormal.sample(&mut self.rng);
@@ -411,7 +427,7 @@ impl Planner for DiffusionPlanner {
             rng: &mut self.rng,
             model: &model,
             problem: &problem,
-            cond: codec.condition(obs.goal, b),
+            cond: codec.condition(&target, b),
             codec,
             x,
             record: ProjectionRecord {

@@ -2,6 +2,7 @@
 //! (DESIGN §2), each a `DiffusionSettings` of the one pipeline.
 
 use super::settings::{DiffusionSettings, Guidance, ProjectionMode, Sampler, Selection};
+use crate::global_guide::{GlobalGuideSettings, GuideKind};
 use crate::projection::ProjectionSettings;
 
 /// The tightening `delta` of the `*-tight` presets (m).
@@ -9,6 +10,7 @@ pub const TIGHTENING: f64 = 0.1;
 
 /// The diffusion presets (DESIGN §2).
 pub const DIFFUSION_PLANNERS: &[&str] = &[
+    "petrel",
     "dsafempc",
     "dpcc-r",
     "dpcc-c",
@@ -40,6 +42,14 @@ pub fn preset(name: &str) -> Option<DiffusionSettings> {
         ..d.clone()
     };
     let mut s = match base {
+        // The product planner: D-SafeMPC with the global guide (DESIGN §1).
+        "petrel" => DiffusionSettings {
+            guide: GlobalGuideSettings {
+                kind: GuideKind::Geodesic,
+                ..GlobalGuideSettings::default()
+            },
+            ..d
+        },
         "dsafempc" => d,
         "dpcc-r" => DiffusionSettings {
             projection_mode: ProjectionMode::Threshold,

@@ -3,7 +3,6 @@
 //! least accumulated projection distance, or the closest to the previous plan.
 
 use super::settings::{CostWeights, Selection};
-use crate::geometry::dist;
 use crate::problem::PlanningProblem;
 use crate::trajectory::Trajectory;
 
@@ -15,7 +14,8 @@ pub struct Candidates<'a> {
     pub projection_distance: &'a [f64],
 }
 
-/// `J = goal * mean_k |p_k - g| + projection * distance / K` of a candidate (lower is better).
+/// `J = goal * mean_k D(p_k) + projection * distance / K` of a candidate (lower is
+/// better), `D` the problem's goal distance (Euclidean, or geodesic with the guide).
 pub fn selection_cost(
     problem: &PlanningProblem,
     cost: &CostWeights,
@@ -24,7 +24,7 @@ pub fn selection_cost(
     projection_distance: f64,
 ) -> f64 {
     let h = problem.horizon;
-    let progress = (1..=h).map(|k| dist(t.position(k), &problem.goal)).sum::<f64>() / h as f64;
+    let progress = (1..=h).map(|k| problem.goal_distance(t.position(k))).sum::<f64>() / h as f64;
     cost.goal * progress + cost.projection * projection_distance / steps as f64
 }
 

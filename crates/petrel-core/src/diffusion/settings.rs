@@ -4,6 +4,7 @@
 //! preset of these (`presets.rs`).
 
 pub use super::schedule::Sampler;
+use crate::global_guide::GlobalGuideSettings;
 use crate::problem::MarginSettings;
 use crate::projection::ProjectionSettings;
 use crate::settings::{check, non_negative, positive, SettingsError};
@@ -133,6 +134,10 @@ pub struct DiffusionSettings {
     pub margins: MarginSettings,
     /// Model manifests (default: `petrel-2d.json` / `petrel-3d.json` in the model directory).
     pub model_dir: Option<PathBuf>,
+    /// The global guide (`kind = "euclidean"`, the paper, in every paper
+    /// preset; `"geodesic"` in `petrel`): the CLF, the model's condition
+    /// (a subgoal) and the selection cost on the geodesic distance.
+    pub guide: GlobalGuideSettings,
 }
 
 impl Default for DiffusionSettings {
@@ -163,6 +168,7 @@ impl Default for DiffusionSettings {
             cost: CostWeights::default(),
             margins: MarginSettings::default(),
             model_dir: None,
+            guide: GlobalGuideSettings::default(),
         }
     }
 }
@@ -214,6 +220,7 @@ impl DiffusionSettings {
         )?;
         non_negative("cost.goal", self.cost.goal)?;
         non_negative("cost.projection", self.cost.projection)?;
+        self.guide.validate().map_err(|e| e.within("guide"))?;
         self.margins.validate().map_err(|e| e.within("margins"))
     }
 }
