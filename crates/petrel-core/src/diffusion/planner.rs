@@ -401,8 +401,11 @@ impl Planner for DiffusionPlanner {
         // The model's condition: the goal, or with the global guide the
         // subgoal where the geodesic path leaves the horizon's reach (the
         // CLF and the selection then follow the geodesic distance).
+        let mut times = StageTimes::default();
         let target = if s.guide.is_geodesic() {
-            let c = self.geodesic.update(&s.guide, mission, obs)?;
+            // The (cached) cost-to-go counts as guidance time.
+            let geodesic = &mut self.geodesic;
+            let c = times.time(Stage::Guidance, || geodesic.update(&s.guide, mission, obs))?;
             let sub = subgoal(&c, obs.position, reach(&s.guide, mission, s.horizon));
             problem.cost_to_go = Some(SharedCostToGo(c));
             sub
@@ -435,7 +438,7 @@ impl Planner for DiffusionPlanner {
                 safe: vec![false; b],
                 last: vec![None; b],
             },
-            times: StageTimes::default(),
+            times,
         };
         let mut projected_last = false;
         for i in (1..=s.steps).rev() {
