@@ -35,13 +35,13 @@ pub fn valid_drone_id(d: &str) -> bool {
     !d.is_empty() && !d.contains(['/', '*', '$', '?', '#'])
 }
 
-/// Formats a key of one chunk `drone`. A drone id that is not one chunk
-/// (checked by every binary at start, see [`valid_drone_id`]) cannot give a
-/// key: the formatter refuses it, and this panics naming it.
-fn with_drone(result: Result<OwnedKeyExpr, impl std::fmt::Display>, what: &str, d: &str) -> String {
+/// A formatted key. An id that is not one key chunk (every binary checks its
+/// drone id at start, see [`valid_drone_id`]) cannot give a key: the formatter
+/// refuses it, and this panics naming the id.
+fn formatted(result: Result<OwnedKeyExpr, impl std::fmt::Display>, what: &str, id: &str) -> String {
     match result {
         Ok(k) => k.to_string(),
-        Err(e) => panic!("drone id `{d}` cannot make the {what} key: {e}"),
+        Err(e) => panic!("id `{id}` cannot make the {what} key: {e}"),
     }
 }
 
@@ -49,7 +49,7 @@ macro_rules! drone_key {
     ($(#[$doc:meta])* $name:ident, $format:ident) => {
         $(#[$doc])*
         pub fn $name(d: &str) -> String {
-            with_drone(keformat!($format::formatter(), drone = d), stringify!($name), d)
+            formatted(keformat!($format::formatter(), drone = d), stringify!($name), d)
         }
     };
 }
@@ -92,17 +92,17 @@ drone_key!(
 
 /// `petrel/<d>/status/<service>`; query `petrel/<d>/status/**` for all.
 pub fn status(d: &str, service: &str) -> String {
-    with_drone(keformat!(status_format::formatter(), drone = d, service), "status", d)
+    formatted(keformat!(status_format::formatter(), drone = d, service), "status", d)
 }
 
 /// `petrel/svc/projector/<id>`.
 pub fn projector(id: &str) -> String {
-    with_drone(keformat!(projector_format::formatter(), id), "projector", id)
+    formatted(keformat!(projector_format::formatter(), id), "projector", id)
 }
 
 /// `petrel/alive/<service>/<id>`.
 pub fn alive(service: &str, id: &str) -> String {
-    with_drone(keformat!(alive_format::formatter(), service, id), "alive", id)
+    formatted(keformat!(alive_format::formatter(), service, id), "alive", id)
 }
 
 /// Every live projector: `petrel/alive/projector/*`.
