@@ -20,11 +20,17 @@ fn first_difference(a: &[Vec<f64>], b: &[Vec<f64>], tol: f64) -> Option<usize> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
+    // The anytime deadline is wall time: off on both sides, so that a loaded
+    // machine cannot make one side stop early and not the other.
+    let config: registry::PlannerConfig =
+        toml::from_str("[mpc-only.anytime]\ndeadline_fraction = inf\n[dsafempc.anytime]\ndeadline_fraction = inf")
+            .unwrap();
     for planner_name in ["mpc-only", "dsafempc"] {
         let sc = scenario("dynamic-1");
-        let mut p = registry::build(planner_name, &Default::default()).unwrap();
+        let mut p = registry::build(planner_name, &config).unwrap();
         let local = run_trial(&sc, p.as_mut(), 0, 0, &TrialOptions::default()).unwrap();
-        let m = MissionConfig::new(sc.clone(), planner_name, 0, 0);
+        let mut m = MissionConfig::new(sc.clone(), planner_name, 0, 0);
+        m.planner_config = config.clone();
         let bus = within(120, "the mission", fly(&m)).await.expect("the mission flies");
         let k = first_difference(&local.log.commands, &bus.log.commands, 1e-6);
         if let Some(k) = k {
@@ -263,5 +269,47 @@ async fn malformed_payloads_on_every_key_are_logged_counted_and_survived() {
     counted(&session, "sim", "malformed", 1.0).await;
     let r = within(120, "the mission", flight).await.unwrap().unwrap();
     assert!(r.summary.goal_reached && !r.summary.collision, "{:?}", r.summary);
+    within(30, "stopping", services.shutdown()).await.unwrap();
+}
+
+/// A drone hovering at the bottom of an orbit: one obstacle (radius 0.4)
+/// orbiting (5, 6) at 1 m clockwise from angle 0 at 0.6 rad/s passes through
+/// (5, 5) about 2.6 s in. (A file may not start the drone in an orbit's
+/// annulus; the test moves the start there after loading.)
+const IN_THE_PATH: &str = include_str!("../crates/petrel-core/tests/data/in-the-path.toml");
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn the_edge_moves_a_hovering_drone_out_of_an_orbiting_obstacles_way() {
+    let mut sc = petrel_core::scenario::Scenario::parse(IN_THE_PATH, "in-the-path.toml").unwrap();
+    sc.task.start = vec![5.0, 5.0];
+    let mut m = MissionConfig::new(sc.clone(), "mpc-only", 0, 0);
+    // No sampler: no plan ever comes, the edge hovers and filters.
+    m.pace = Pace::Realtime;
+    m.projectors = 0;
+    let mut services = within(30, "starting", Services::new(None)).await.unwrap();
+    within(30, "starting the services", services.start_all(&m))
+        .await
+        .unwrap();
+    within(10, "stopping the sampler", services.take("sampler").unwrap().stop())
+        .await
+        .unwrap();
+    let session = services.session().await.unwrap();
+    let mut config = sim_config(&m);
+    config.wait_for.retain(|s| s != "sampler");
+    let (_t, shutdown) = Shutdown::new();
+    let r = within(60, "the flight", sim::run(session.clone(), config, shutdown))
+        .await
+        .unwrap();
+    let s = &r.summary;
+    let moved = petrel_core::geometry::dist(r.log.positions.last().unwrap(), &[5.0, 5.0]);
+    assert!(
+        !s.collision && !s.safety_violation,
+        "min clearance {:.3} m against a margin of {} m (moved {moved:.2} m)",
+        s.min_clearance,
+        sc.safety.margin
+    );
+    assert!(moved > 0.3, "the drone was not moved out of the way: {moved:.2} m");
+    let edge = status(&session, "edge").await;
+    assert!(stat(&edge, "commands:no_plan") > 0.0);
     within(30, "stopping", services.shutdown()).await.unwrap();
 }

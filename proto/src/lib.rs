@@ -336,6 +336,7 @@ impl TryFrom<&pb::ProjectionSettings> for ProjectionSettings {
             row_backoff: m.row_backoff,
             max_solver_iterations: m.max_solver_iterations,
             clip_target_controls: m.clip_target_controls,
+            deadline: None,
         };
         s.validate()?;
         Ok(s)

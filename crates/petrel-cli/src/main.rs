@@ -7,7 +7,7 @@ mod table;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use petrel_core::eval::{run_trial, EvalResult, TrialOptions};
+use petrel_core::eval::{self, run_trial, EvalResult, TrialOptions};
 use petrel_core::planner;
 use petrel_core::registry::{self, planner_names, PlannerConfig};
 use petrel_core::scenario::{Scenario, ScenarioError};
@@ -126,9 +126,51 @@ struct EvalArgs {
     /// Where to write the result JSON.
     #[arg(long, short)]
     out: PathBuf,
+    #[command(flatten)]
+    flight: FlightArgs,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
+}
+
+/// How the trials are flown (the same in every command that flies them).
+#[derive(Args, Clone)]
+pub(crate) struct FlightArgs {
+    /// The obstacle predictor the planner sees. associate: the deployed
+    /// tracker service's (anonymous detections, association, births and
+    /// deaths, circle fits); ids: one Kalman filter per true obstacle id
+    /// (the paper's setting).
+    #[arg(long, value_enum, default_value_t = TrackerArg::Associate)]
+    tracker: TrackerArg,
+    /// When a plan's command takes effect. none: at once (Table I);
+    /// measured: after the wall time the planner took (the edge tracks the
+    /// previous plan meanwhile, as in flight); <ms>: after that many
+    /// milliseconds.
+    #[arg(long, default_value = "none", value_parser = parse_latency)]
+    latency: eval::Latency,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub(crate) enum TrackerArg {
+    Associate,
+    Ids,
+}
+
+fn parse_latency(s: &str) -> Result<eval::Latency, String> {
+    s.parse()
+}
+
+impl FlightArgs {
+    pub(crate) fn options(&self) -> TrialOptions {
+        TrialOptions {
+            predictor: match self.tracker {
+                TrackerArg::Associate => eval::TrackerChoice::Associate,
+                TrackerArg::Ids => eval::TrackerChoice::Ids,
+            },
+            latency: self.latency,
+            ..TrialOptions::default()
+        }
+    }
 }
 
 #[derive(Args)]
@@ -145,6 +187,8 @@ struct PlotArgs {
     /// Also draw the candidates of this planning step faintly.
     #[arg(long)]
     candidates_at: Option<usize>,
+    #[command(flatten)]
+    flight: FlightArgs,
 }
 
 #[derive(Args)]
@@ -231,15 +275,15 @@ pub(crate) fn run_eval(
     config: &PlannerConfig,
     seeds: u64,
     trials_per_seed: u64,
+    options: &TrialOptions,
     bar: &ProgressBar,
 ) -> Result<EvalResult> {
     let mut planner = registry::build(planner_name, config)?;
-    let options = TrialOptions::default();
     let mut trials = Vec::with_capacity((seeds * trials_per_seed) as usize);
     let (mut gr, mut done) = (0, 0);
     for seed in 0..seeds {
         for trial in 0..trials_per_seed {
-            let r = run_trial(scenario, planner.as_mut(), seed, trial, &options).with_context(|| {
+            let r = run_trial(scenario, planner.as_mut(), seed, trial, options).with_context(|| {
                 format!(
                     "while running {planner_name} on {} seed {seed} trial {trial}",
                     scenario.name
@@ -252,13 +296,7 @@ pub(crate) fn run_eval(
             trials.push(r.summary);
         }
     }
-    Ok(EvalResult::aggregate(
-        &scenario.name,
-        planner_name,
-        seeds,
-        trials_per_seed,
-        trials,
-    ))
+    Ok(EvalResult::aggregate(&scenario.name, planner_name, seeds, trials_per_seed, trials).with_options(options))
 }
 
 pub(crate) fn progress_bar(total: u64, prefix: String, quiet: bool) -> ProgressBar {
@@ -293,11 +331,20 @@ fn eval(a: EvalArgs) -> Result<()> {
         format!("{} on {}", a.planner.planner, scenario.name),
         a.quiet,
     );
-    let result = run_eval(&scenario, &a.planner.planner, &config, a.seeds, a.trials, &bar)?;
+    let options = a.flight.options();
+    let result = run_eval(
+        &scenario,
+        &a.planner.planner,
+        &config,
+        a.seeds,
+        a.trials,
+        &options,
+        &bar,
+    )?;
     bar.finish_and_clear();
     write_json(&a.out, &result)?;
     eprintln!(
-        "{} on {}: GR {:.2} ± {:.2}, SCGR {:.2} ± {:.2}, collisions {}, safety violations {}, failures {}, {}, min clearance {:.3} m (at knots {:.3} m), time per action median {:.2} ms (p95 {:.2}) -> {}",
+        "{} on {}: GR {:.2} ± {:.2}, SCGR {:.2} ± {:.2}, collisions {}, safety violations {}, failures {}, {}, min clearance {:.3} m (at knots {:.3} m), time per action median {:.2} ms (p95 {:.2}, p99 {:.2}, max {:.2}) -> {}",
         result.planner,
         result.scenario,
         result.gr.mean,
@@ -316,6 +363,8 @@ fn eval(a: EvalArgs) -> Result<()> {
             .fold(f64::INFINITY, f64::min),
         result.time_per_action_ms.median,
         result.time_per_action_ms.p95,
+        result.time_per_action_ms.p99,
+        result.time_per_action_ms.max,
         a.out.display()
     );
     Ok(())
@@ -362,7 +411,7 @@ fn plot_cmd(a: PlotArgs) -> Result<()> {
     let mut planner = registry::build(&a.planner.planner, &config)?;
     let options = TrialOptions {
         record_plans: a.candidates_at.is_some(),
-        ..TrialOptions::default()
+        ..a.flight.options()
     };
     let r = run_trial(&scenario, planner.as_mut(), a.seed, a.trial, &options)?;
     let s = &r.summary;

@@ -28,9 +28,10 @@ pub struct RunArgs {
     /// Projection replicas (0: the sampler projects locally).
     #[arg(long, default_value_t = 1)]
     projectors: usize,
-    /// ids: the per-id Kalman tracker of `petrel eval` (the simulator's ids are
-    /// true); associate: association by position, births, deaths, circle fits.
-    #[arg(long, value_enum, default_value_t = TrackerKind::Ids)]
+    /// associate: association by position, births, deaths, circle fits (the
+    /// deployed tracker, `petrel eval`'s default); ids: one Kalman filter per
+    /// detection id (the simulator's ids are true; `petrel eval --tracker ids`).
+    #[arg(long, value_enum, default_value_t = TrackerKind::Associate)]
     tracker: TrackerKind,
     /// lockstep: the simulator waits for each command (reproducible);
     /// realtime: it steps every dt of wall time.

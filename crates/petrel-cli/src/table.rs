@@ -41,6 +41,40 @@ pub struct TableArgs {
     /// The planning step whose candidates the Fig. 1 plots draw.
     #[arg(long, default_value_t = 25)]
     figure_step: usize,
+    #[command(flatten)]
+    flight: crate::FlightArgs,
+    /// Also fly every cell with `--latency measured` (the command takes
+    /// effect after the time the planner took) and add its SCGR, GR and
+    /// failures as a second column set (twice the CPU time).
+    #[arg(long)]
+    measured_latency: bool,
+}
+
+/// The result of `planner` on `s` with `options`: the cached JSON when it
+/// matches, else a new evaluation written to `file`.
+#[allow(clippy::too_many_arguments)]
+fn cell_result(
+    a: &TableArgs,
+    file: &Path,
+    s: &Scenario,
+    p: &str,
+    config: &petrel_core::registry::PlannerConfig,
+    options: &TrialOptions,
+) -> Result<EvalResult> {
+    let cached = (!a.rerun)
+        .then(|| std::fs::read_to_string(file).ok())
+        .flatten()
+        .and_then(|t| serde_json::from_str::<EvalResult>(&t).ok())
+        .filter(|r| r.seeds == a.seeds && r.trials_per_seed == a.trials)
+        .filter(|r| r.tracker == Some(options.predictor) && r.latency == Some(options.latency));
+    if let Some(r) = cached {
+        return Ok(r);
+    }
+    let bar = progress_bar(a.seeds * a.trials, format!("{p} on {}", s.name), false);
+    let r = run_eval(s, p, config, a.seeds, a.trials, options, &bar)?;
+    bar.finish_and_clear();
+    write_json(file, &r)?;
+    Ok(r)
 }
 
 fn cell(m: f64, s: f64) -> String {
@@ -70,38 +104,47 @@ pub fn run(a: TableArgs) -> Result<()> {
         registry::build(p, &config)?;
     }
     let results_dir = a.out.join("results");
+    let options = a.flight.options();
+    let measured = TrialOptions {
+        latency: petrel_core::eval::Latency::Measured,
+        ..options.clone()
+    };
     let mut results: Vec<Vec<EvalResult>> = Vec::new();
+    let mut with_latency: Vec<Vec<EvalResult>> = Vec::new();
     for p in &planners {
-        let mut row = Vec::new();
+        let (mut row, mut row_latency) = (Vec::new(), Vec::new());
         for s in &scenarios {
             let file = results_dir.join(format!("{}--{}.json", s.name, p));
-            let cached = (!a.rerun)
-                .then(|| std::fs::read_to_string(&file).ok())
-                .flatten()
-                .and_then(|t| serde_json::from_str::<EvalResult>(&t).ok())
-                .filter(|r| r.seeds == a.seeds && r.trials_per_seed == a.trials);
-            let r = match cached {
-                Some(r) => r,
-                None => {
-                    let bar = progress_bar(a.seeds * a.trials, format!("{p} on {}", s.name), false);
-                    let r = run_eval(s, p, &config, a.seeds, a.trials, &bar)?;
-                    bar.finish_and_clear();
-                    write_json(&file, &r)?;
-                    r
-                }
+            let say = |r: &EvalResult, how: &str| {
+                eprintln!(
+                    "{p:>18} on {:<12}{how} SCGR {} GR {}, failures {}",
+                    s.name,
+                    cell(r.scgr.mean, r.scgr.std),
+                    cell(r.gr.mean, r.gr.std),
+                    failures_text(r)
+                )
             };
-            eprintln!(
-                "{p:>18} on {:<12} SCGR {} GR {}, failures {}",
-                s.name,
-                cell(r.scgr.mean, r.scgr.std),
-                cell(r.gr.mean, r.gr.std),
-                failures_text(&r)
-            );
+            let r = cell_result(&a, &file, s, p, &config, &options)?;
+            say(&r, "");
             row.push(r);
+            if a.measured_latency {
+                let file = results_dir.join(format!("{}--{}--latency-measured.json", s.name, p));
+                let r = cell_result(&a, &file, s, p, &config, &measured)?;
+                say(&r, " with measured latency:");
+                row_latency.push(r);
+            }
         }
         results.push(row);
+        with_latency.push(row_latency);
     }
     write_tables(&a.out, &planners, &scenarios, &results)?;
+    if a.measured_latency {
+        let md = latency_table(&planners, &scenarios, &with_latency);
+        let path = a.out.join("table1.md");
+        let mut text = std::fs::read_to_string(&path).context("while reading table1.md back")?;
+        text.push_str(&md);
+        std::fs::write(&path, text).context("while writing table1.md")?;
+    }
     fig2(&a.out.join("fig2.png"), &planners, &results)?;
     for s in &scenarios {
         if planners.contains(&a.figure_planner) {
@@ -219,6 +262,7 @@ fn write_tables(out: &Path, planners: &[String], scenarios: &[Scenario], results
     ));
     md.push_str(&failure_table(planners, scenarios, results));
     md.push_str(&quality_table(planners, scenarios, results));
+    md.push_str(&time_table(planners, scenarios, results));
     std::fs::create_dir_all(out).with_context(|| format!("while creating {}", out.display()))?;
     std::fs::write(out.join("table1.md"), md).context("while writing table1.md")?;
     std::fs::write(out.join("table1.csv"), csv).context("while writing table1.csv")?;
@@ -263,6 +307,33 @@ fn failure_table(planners: &[String], scenarios: &[Scenario], results: &[Vec<Eva
     md.push_str(
         "\nTrials that did not reach the goal safely, of all trials, by their one cause (collision > margin > control_bound > workspace > timeout), clearance judged between knot points too. n/a: a result written before the causes were judged.\n",
     );
+    md
+}
+
+/// Time per control action: median, p99 and maximum.
+fn time_table(planners: &[String], scenarios: &[Scenario], results: &[Vec<EvalResult>]) -> String {
+    let mut md = String::from("\n### Time per control action\n\n");
+    let ms = |x: f64| if x.is_finite() { format!("{x:.1}") } else { "–".into() };
+    md.push_str(&grid(planners, scenarios, results, |r| {
+        let t = &r.time_per_action_ms;
+        format!("{} · {} · {}", ms(t.median), ms(t.p99), ms(t.max))
+    }));
+    md.push_str("\nMedian · p99 · max wall time of a planner call, ms, over every action of every trial (control period 100 ms).\n");
+    md
+}
+
+/// The second column set: the same cells flown with the measured latency.
+fn latency_table(planners: &[String], scenarios: &[Scenario], results: &[Vec<EvalResult>]) -> String {
+    let mut md = String::from("\n### With measured latency\n\n");
+    md.push_str(&grid(planners, scenarios, results, |r| {
+        format!(
+            "SCGR {} · GR {} · {}",
+            cell(r.scgr.mean, r.scgr.std),
+            cell(r.gr.mean, r.gr.std),
+            failures_text(r)
+        )
+    }));
+    md.push_str("\nThe same trials flown with `--latency measured`: a plan's command takes effect after the wall time its planner call took, the edge tracking the previous plan meanwhile, so a slow planner is penalised as it would be in flight.\n");
     md
 }
 

@@ -1,7 +1,15 @@
-//! The edge controller's logic (the drone's binary wraps it): track the latest
-//! plan at the control rate, brake to a hover when the plan is stale, marked
-//! unsafe or absent, and pass every command through a last-resort CBF safety
-//! filter on the latest obstacle forecast.
+//! The edge controller's logic (the drone's binary wraps it, and `petrel eval`
+//! flies every trial through it): track the latest plan at the control rate,
+//! brake to a hover when the plan is stale or absent, and pass every command
+//! through a last-resort CBF safety filter on the latest obstacle forecast,
+//! with the scenario's safety margin.
+//!
+//! A plan the planner marked unsafe is still tracked, through the filter:
+//! the planner's unsafe plan is its least-violating, evasive one, and among
+//! moving obstacles braking to a hover is not safe (an obstacle on a collision
+//! course keeps coming). The filter, not the hover, is what keeps the margin
+//! then: with the obstacles' forecast velocity in its condition, it backs the
+//! drone away from an approaching obstacle.
 //!
 //! The filter keeps the discrete-time CBF condition of each obstacle's
 //! clearance, `d_j(p + dt u) >= (1 - gamma) d_j(p)`, linearised in `u`:
@@ -9,7 +17,7 @@
 //! half-spaces (cyclic projections, then the per-axis bound). It is a filter,
 //! not a planner: it only removes the part of a command that closes on an obstacle.
 
-use crate::geometry::{dist, dot};
+use crate::geometry::{dist, dot, norm};
 use crate::prediction::ObstacleForecast;
 use crate::settings::{check, non_negative, positive, SettingsError};
 use crate::trajectory::Trajectory;
@@ -23,8 +31,13 @@ pub struct EdgeSettings {
     pub dt: f64,
     pub u_max: f64,
     pub robot_radius: f64,
-    /// Clearance kept by the filter beyond contact (m).
+    /// Clearance kept by the filter beyond contact (m): the mission's safety
+    /// margin ([`EdgeSettings::for_mission`]).
     pub filter_margin: f64,
+    /// Added to `filter_margin` for an obstacle that moves (forecast speed
+    /// above 0.05 m/s), for the motion between control steps the linearised
+    /// condition does not see (as the planners' `margins.extra`).
+    pub moving_extra: f64,
     pub gamma: f64,
     /// Deceleration used to brake to a hover (m/s^2).
     pub brake: f64,
@@ -38,8 +51,22 @@ impl EdgeSettings {
         positive("u_max", self.u_max)?;
         non_negative("robot_radius", self.robot_radius)?;
         non_negative("filter_margin", self.filter_margin)?;
+        non_negative("moving_extra", self.moving_extra)?;
         check(self.gamma > 0.0 && self.gamma <= 1.0, "gamma", self.gamma, "in (0, 1]")?;
         positive("brake", self.brake)
+    }
+}
+
+impl EdgeSettings {
+    /// The defaults with the mission's period, bound, radius and safety margin.
+    pub fn for_mission(m: &crate::problem::MissionSpec) -> Self {
+        EdgeSettings {
+            dt: m.dt,
+            u_max: m.u_max,
+            robot_radius: m.robot_radius,
+            filter_margin: m.safety_margin,
+            ..EdgeSettings::default()
+        }
     }
 }
 
@@ -51,6 +78,7 @@ impl Default for EdgeSettings {
             u_max: 1.0,
             robot_radius: 0.2,
             filter_margin: 0.1,
+            moving_extra: 0.02,
             gamma: 0.5,
             brake: 3.0,
         }
@@ -64,6 +92,8 @@ pub enum CommandReason {
     Tracking,
     NoPlan,
     Stale,
+    /// Tracking a plan the planner marked unsafe (its least-violating one),
+    /// through the filter.
     Unsafe,
     /// Tracking, but the safety filter changed the command.
     Filtered,
@@ -110,12 +140,17 @@ impl EdgeController {
         let s = &self.settings;
         let (desired, reason) = match &self.held {
             None => (None, CommandReason::NoPlan),
-            Some(h) if !h.safe => (None, CommandReason::Unsafe),
             Some(h) if now - h.received > s.stale_after => (None, CommandReason::Stale),
             Some(h) => {
-                // The plan's control for the step we are in.
-                let k = (((now - h.received) / h.plan.dt).floor() as usize).min(h.plan.horizon - 1);
-                (Some(h.plan.control(k).to_vec()), CommandReason::Tracking)
+                // The plan's control for the step we are in (a hair of
+                // tolerance: `now` is often the plan's own time plus k dt).
+                let k = (((now - h.received) / h.plan.dt + 1e-9).floor().max(0.0) as usize).min(h.plan.horizon - 1);
+                let reason = if h.safe {
+                    CommandReason::Tracking
+                } else {
+                    CommandReason::Unsafe
+                };
+                (Some(h.plan.control(k).to_vec()), reason)
             }
         };
         let u = match desired {
@@ -164,8 +199,9 @@ impl EdgeController {
                 };
                 let r = dist(p, c0).max(1e-9);
                 let n: Vec<f64> = p.iter().zip(c0).map(|(a, b)| (a - b) / r).collect();
-                let d = r - (s.robot_radius + o.radius + s.filter_margin);
                 let vo: Vec<f64> = c1.iter().zip(c0).map(|(a, b)| (a - b) / f.dt).collect();
+                let extra = if norm(&vo) > 0.05 { s.moving_extra } else { 0.0 };
+                let d = r - (s.robot_radius + o.radius + s.filter_margin + extra);
                 // d(p + dt v) ~ d + dt n.(v - vo) >= (1 - gamma) d
                 let b = dot(&n, &vo) - s.gamma * d / s.dt;
                 (d < 2.0).then_some((n, b))

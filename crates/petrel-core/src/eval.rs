@@ -3,12 +3,14 @@
 //! violation, GR and SCGR; per-seed fractions give the mean and population
 //! standard deviation, as Table I of the paper.
 
+use crate::edge::{EdgeController, EdgeSettings};
 use crate::geometry::dist;
-use crate::planner::{Observation, Planner, PlannerError, StageTimes};
+use crate::planner::{Observation, Plan, Planner, PlannerError, StageTimes};
 use crate::prediction::{KalmanTracker, ObstaclePredictor, TrackerSettings};
 use crate::problem::MissionSpec;
 use crate::scenario::Scenario;
 use crate::sim::Simulator;
+use crate::tracker::AssociatingTracker;
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -124,6 +126,13 @@ pub struct TrialSummary {
     /// with fewer than two commands (absent from older results).
     #[serde(default)]
     pub smoothness: Option<f64>,
+    /// Planner calls that stopped refining at their deadline, and that fell
+    /// back on the evasive plan (counted by `petrel eval`; null from the
+    /// services, whose plans do not say, and in older results).
+    #[serde(default)]
+    pub deadline_plans: Option<usize>,
+    #[serde(default)]
+    pub evasive_plans: Option<usize>,
 }
 
 /// Everything that happened in a trial, for plots.
@@ -150,10 +159,57 @@ pub struct TrialResult {
     pub log: TrialLog,
 }
 
+/// Which obstacle predictor a trial's planner sees.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackerChoice {
+    /// The deployed tracker service's: anonymous detections, gated
+    /// association, births and deaths, circle fits.
+    #[default]
+    Associate,
+    /// One Kalman filter per true obstacle id (the paper's setting).
+    Ids,
+}
+
+/// When a plan's command takes effect.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Latency {
+    /// At once: the command computed from the state at step k flies from
+    /// step k (Table I).
+    #[default]
+    None,
+    /// After the wall time the planner actually took: the edge keeps
+    /// tracking the previous plan meanwhile, and the planner's next call
+    /// starts at the first step after it finished.
+    Measured,
+    /// After this many seconds, whatever the planner took.
+    Fixed(f64),
+}
+
+impl std::str::FromStr for Latency {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Latency::None),
+            "measured" => Ok(Latency::Measured),
+            ms => match ms.trim_end_matches("ms").parse::<f64>() {
+                Ok(v) if v.is_finite() && v >= 0.0 => Ok(Latency::Fixed(v / 1e3)),
+                _ => Err(format!(
+                    "latency `{s}`: expected `none`, `measured` or milliseconds (e.g. `50`)"
+                )),
+            },
+        }
+    }
+}
+
 /// Options of a trial run.
 #[derive(Clone, Debug, Default)]
 pub struct TrialOptions {
     pub tracker: TrackerSettings,
+    pub predictor: TrackerChoice,
+    pub association: crate::tracker::AssociationSettings,
+    pub latency: Latency,
     /// Keep every step's candidates in the log (memory heavy).
     pub record_plans: bool,
 }
@@ -170,34 +226,30 @@ struct Verdict {
 }
 
 /// Judges the motion of the control period that ends at knot `step`: the
-/// drone moves linearly from `from` to `to` (exact for the velocity-controlled
-/// point mass), and the obstacles' true centres along the period are
-/// `path[s]` at sub-step `s = 0..=n` (`path[0]` at the previous knot, already
-/// judged, `path[n]` at this knot). With one entry only (`n = 0`, step 0),
-/// just the knot `to` is judged.
-#[allow(clippy::too_many_arguments)]
+/// drone at `drone[s]` and the obstacles' true centres at `path[s]`, at
+/// sub-step `s = 0..=n` (`[0]` at the previous knot, already judged, `[n]` at
+/// this knot). With one entry only (`n = 0`, step 0), just the knot is judged.
 fn judge_period(
     scenario: &Scenario,
     radii: &[f64],
     step: usize,
-    from: &[f64],
-    to: &[f64],
+    drone: &[Vec<f64>],
     path: &[Vec<Vec<f64>>],
     events: &mut Vec<Event>,
     v: &mut Verdict,
 ) {
+    assert_eq!(
+        drone.len(),
+        path.len(),
+        "the drone's and the obstacles' sub-steps differ"
+    );
     let n = path.len() - 1;
     let first = if n == 0 { 0 } else { 1 };
     // The worst clearance (and its sub-step) to each obstacle.
     let mut worst = vec![(f64::INFINITY, 0usize); radii.len()];
-    let mut p = vec![0.0; to.len()];
-    for (s, centres) in path.iter().enumerate().skip(first) {
-        let f = if n == 0 { 1.0 } else { s as f64 / n as f64 };
-        for (a, x) in p.iter_mut().enumerate() {
-            *x = from[a] + f * (to[a] - from[a]);
-        }
+    for (s, (centres, p)) in path.iter().zip(drone).enumerate().skip(first) {
         for (j, (c, r)) in centres.iter().zip(radii).enumerate() {
-            let d = dist(&p, c) - scenario.robot.radius - r;
+            let d = dist(p, c) - scenario.robot.radius - r;
             if d < worst[j].0 {
                 worst[j] = (d, s);
             }
@@ -227,13 +279,17 @@ fn judge_period(
             });
         }
     }
-    // The workspace box is convex and the drone moves on a line between
-    // knots: the knots decide.
-    if (0..scenario.dim).any(|a| to[a] < scenario.safety.bounds_min[a] || to[a] > scenario.safety.bounds_max[a]) {
+    // The workspace box is convex: on a line between knots the knots decide;
+    // with a latency's switch the corner is a sub-step, so every sub-step is
+    // checked.
+    let outside = |p: &Vec<f64>| {
+        (0..scenario.dim).any(|a| p[a] < scenario.safety.bounds_min[a] || p[a] > scenario.safety.bounds_max[a])
+    };
+    if let Some(p) = drone[first..].iter().find(|p| outside(p)) {
         v.workspace = true;
         events.push(Event::OutOfBounds {
             step,
-            position: to.to_vec(),
+            position: p.clone(),
         });
     }
 }
@@ -260,6 +316,8 @@ pub struct TrialRecorder {
     times: Vec<f64>,
     unsafe_plans: usize,
     record_plans: bool,
+    /// Deadline and evasive plans, when the planner's flags are known.
+    flags: Option<(usize, usize)>,
 }
 
 impl TrialRecorder {
@@ -317,13 +375,13 @@ impl TrialRecorder {
             times: Vec::new(),
             unsafe_plans: 0,
             record_plans,
+            flags: None,
         };
         judge_period(
             scenario,
             radii,
             0,
-            drone,
-            drone,
+            &[drone.to_vec()],
             &[obstacles.to_vec()],
             &mut r.log.events,
             &mut r.verdict,
@@ -365,32 +423,63 @@ impl TrialRecorder {
         times: StageTimes,
         plans: Option<(Vec<Trajectory>, Trajectory)>,
     ) {
+        self.planned(time_ms, safe, times, plans);
+        self.executed(&[command]);
+    }
+
+    /// A planner call made for the next period: its time (ms), whether its
+    /// plan was known safe, its stage times and candidates.
+    pub fn planned(
+        &mut self,
+        time_ms: f64,
+        safe: bool,
+        times: StageTimes,
+        plans: Option<(Vec<Trajectory>, Trajectory)>,
+    ) {
         let step = self.steps + 1;
         self.times.push(time_ms);
         if !safe {
             self.unsafe_plans += 1;
             self.log.events.push(Event::UnsafePlan { step });
         }
-        if command
-            .iter()
-            .any(|u| u.abs() > self.scenario.robot.u_max + 1e-9 || !u.is_finite())
-        {
-            self.verdict.control_bound = true;
-            self.log.events.push(Event::ControlBound {
-                step,
-                command: command.to_vec(),
-            });
-        }
         self.log.stage_times.push(times);
-        self.log.commands.push(command.to_vec());
         if let (true, Some(p)) = (self.record_plans, plans) {
             self.log.plans.push(p);
         }
     }
 
-    /// Judges the period just simulated by `sim.step`, up to its new state.
+    /// The last planner call's flags: stopped at its deadline, evasive.
+    pub fn flags(&mut self, at_deadline: bool, evasive: bool) {
+        let f = self.flags.get_or_insert((0, 0));
+        f.0 += at_deadline as usize;
+        f.1 += evasive as usize;
+    }
+
+    /// The commands executed over the next period, in order (two when one
+    /// took effect part-way through it); the log keeps the last.
+    pub fn executed(&mut self, commands: &[&[f64]]) {
+        let step = self.steps + 1;
+        for command in commands {
+            if command
+                .iter()
+                .any(|u| u.abs() > self.scenario.robot.u_max + 1e-9 || !u.is_finite())
+            {
+                self.verdict.control_bound = true;
+                self.log.events.push(Event::ControlBound {
+                    step,
+                    command: command.to_vec(),
+                });
+            }
+        }
+        if let Some(last) = commands.last() {
+            self.log.commands.push(last.to_vec());
+        }
+    }
+
+    /// Judges the period just simulated by `sim.step`, up to its new state,
+    /// along the drone's and the obstacles' sub-steps.
     pub fn stepped(&mut self, sim: &Simulator) {
-        self.stepped_state(sim.drone_position(), sim.last_step_obstacle_path());
+        self.stepped_path(sim.last_step_drone_path(), sim.last_step_obstacle_path());
     }
 
     /// Judges one control period: the drone moved in a line from the last
@@ -398,29 +487,42 @@ impl TrialRecorder {
     /// `path[s]` at sub-step `s` of [`JUDGE_SUBSTEPS`] (`path[0]` at the
     /// previous knot, `path[JUDGE_SUBSTEPS]` now).
     pub fn stepped_state(&mut self, drone: &[f64], path: &[Vec<Vec<f64>>]) {
+        let from = self.log.positions.last().expect("the first state is recorded").clone();
+        let line: Vec<Vec<f64>> = (0..=JUDGE_SUBSTEPS)
+            .map(|s| {
+                let f = s as f64 / JUDGE_SUBSTEPS as f64;
+                from.iter().zip(drone).map(|(a, b)| a + f * (b - a)).collect()
+            })
+            .collect();
+        self.stepped_path(&line, path);
+    }
+
+    /// Judges one control period along the drone's positions `drone[s]` and
+    /// the obstacles' true centres `path[s]` at the sub-steps `s` of
+    /// [`JUDGE_SUBSTEPS`] (`[0]` at the previous knot, `[JUDGE_SUBSTEPS]` now).
+    pub fn stepped_path(&mut self, drone: &[Vec<f64>], path: &[Vec<Vec<f64>>]) {
         assert_eq!(
             path.len(),
             JUDGE_SUBSTEPS + 1,
             "the obstacles' path over a period needs every sub-step"
         );
         self.steps += 1;
-        let from = self.log.positions.last().expect("the first state is recorded").clone();
-        self.path_length += dist(&from, drone);
+        let to = drone[JUDGE_SUBSTEPS].clone();
+        self.path_length += drone.windows(2).map(|w| dist(&w[0], &w[1])).sum::<f64>();
         judge_period(
             &self.scenario,
             &self.log.radii,
             self.steps,
-            &from,
             drone,
             path,
             &mut self.log.events,
             &mut self.verdict,
         );
-        self.log.positions.push(drone.to_vec());
         self.log.obstacles.push(path[JUDGE_SUBSTEPS].clone());
-        if !self.verdict.collision && dist(drone, &self.log.goal) <= self.scenario.task.goal_tolerance {
+        if !self.verdict.collision && dist(&to, &self.log.goal) <= self.scenario.task.goal_tolerance {
             self.reached = true;
         }
+        self.log.positions.push(to);
     }
 
     pub fn finish(self, _sim: &Simulator) -> TrialResult {
@@ -463,13 +565,18 @@ impl TrialRecorder {
                 path_length: Some(self.path_length),
                 time_to_goal: goal_reached.then_some(self.steps as f64 * self.scenario.dt),
                 smoothness,
+                deadline_plans: self.flags.map(|f| f.0),
+                evasive_plans: self.flags.map(|f| f.1),
             },
             log: self.log,
         }
     }
 }
 
-/// Runs trial `(seed, trial)` of `scenario` with `planner`.
+/// Runs trial `(seed, trial)` of `scenario` with `planner`, closed-loop
+/// through the deployed edge logic: each plan goes to an [`EdgeController`]
+/// (the edge binary's), whose command, through its CBF safety filter on the
+/// same forecast, is what the simulated drone flies.
 pub fn run_trial(
     scenario: &Scenario,
     planner: &mut dyn Planner,
@@ -479,34 +586,84 @@ pub fn run_trial(
 ) -> Result<TrialResult, PlannerError> {
     let mission = MissionSpec::from(scenario);
     let mut sim = Simulator::new(scenario, seed, trial);
-    let mut tracker = KalmanTracker::new(options.tracker.clone(), scenario.sensing.position_noise);
+    let noise = scenario.sensing.position_noise;
+    let mut tracker: Box<dyn ObstaclePredictor> = match options.predictor {
+        TrackerChoice::Ids => Box::new(KalmanTracker::new(options.tracker.clone(), noise)),
+        TrackerChoice::Associate => Box::new(AssociatingTracker::new(options.association.clone(), noise)),
+    };
+    let mut edge = EdgeController::new(EdgeSettings::for_mission(&mission), scenario.dim);
     planner.reset(planner_seed(seed, trial));
     let goal = sim.world.goal.clone();
     let horizon = planner.horizon();
+    let dt = scenario.dt;
     let mut rec = TrialRecorder::new(scenario, &sim, seed, trial, options.record_plans);
+    // With a latency: the plan on its way and when it lands, and until when
+    // the planner is busy.
+    let mut pending: Option<(f64, Plan)> = None;
+    let mut busy_until = f64::NEG_INFINITY;
     while !rec.done(&sim) {
+        let t = sim.time();
         let measurements = sim.measure();
-        tracker.observe(sim.time(), &measurements);
-        let forecast = tracker.forecast(sim.time(), horizon, scenario.dt);
+        tracker.observe(t, &measurements);
+        let forecast = tracker.forecast(t, horizon, dt);
         let position = sim.drone_position().to_vec();
-        let obs = Observation {
-            time: sim.time(),
-            position: &position,
-            goal: &goal,
-            forecast: &forecast,
-        };
-        let started = Instant::now();
-        let plan = planner.plan(&mission, &obs)?;
-        let ms = started.elapsed().as_secs_f64() * 1e3;
-        rec.command(
-            &sim,
-            &plan.command,
-            ms,
-            plan.safe,
-            plan.times,
-            Some((plan.candidates, plan.trajectory)),
-        );
-        sim.step(&plan.command);
+        if pending.is_none() && t >= busy_until - 1e-9 {
+            let obs = Observation {
+                time: t,
+                position: &position,
+                goal: &goal,
+                forecast: &forecast,
+            };
+            let started = Instant::now();
+            let plan = planner.plan(&mission, &obs)?;
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            let delay = match options.latency {
+                Latency::None => 0.0,
+                Latency::Measured => ms / 1e3,
+                Latency::Fixed(s) => s,
+            };
+            rec.flags(plan.at_deadline, plan.evasive);
+            rec.planned(
+                ms,
+                plan.safe,
+                plan.times,
+                Some((plan.candidates.clone(), plan.trajectory.clone())),
+            );
+            busy_until = t + delay;
+            pending = Some((t + delay, plan));
+        }
+        // The plan that lands within this period takes effect when it
+        // lands; until then the edge flies the one it holds.
+        let lands = pending.as_ref().map(|(at, _)| *at).filter(|at| *at < t + dt - 1e-9);
+        match lands {
+            Some(at) => {
+                let (_, plan) = pending.take().expect("a plan is pending");
+                let switch = (at - t).max(0.0);
+                let before = (switch > 1e-9).then(|| edge.command(t, &position, Some(&forecast)).0);
+                // The plan answers the state at `t`: it is that old when it lands.
+                edge.set_plan(plan.trajectory, plan.safe, t.min(at));
+                let here: Vec<f64> = match &before {
+                    Some(u) => position.iter().zip(u).map(|(p, v)| p + switch * v).collect(),
+                    None => position.clone(),
+                };
+                let (after, _) = edge.command(at, &here, Some(&forecast));
+                match before {
+                    Some(u) => {
+                        rec.executed(&[&u, &after]);
+                        sim.step_split(&u, &after, switch);
+                    }
+                    None => {
+                        rec.executed(&[&after]);
+                        sim.step(&after);
+                    }
+                }
+            }
+            None => {
+                let (u, _) = edge.command(t, &position, Some(&forecast));
+                rec.executed(&[&u]);
+                sim.step(&u);
+            }
+        }
         rec.stepped(&sim);
     }
     Ok(rec.finish(&sim))
@@ -591,12 +748,26 @@ pub struct FlightQuality {
     pub smoothness: Option<MeanStd>,
 }
 
-/// Mean, median and 95th percentile.
+/// Mean, median, 95th and 99th percentiles and maximum (the last two are
+/// NaN when read from results written before they were kept).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TimeStats {
     pub mean: f64,
     pub median: f64,
     pub p95: f64,
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub p99: f64,
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub max: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+/// NaN is written as JSON null; read it back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 impl TimeStats {
@@ -606,6 +777,8 @@ impl TimeStats {
                 mean: f64::NAN,
                 median: f64::NAN,
                 p95: f64::NAN,
+                p99: f64::NAN,
+                max: f64::NAN,
             };
         }
         let mut v = xs.to_vec();
@@ -614,6 +787,8 @@ impl TimeStats {
             mean: v.iter().sum::<f64>() / v.len() as f64,
             median: percentile(&v, 0.5),
             p95: percentile(&v, 0.95),
+            p99: percentile(&v, 0.99),
+            max: v[v.len() - 1],
         }
     }
 }
@@ -645,6 +820,12 @@ pub struct EvalResult {
     /// reached the goal; `None` in results written before they were measured.
     #[serde(default)]
     pub quality: Option<FlightQuality>,
+    /// The obstacle predictor and the latency the trials were flown with
+    /// (`None` in results written before they were options: `ids`, `none`).
+    #[serde(default)]
+    pub tracker: Option<TrackerChoice>,
+    #[serde(default)]
+    pub latency: Option<Latency>,
     pub trials: Vec<TrialSummary>,
 }
 
@@ -694,8 +875,17 @@ impl EvalResult {
             time_per_action_ms: TimeStats::of(&all_times),
             failures,
             quality,
+            tracker: None,
+            latency: None,
             trials,
         }
+    }
+
+    /// Says which predictor and latency the trials were flown with.
+    pub fn with_options(mut self, o: &TrialOptions) -> Self {
+        self.tracker = Some(o.predictor);
+        self.latency = Some(o.latency);
+        self
     }
 }
 
@@ -723,6 +913,8 @@ mod tests {
             path_length: Some(if gr { 10.0 + seed as f64 } else { 1.0 }),
             time_to_goal: gr.then_some(5.0),
             smoothness: Some(0.1),
+            deadline_plans: None,
+            evasive_plans: None,
         }
     }
 

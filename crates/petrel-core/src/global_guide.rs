@@ -27,9 +27,11 @@ pub enum GuideKind {
     Geodesic,
 }
 
-/// The global guide's settings inside a planner's (`[petrel.guide]`).
+/// The global guide's settings inside a planner's: a table
+/// (`[petrel.guide]`, every field optional) or just the kind
+/// (`guide = "geodesic"`, the other fields their defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(default, deny_unknown_fields, remote = "Self")]
 pub struct GlobalGuideSettings {
     pub kind: GuideKind,
     /// Grid spacing (m); unset: 0.05 in 2D, 0.2 in 3D (a 3D build at 0.1 m
@@ -61,6 +63,35 @@ impl Default for GlobalGuideSettings {
             static_sigma: 0.2,
             rebuild_tolerance: 0.05,
         }
+    }
+}
+
+impl Serialize for GlobalGuideSettings {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        GlobalGuideSettings::serialize(self, s)
+    }
+}
+
+impl<'de> Deserialize<'de> for GlobalGuideSettings {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Either;
+        impl<'de> serde::de::Visitor<'de> for Either {
+            type Value = GlobalGuideSettings;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(r#""euclidean", "geodesic" or a table of the guide's settings"#)
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
+                let kind = GuideKind::deserialize(serde::de::value::StrDeserializer::<E>::new(v))?;
+                Ok(GlobalGuideSettings {
+                    kind,
+                    ..GlobalGuideSettings::default()
+                })
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, m: A) -> Result<Self::Value, A::Error> {
+                GlobalGuideSettings::deserialize(serde::de::value::MapAccessDeserializer::new(m))
+            }
+        }
+        d.deserialize_any(Either)
     }
 }
 

@@ -6,6 +6,7 @@
 //! projection (paper eq. 2), the global guide's cost-to-go, the planners and the
 //! evaluation harness.
 
+pub mod anytime;
 pub mod collect;
 #[cfg(feature = "diffusion")]
 pub mod diffusion;

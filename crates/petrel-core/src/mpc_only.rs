@@ -2,6 +2,7 @@
 //! diffusion, from a straight-line reference. The baseline that shows what
 //! the diffusion prior adds.
 
+use crate::anytime::{self, AnytimeSettings};
 use crate::global_guide::{geodesic_reference, GeodesicGuide, GlobalGuideSettings};
 use crate::planner::{
     truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
@@ -22,6 +23,8 @@ pub struct MpcOnlySettings {
     /// The global guide: with `kind = "geodesic"` the reference follows the
     /// geodesic path instead of the straight line.
     pub guide: GlobalGuideSettings,
+    /// The deadline per call and the evasive fallback (`anytime.rs`).
+    pub anytime: AnytimeSettings,
 }
 
 impl MpcOnlySettings {
@@ -30,6 +33,7 @@ impl MpcOnlySettings {
         check(self.horizon > 0, "horizon", self.horizon, "at least 1")?;
         self.margins.validate().map_err(|e| e.within("margins"))?;
         self.guide.validate().map_err(|e| e.within("guide"))?;
+        self.anytime.validate().map_err(|e| e.within("anytime"))?;
         self.projection.validate().map_err(|e| e.within("projection"))
     }
 }
@@ -41,6 +45,7 @@ impl Default for MpcOnlySettings {
             margins: MarginSettings::default(),
             projection: ProjectionSettings::default(),
             guide: GlobalGuideSettings::default(),
+            anytime: AnytimeSettings::default(),
         }
     }
 }
@@ -85,6 +90,7 @@ impl Planner for MpcOnly {
     }
 
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
+        let started = std::time::Instant::now();
         let h = self.settings.horizon;
         validate_observation(mission, obs, h)?;
         let forecast = truncate_forecast(obs.forecast, h);
@@ -98,32 +104,47 @@ impl Planner for MpcOnly {
             None
         };
         problem.cost_to_go = cost_to_go.clone().map(SharedCostToGo);
+        let deadline = self.settings.anytime.deadline(started, mission.dt);
+        let settings = ProjectionSettings {
+            deadline,
+            ..self.settings.projection.clone()
+        };
         let report = times.time(Stage::Projection, || {
             let line = match &cost_to_go {
                 Some(c) => geodesic_reference(c, obs.position, h, mission.dt, mission.u_max, mission.u_max),
                 None => Trajectory::straight_line(obs.position, obs.goal, h, mission.dt, mission.u_max),
             };
             let warm = self.previous.as_ref().map(|p| p.shifted(obs.position));
-            let report = self
-                .projector
-                .project(&problem, &self.settings.projection, &line, warm.as_ref());
-            if !report.safe && warm.is_some() {
+            let report = self.projector.project(&problem, &settings, &line, warm.as_ref());
+            if !report.safe && warm.is_some() && !settings.past_deadline() {
                 // The shifted plan may have led into a dead end: try the line.
-                let again = self.projector.project(&problem, &self.settings.projection, &line, None);
+                let again = self.projector.project(&problem, &settings, &line, None);
                 if again.safe || again.max_violation < report.max_violation {
                     return again;
                 }
             }
             report
         });
-        let trajectory = report.trajectory;
+        let (mut trajectory, mut safe) = (report.trajectory, report.safe);
+        let mut candidates = vec![trajectory.clone()];
+        let evasive = !safe && self.settings.anytime.evasive;
+        if evasive {
+            let (scale, projector) = (self.settings.anytime.evasion_scale, self.projector.as_mut());
+            let (t, ok) = times.time(Stage::Projection, || {
+                anytime::evade(&problem, &settings, scale, projector, &candidates)
+            });
+            candidates.push(t.clone());
+            (trajectory, safe) = (t, ok);
+        }
         self.previous = Some(trajectory.clone());
         Ok(Plan {
             command: trajectory.control(0).to_vec(),
-            safe: report.safe,
-            candidates: vec![trajectory.clone()],
+            safe,
+            candidates,
             trajectory,
             times,
+            at_deadline: settings.past_deadline(),
+            evasive,
         })
     }
 }

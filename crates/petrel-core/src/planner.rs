@@ -63,6 +63,11 @@ pub struct Plan {
     pub safe: bool,
     pub candidates: Vec<Trajectory>,
     pub times: StageTimes,
+    /// The call stopped refining at its deadline (`anytime.rs`): this is
+    /// the best plan found by then.
+    pub at_deadline: bool,
+    /// No candidate was feasible: this is the evasive fallback's plan.
+    pub evasive: bool,
 }
 
 #[derive(Debug, thiserror::Error)]

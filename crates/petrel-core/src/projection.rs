@@ -55,6 +55,19 @@ pub struct ProjectionSettings {
     pub max_solver_iterations: u32,
     /// Clip the target's controls to the bound before the QP.
     pub clip_target_controls: bool,
+    /// The anytime planner's deadline (not a setting: the planner sets it
+    /// per call). Past it, SCP stops after its current iteration, the
+    /// restart from the hover and the least-violation QP are skipped, and the
+    /// best iterate so far is returned (judged as always).
+    #[serde(skip)]
+    pub deadline: Option<std::time::Instant>,
+}
+
+impl ProjectionSettings {
+    /// Whether the deadline has passed.
+    pub fn past_deadline(&self) -> bool {
+        self.deadline.is_some_and(|d| std::time::Instant::now() >= d)
+    }
 }
 
 impl Default for ProjectionSettings {
@@ -71,6 +84,7 @@ impl Default for ProjectionSettings {
             row_backoff: 1e-6,
             max_solver_iterations: 100,
             clip_target_controls: true,
+            deadline: None,
         }
     }
 }
@@ -670,6 +684,9 @@ fn scp<B: QpBackend>(
         iters: 0,
     };
     for _ in 0..settings.scp_iterations.max(1) {
+        if run.scp > 0 && settings.past_deadline() {
+            break;
+        }
         run.scp += 1;
         let rows = linearise(problem, settings, &lin);
         let (outcome, it) = backend.solve_hard(problem, settings, target, &lin, &rows);
@@ -680,6 +697,7 @@ fn scp<B: QpBackend>(
                 // The caller restarts elsewhere before paying for slacks.
                 return run;
             }
+            QpOutcome::Failed(_) if settings.past_deadline() && run.scp > 1 => break,
             QpOutcome::Failed(status) => {
                 // Least-violation fallback at the same linearisation.
                 let (t, it2) = backend.solve_slack(problem, settings, target, &rows);
@@ -757,7 +775,7 @@ fn project_with<B: QpBackend>(
         warm.unwrap_or(target).clone(),
         false,
     );
-    if run.violation > tol {
+    if run.violation > tol && !settings.past_deadline() {
         // Linearised where the iterate cuts through several obstacles, the
         // half-spaces can contradict each other. Restart at the hover
         // `p_k = p_0`: its radial half-spaces all contain the hover, so the

@@ -43,6 +43,8 @@ pub struct Simulator {
     /// The obstacles' true centres at the sub-steps of the last control
     /// period: `path[s][j]` at `t_k + s dt / OBSTACLE_SUBSTEPS`, s = 0..=N.
     path: Vec<Vec<Vec<f64>>>,
+    /// The drone's positions at the same sub-steps.
+    drone_path: Vec<Vec<f64>>,
     rng: ChaCha8Rng,
     noise: Option<Normal<f64>>,
 }
@@ -66,6 +68,7 @@ impl Simulator {
             })
             .collect::<Vec<ObstacleState>>();
         let path = vec![obstacles.iter().map(|o| o.p.clone()).collect()];
+        let drone_path = vec![world.start.clone()];
         let noise = (scenario.sensing.position_noise > 0.0)
             .then(|| Normal::new(0.0, scenario.sensing.position_noise).expect("validated noise"));
         Simulator {
@@ -77,6 +80,7 @@ impl Simulator {
             steps: 0,
             obstacles,
             path,
+            drone_path,
             rng,
             noise,
         }
@@ -109,6 +113,13 @@ impl Simulator {
         &self.path
     }
 
+    /// The drone's positions at the same sub-steps as
+    /// [`Simulator::last_step_obstacle_path`]: on a line within a period, or
+    /// on two when the command changed within it ([`Simulator::step_split`]).
+    pub fn last_step_drone_path(&self) -> &[Vec<f64>] {
+        &self.drone_path
+    }
+
     /// Noisy measurements of every obstacle's centre.
     pub fn measure(&mut self) -> Vec<Measurement> {
         let mut out = Vec::with_capacity(self.obstacles.len());
@@ -128,11 +139,42 @@ impl Simulator {
 
     /// Applies the velocity command for one control period.
     pub fn step(&mut self, command: &[f64]) {
-        assert_eq!(command.len(), self.dim, "command has the wrong dimension");
-        for (p, u) in self.drone.iter_mut().zip(command) {
-            *p += self.dt * u;
-        }
+        self.step_split(command, command, 0.0);
+    }
+
+    /// One control period flown with `first` for `switch` seconds
+    /// (`0 <= switch <= dt`), then with `second`: a command that takes effect
+    /// part-way through the period (a planner's latency).
+    pub fn step_split(&mut self, first: &[f64], second: &[f64], switch: f64) {
+        assert_eq!(first.len(), self.dim, "command has the wrong dimension");
+        assert_eq!(second.len(), self.dim, "command has the wrong dimension");
+        let switch = switch.clamp(0.0, self.dt);
+        let from = self.drone.clone();
+        // Position at time `tau` into the period.
+        let at = |tau: f64| -> Vec<f64> {
+            (0..from.len())
+                .map(|a| {
+                    if switch <= 0.0 {
+                        from[a] + tau * second[a]
+                    } else if tau <= switch {
+                        from[a] + tau * first[a]
+                    } else {
+                        from[a] + switch * first[a] + (tau - switch) * second[a]
+                    }
+                })
+                .collect()
+        };
         let h = self.dt / OBSTACLE_SUBSTEPS as f64;
+        self.drone_path.clear();
+        self.drone_path
+            .extend((0..=OBSTACLE_SUBSTEPS).map(|s| at(s as f64 * h)));
+        self.drone = if switch <= 0.0 {
+            // Exactly as one command integrates (`p + dt u`).
+            from.iter().zip(second).map(|(p, u)| p + self.dt * u).collect()
+        } else {
+            at(self.dt)
+        };
+        self.drone_path[OBSTACLE_SUBSTEPS] = self.drone.clone();
         self.path.clear();
         self.path.push(self.obstacle_positions());
         for s in 0..OBSTACLE_SUBSTEPS {

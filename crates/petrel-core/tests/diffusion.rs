@@ -256,6 +256,8 @@ fn plans_do_not_depend_on_the_thread_count() {
             .map(|threads| {
                 let mut settings = preset(name).unwrap();
                 settings.projection_threads = threads;
+                // The wall-clock deadline off: bit-identical plans need it.
+                settings.anytime.deadline_fraction = f64::INFINITY;
                 let mut p = DiffusionPlanner::new(name, settings).unwrap();
                 p.set_model(model.clone());
                 p.reset(3);

@@ -162,3 +162,21 @@ fn petrel_has_the_guide_and_the_paper_presets_do_not() {
     }
     assert!(petrel_core::registry::planner_names().contains(&"petrel"));
 }
+
+#[test]
+fn the_guide_is_a_table_or_just_its_kind() {
+    use petrel_core::mpc_only::MpcOnlySettings;
+    let bare: MpcOnlySettings = toml::from_str(r#"guide = "geodesic""#).unwrap();
+    assert_eq!(bare.guide.kind, GuideKind::Geodesic);
+    assert_eq!(bare.guide.reach, MpcOnlySettings::default().guide.reach);
+    let table: MpcOnlySettings = toml::from_str("[guide]\nkind = \"geodesic\"\nreach = 0.5").unwrap();
+    assert_eq!((table.guide.kind, table.guide.reach), (GuideKind::Geodesic, 0.5));
+    // A wrong kind or field is named.
+    let e = toml::from_str::<MpcOnlySettings>(r#"guide = "straight""#).unwrap_err();
+    assert!(e.to_string().contains("straight"), "{e}");
+    let e = toml::from_str::<MpcOnlySettings>("[guide]\nreech = 0.5").unwrap_err();
+    assert!(e.to_string().contains("reech"), "{e}");
+    // Written back as a table, read back the same.
+    let text = toml::to_string(&table).unwrap();
+    assert_eq!(toml::from_str::<MpcOnlySettings>(&text).unwrap(), table);
+}

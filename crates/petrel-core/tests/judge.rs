@@ -152,7 +152,14 @@ fn leaving_the_workspace_is_workspace() {
     let (s, events) = fly(&[knots.as_slice(), &out].concat());
     assert!(s.goal_reached && s.safety_violation);
     assert_eq!(s.failure, Some(Failure::Workspace));
-    assert!(matches!(events[..], [Event::OutOfBounds { step: 3, .. }]));
+    // Out at knot 3, and still out over the first sub-steps of period 4.
+    assert!(
+        matches!(
+            events[..],
+            [Event::OutOfBounds { step: 3, .. }, Event::OutOfBounds { step: 4, .. }]
+        ),
+        "{events:?}"
+    );
 }
 
 #[test]

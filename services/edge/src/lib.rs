@@ -6,6 +6,13 @@
 //! every command, on the latest obstacle forecast (`petrel/<d>/obstacles`) and
 //! state estimate (`petrel/<d>/state`). This crate links neither the model
 //! nor candle.
+//!
+//! Its clock: on a vehicle, wall time. In a lockstep simulation (the
+//! simulator waits for each command, so simulated time runs slower or faster
+//! than the wall), the mission's clock: the latest time stamp of a state
+//! estimate or plan, so a loaded machine flies the lockstep mission as
+//! `petrel eval` does (a plan is as old as the simulated time since the state
+//! it answers).
 
 use anyhow::Result;
 use petrel_core::edge::{CommandReason, EdgeController, EdgeSettings};
@@ -23,6 +30,18 @@ pub struct EdgeConfig {
     /// Commands per second when no plan arrives (a plan is answered at once).
     pub rate_hz: f64,
     pub settings: EdgeSettings,
+    pub clock: EdgeClock,
+}
+
+/// What the edge measures a plan's age with.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum EdgeClock {
+    /// Wall time since the edge started (a vehicle).
+    #[default]
+    Wall,
+    /// The messages' time stamps: the latest state estimate's or plan's
+    /// (a lockstep simulation).
+    Mission,
 }
 
 fn reason_name(r: CommandReason) -> &'static str {
@@ -37,7 +56,10 @@ fn reason_name(r: CommandReason) -> &'static str {
 
 struct Edge {
     controller: EdgeController,
+    clock: EdgeClock,
     started: Instant,
+    /// The latest time stamp seen (the mission clock).
+    stamp_time: f64,
     position: Option<Vec<f64>>,
     forecast: Option<ObstacleForecast>,
     plan_seq: u64,
@@ -47,7 +69,15 @@ struct Edge {
 
 impl Edge {
     fn now(&self) -> f64 {
-        self.started.elapsed().as_secs_f64()
+        match self.clock {
+            EdgeClock::Wall => self.started.elapsed().as_secs_f64(),
+            EdgeClock::Mission => self.stamp_time,
+        }
+    }
+
+    /// A message stamped `t` was received: the mission clock moves on.
+    fn saw(&mut self, t: f64) {
+        self.stamp_time = self.stamp_time.max(t);
     }
 
     fn command(&mut self, drone: &str, stats: &Stats) -> pb::VelocityCommand {
@@ -55,11 +85,14 @@ impl Edge {
         let position = self.position.clone().unwrap_or_default();
         let forecast = self.forecast.as_ref().filter(|_| !position.is_empty());
         let (u, reason) = self.controller.command(now, &position, forecast);
-        let hover = !matches!(reason, CommandReason::Tracking | CommandReason::Filtered);
+        let hover = matches!(reason, CommandReason::NoPlan | CommandReason::Stale);
         if self.last_reason != Some(reason) {
             match reason {
                 CommandReason::Stale => tracing::warn!("plan {} is stale: braking to a hover", self.plan_seq),
-                CommandReason::Unsafe => tracing::warn!("plan {} is marked unsafe: braking to a hover", self.plan_seq),
+                CommandReason::Unsafe => tracing::warn!(
+                    "plan {} is marked unsafe: tracking its least-violating plan through the safety filter",
+                    self.plan_seq
+                ),
                 _ => tracing::debug!("edge: {}", reason_name(reason)),
             }
             self.last_reason = Some(reason);
@@ -95,7 +128,9 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     let cmd_key = keys::cmd(d);
     let mut edge = Edge {
         controller: EdgeController::new(config.settings.clone(), config.dim),
+        clock: config.clock,
         started: Instant::now(),
+        stamp_time: f64::NEG_INFINITY,
         position: None,
         forecast: None,
         plan_seq: 0,
@@ -134,8 +169,13 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                         stats.add("out_of_order", 1.0);
                         continue;
                     }
-                    let now = edge.now();
-                    edge.controller.set_plan(traj, safe, now);
+                    edge.saw(stamp.time_s);
+                    // On the mission clock the plan is as old as its state.
+                    let received = match edge.clock {
+                        EdgeClock::Wall => edge.now(),
+                        EdgeClock::Mission => stamp.time_s,
+                    };
+                    edge.controller.set_plan(traj, safe, received);
                     stale_at = Some(tokio::time::Instant::now() + stale_after);
                     edge.plan_seq = stamp.seq;
                     edge.plan_time_s = stamp.time_s;
@@ -147,6 +187,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
             s = states.recv_async() => {
                 let Ok(s) = s else { break };
                 if let Some(st) = accept(&s, &stats, "StateEstimate", |m: pb::StateEstimate| petrel_msgs::state_estimate(&m, d, config.dim)) {
+                    edge.saw(st.stamp.time_s);
                     edge.position = Some(st.position);
                 }
             }

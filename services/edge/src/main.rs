@@ -1,16 +1,18 @@
-//! The drone's controller: tracks the latest plan, brakes when it is stale or
-//! unsafe, filters every command through a last-resort CBF.
+//! The drone's controller: tracks the latest plan, brakes when it is stale,
+//! filters every command through a last-resort CBF with the safety margin.
 use anyhow::Context;
 use clap::Parser;
 use petrel_core::edge::EdgeSettings;
-use petrel_edge::{run, EdgeConfig};
+use petrel_edge::{run, EdgeClock, EdgeConfig};
 use petrel_service::{load_settings, serve, MissionArgs, ZenohArgs};
 
 /// Petrel edge controller (runs on the drone; links neither the model nor
 /// candle): subscribes petrel/<d>/plan, petrel/<d>/state and
 /// petrel/<d>/obstacles, publishes petrel/<d>/cmd at the control rate. Brakes
-/// to a hover when the plan is older than --stale-after, marked unsafe, or
-/// none comes.
+/// to a hover when the plan is older than --stale-after or none comes; a plan
+/// marked unsafe (the planner's least-violating one) is tracked through the
+/// CBF safety filter, which keeps the scenario's margin to every forecast
+/// obstacle.
 #[derive(Parser)]
 #[command(version)]
 struct Args {
@@ -24,9 +26,13 @@ struct Args {
     /// A plan older than this (s) is stale [default: 0.3, or --settings'].
     #[arg(long)]
     stale_after: Option<f64>,
-    /// Edge settings (TOML: stale_after, dt, u_max, robot_radius, filter_margin, gamma, brake).
+    /// Edge settings (TOML: stale_after, dt, u_max, robot_radius, filter_margin, moving_extra, gamma, brake).
     #[arg(long)]
     settings: Option<std::path::PathBuf>,
+    /// wall: a plan's age in wall time (a vehicle); mission: in the messages'
+    /// time stamps (a lockstep simulation, whose time is not the wall's).
+    #[arg(long, value_enum, default_value_t = EdgeClock::Wall)]
+    clock: EdgeClock,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -39,6 +45,7 @@ fn main() -> anyhow::Result<()> {
         settings.dt = s.dt;
         settings.u_max = s.robot.u_max;
         settings.robot_radius = s.robot.radius;
+        settings.filter_margin = s.safety.margin;
     }
     if let Some(t) = a.stale_after {
         settings.stale_after = t;
@@ -53,6 +60,7 @@ fn main() -> anyhow::Result<()> {
         id: a.id,
         rate_hz: a.rate,
         settings,
+        clock: a.clock,
     };
     serve(&a.zenoh, |s, stop| run(s, config, stop))
 }

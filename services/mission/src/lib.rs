@@ -11,7 +11,7 @@ use petrel_core::problem::MissionSpec;
 use petrel_core::registry::PlannerConfig;
 use petrel_core::relay::RelaySettings;
 use petrel_core::scenario::Scenario;
-use petrel_edge::EdgeConfig;
+use petrel_edge::{EdgeClock, EdgeConfig};
 use petrel_projector::ProjectorConfig;
 use petrel_relay::RelayConfig;
 use petrel_sampler::{SamplerConfig, SamplerStatsHandle};
@@ -43,12 +43,7 @@ pub struct MissionConfig {
 
 impl MissionConfig {
     pub fn new(scenario: Scenario, planner: &str, seed: u64, trial: u64) -> Self {
-        let edge = EdgeSettings {
-            dt: scenario.dt,
-            u_max: scenario.robot.u_max,
-            robot_radius: scenario.robot.radius,
-            ..EdgeSettings::default()
-        };
+        let edge = EdgeSettings::for_mission(&MissionSpec::from(&scenario));
         MissionConfig {
             drone: "d1".into(),
             scenario,
@@ -57,9 +52,8 @@ impl MissionConfig {
             seed,
             trial,
             projectors: 1,
-            // The simulator's detection ids are the obstacles' own: the per-id
-            // Kalman tracker is `petrel eval`'s, so the mission matches it.
-            tracker: TrackerKind::Ids,
+            // The deployed tracker, as `petrel eval`'s default.
+            tracker: TrackerKind::Associate,
             pace: Pace::Lockstep,
             edge,
             router: None,
@@ -214,6 +208,11 @@ impl Services {
             id: "0".into(),
             rate_hz: 20.0,
             settings: m.edge.clone(),
+            // Lockstep: plans age in simulated time, as in `petrel eval`.
+            clock: match m.pace {
+                Pace::Lockstep => EdgeClock::Mission,
+                Pace::Realtime => EdgeClock::Wall,
+            },
         };
         self.spawn("edge", |s, stop| petrel_edge::run(s, edge, stop)).await?;
         let mut sampler = SamplerConfig::new(&d, MissionSpec::from(sc), &m.planner);

@@ -15,7 +15,8 @@ use super::guidance::{self, GuidanceInput, Guide};
 use super::model::DiffusionModel;
 use super::schedule::{CosineSchedule, ReverseStep};
 use super::select::{select, Candidates};
-use super::settings::{DiffusionSettings, Selection};
+use super::settings::{DiffusionSettings, ProjectionMode, Selection};
+use crate::anytime;
 use crate::global_guide::{reach, subgoal, GeodesicGuide};
 use crate::planner::{
     truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
@@ -28,6 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::time::Instant;
 
 /// The clean estimate is clipped to this many standard deviations (as
 /// Diffuser's `clip_denoised`).
@@ -224,9 +226,16 @@ struct ReverseProcess<'a> {
     x: Vec<f32>,
     record: ProjectionRecord,
     times: StageTimes,
+    /// The anytime deadline of this call.
+    deadline: Option<Instant>,
 }
 
 impl ReverseProcess<'_> {
+    /// Whether every candidate has a projection to fall back on.
+    fn has_projections(&self) -> bool {
+        self.record.last.iter().all(|p| p.is_some())
+    }
+
     /// Reverse step `i`: predict, guide, project, re-noise. Returns whether it projected.
     fn step(&mut self, i: usize) -> Result<bool, PlannerError> {
         let step = ReverseStep::new(self.schedule, i);
@@ -314,15 +323,22 @@ impl ReverseProcess<'_> {
     /// too); the first time at the guided trajectory itself, which is also
     /// the QP's target.
     fn project(&mut self, i: usize, tau: &mut [Trajectory]) -> Result<(), PlannerError> {
-        let (s, problem, projector, record) = (self.s, self.problem, &mut *self.projector, &mut self.record);
+        let (s, problem, projector, record, deadline) = (
+            self.s,
+            self.problem,
+            &mut *self.projector,
+            &mut self.record,
+            &self.deadline,
+        );
         self.times.time(Stage::Projection, || {
             let warms: Vec<Option<Trajectory>> = record.last.iter_mut().map(|p| p.take()).collect();
-            let settings = match s.intermediate_scp_iterations {
-                Some(n) if i > 1 => &ProjectionSettings {
-                    scp_iterations: n,
-                    ..s.projection.clone()
+            let settings = &ProjectionSettings {
+                scp_iterations: match s.intermediate_scp_iterations {
+                    Some(n) if i > 1 => n,
+                    _ => s.projection.scp_iterations,
                 },
-                _ => &s.projection,
+                deadline: *deadline,
+                ..s.projection.clone()
             };
             let reports = projector.project_batch(problem, settings, tau, &warms)?;
             for (c, r) in reports.into_iter().enumerate() {
@@ -393,6 +409,7 @@ impl Planner for DiffusionPlanner {
     }
 
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
+        let started = Instant::now();
         validate_observation(mission, obs, self.settings.horizon)?;
         let model = self.model(mission.dim)?;
         let s = &self.settings;
@@ -439,11 +456,22 @@ impl Planner for DiffusionPlanner {
                 last: vec![None; b],
             },
             times,
+            deadline: s.anytime.deadline(started, mission.dt),
         };
         let mut projected_last = false;
+        let mut at_deadline = false;
         for i in (1..=s.steps).rev() {
+            // Anytime: past the deadline, once every candidate has a
+            // projection (the planners that project), stop and select among
+            // the last projections.
+            if run.deadline.is_some_and(|d| Instant::now() >= d) && run.has_projections() {
+                at_deadline = true;
+                projected_last = true;
+                break;
+            }
             projected_last = run.step(i)?;
         }
+        let deadline = run.deadline;
         let (candidates, record, mut times) = run.finish(projected_last, obs.position);
         let chosen = times.time(Stage::Selection, || {
             let previous = (s.selection == Selection::ClosestToPrevious)
@@ -456,14 +484,34 @@ impl Planner for DiffusionPlanner {
             };
             select(s.selection, &problem, &s.cost, s.steps, &c, previous.as_ref())
         });
-        let trajectory = candidates[chosen].clone();
+        let mut trajectory = candidates[chosen].clone();
+        let mut safe = record.safe[chosen];
+        let mut candidates = candidates;
+        // No feasible candidate: the evasive fallback (the presets that project).
+        let evasive = !safe && s.anytime.evasive && s.projection_mode != ProjectionMode::None;
+        if evasive {
+            let settings = ProjectionSettings {
+                deadline,
+                ..s.projection.clone()
+            };
+            let projector = self.projector.as_mut();
+            let (t, ok) = times.time(Stage::Projection, || {
+                anytime::evade(&problem, &settings, s.anytime.evasion_scale, projector, &candidates)
+            });
+            candidates.push(t.clone());
+            trajectory = t;
+            safe = ok;
+        }
+        at_deadline |= deadline.is_some_and(|d| Instant::now() >= d);
         self.previous = Some(trajectory.clone());
         Ok(Plan {
             command: trajectory.control(0).to_vec(),
-            safe: record.safe[chosen],
+            safe,
             trajectory,
             candidates,
             times,
+            at_deadline,
+            evasive,
         })
     }
 }

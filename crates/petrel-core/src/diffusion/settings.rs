@@ -4,6 +4,7 @@
 //! preset of these (`presets.rs`).
 
 pub use super::schedule::Sampler;
+use crate::anytime::AnytimeSettings;
 use crate::global_guide::GlobalGuideSettings;
 use crate::problem::MarginSettings;
 use crate::projection::ProjectionSettings;
@@ -138,6 +139,9 @@ pub struct DiffusionSettings {
     /// preset; `"geodesic"` in `petrel`): the CLF, the model's condition
     /// (a subgoal) and the selection cost on the geodesic distance.
     pub guide: GlobalGuideSettings,
+    /// The deadline per call and the evasive fallback (`anytime.rs`; the
+    /// fallback only in the presets that project).
+    pub anytime: AnytimeSettings,
 }
 
 impl Default for DiffusionSettings {
@@ -169,6 +173,7 @@ impl Default for DiffusionSettings {
             margins: MarginSettings::default(),
             model_dir: None,
             guide: GlobalGuideSettings::default(),
+            anytime: AnytimeSettings::default(),
         }
     }
 }
@@ -221,6 +226,7 @@ impl DiffusionSettings {
         non_negative("cost.goal", self.cost.goal)?;
         non_negative("cost.projection", self.cost.projection)?;
         self.guide.validate().map_err(|e| e.within("guide"))?;
+        self.anytime.validate().map_err(|e| e.within("anytime"))?;
         self.margins.validate().map_err(|e| e.within("margins"))
     }
 }

@@ -1,0 +1,160 @@
+//! What every planner does when time or feasibility runs out: a deadline per
+//! call (the planner is *anytime*: past the deadline it stops its SCP and
+//! fallback work and returns the best plan found so far, flagged), and the
+//! evasive fallback when no candidate is feasible.
+//!
+//! Braking to a hover is not safe among moving obstacles: an obstacle on a
+//! collision course keeps coming. The evasive fallback builds a target that
+//! backs away along the barrier's gradient — from each knot, the control of
+//! norm `u_max` (then clipped to the per-axis bound) along the sum of the
+//! unit normals away from the obstacles' *predicted* centres at the next knot
+//! and from the workspace's walls, each weighted by how close it is — and
+//! projects it like any candidate. If that projection is feasible, the plan
+//! is safe; if not, the least-violating plan of all (the one whose first
+//! violated knot comes latest, then the smallest violation) is returned as
+//! unsafe, and the edge's CBF filter keeps the margin on its first command.
+
+use crate::geometry::{dist, norm};
+use crate::problem::PlanningProblem;
+use crate::projection::{true_violation, ProjectionSettings, Projector};
+use crate::settings::{check, SettingsError};
+use crate::trajectory::Trajectory;
+use serde::{Deserialize, Serialize};
+use std::time::{Duration, Instant};
+
+/// The deadline and the fallback, with their defaults.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AnytimeSettings {
+    /// The deadline of a planning call as a fraction of the control period
+    /// (`inf`: none). Past it the planner stops refining and returns the best
+    /// plan so far; what is already running finishes its current QP.
+    pub deadline_fraction: f64,
+    /// Try the evasive fallback when no candidate is feasible.
+    pub evasive: bool,
+    /// Length scale (m) of the closeness weights of the evasive direction:
+    /// an obstacle or wall `g` metres beyond its required distance weighs
+    /// `exp(-g / scale)`.
+    pub evasion_scale: f64,
+}
+
+impl Default for AnytimeSettings {
+    fn default() -> Self {
+        AnytimeSettings {
+            deadline_fraction: 0.6,
+            evasive: true,
+            evasion_scale: 0.3,
+        }
+    }
+}
+
+impl AnytimeSettings {
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        check(
+            self.deadline_fraction > 0.0,
+            "deadline_fraction",
+            self.deadline_fraction,
+            "positive (inf for no deadline)",
+        )?;
+        check(
+            self.evasion_scale.is_finite() && self.evasion_scale > 0.0,
+            "evasion_scale",
+            self.evasion_scale,
+            "positive",
+        )
+    }
+
+    /// The deadline of a call that started at `started`, with period `dt`.
+    pub fn deadline(&self, started: Instant, dt: f64) -> Option<Instant> {
+        let s = self.deadline_fraction * dt;
+        (s.is_finite() && s < 1e6).then(|| started + Duration::from_secs_f64(s))
+    }
+}
+
+/// The first knot (1..=H) whose true constraints are violated beyond `tol`,
+/// `H + 1` when none is.
+pub fn first_violated_knot(problem: &PlanningProblem, t: &Trajectory, tol: f64) -> usize {
+    for k in 1..=problem.horizon {
+        let p = t.position(k);
+        let outside =
+            (0..problem.dim).any(|a| p[a] < problem.bounds_min[a] - tol || p[a] > problem.bounds_max[a] + tol);
+        let inside = problem
+            .keepouts
+            .iter()
+            .any(|o| dist(p, o.center(k)) < o.required[k] - tol);
+        if outside || inside {
+            return k;
+        }
+    }
+    problem.horizon + 1
+}
+
+/// The evasive target (see the module docs).
+pub fn evasive_target(problem: &PlanningProblem, scale: f64) -> Trajectory {
+    let (dim, h) = (problem.dim, problem.horizon);
+    let mut p = problem.p0.clone();
+    let mut controls = Vec::with_capacity(h * dim);
+    for k in 0..h {
+        let mut g = vec![0.0; dim];
+        for o in &problem.keepouts {
+            let c = o.center(k + 1);
+            let r = dist(&p, c);
+            if r < 1e-9 {
+                continue;
+            }
+            let w = (-(r - o.required[k + 1]) / scale).exp().min(1e6);
+            for a in 0..dim {
+                g[a] += w * (p[a] - c[a]) / r;
+            }
+        }
+        for a in 0..dim {
+            g[a] += (-(p[a] - problem.bounds_min[a]) / scale).exp() - (-(problem.bounds_max[a] - p[a]) / scale).exp();
+        }
+        let n = norm(&g);
+        let u: Vec<f64> = if n > 1e-6 {
+            g.iter()
+                .map(|x| (problem.u_max * x / n).clamp(-problem.u_max, problem.u_max))
+                .collect()
+        } else {
+            vec![0.0; dim]
+        };
+        for a in 0..dim {
+            p[a] += problem.dt * u[a];
+        }
+        controls.extend(u);
+    }
+    Trajectory::from_controls(&problem.p0, controls, problem.dt)
+}
+
+/// Which of `plans` is least violating: the latest first violated knot, then
+/// the smallest largest violation.
+pub fn least_violating(problem: &PlanningProblem, plans: &[Trajectory], tol: f64) -> usize {
+    let score = |t: &Trajectory| (first_violated_knot(problem, t, tol), -true_violation(problem, t, true));
+    (0..plans.len())
+        .max_by(|&a, &b| {
+            let (sa, sb) = (score(&plans[a]), score(&plans[b]));
+            sa.0.cmp(&sb.0).then(sa.1.total_cmp(&sb.1))
+        })
+        .unwrap_or(0)
+}
+
+/// The evasive fallback when none of `plans` is feasible: the projection of
+/// the evasive target if feasible (`(it, true)`), else the least violating
+/// of it and `plans` (`(that, false)`).
+pub fn evade(
+    problem: &PlanningProblem,
+    settings: &ProjectionSettings,
+    scale: f64,
+    projector: &mut dyn Projector,
+    plans: &[Trajectory],
+) -> (Trajectory, bool) {
+    let target = evasive_target(problem, scale);
+    let report = projector.project(problem, settings, &target, None);
+    if report.safe {
+        return (report.trajectory, true);
+    }
+    let mut all = plans.to_vec();
+    all.push(report.trajectory);
+    let i = least_violating(problem, &all, settings.feasibility_tolerance);
+    (all.swap_remove(i), false)
+}
