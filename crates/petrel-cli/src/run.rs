@@ -74,8 +74,8 @@ pub fn run(a: RunArgs) -> Result<()> {
     let title = plot::trial_title(&scenario.name, &format!("{} via services", a.planner), s);
     println!("{title}");
     println!(
-        "time per control action through the services: median {:.1} ms, mean {:.1} ms, p95 {:.1} ms ({} projection replicas)",
-        t.median, t.mean, t.p95, a.projectors
+        "time per control action through the services: median {:.1} ms, mean {:.1} ms, p95 {:.1} ms, p99 {:.1} ms, max {:.1} ms ({} projection replicas)",
+        t.median, t.mean, t.p95, t.p99, t.max, a.projectors
     );
     let dir = a.report.clone().unwrap_or_else(|| {
         PathBuf::from(format!(

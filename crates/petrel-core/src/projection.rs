@@ -683,6 +683,15 @@ fn scp<B: QpBackend>(
         scp: 0,
         iters: 0,
     };
+    if settings.past_deadline() {
+        // Past the deadline before any QP: the linearisation point itself
+        // (the candidate's previous projection, or the target), judged.
+        run.violation = true_violation(problem, &lin, settings.with_dynamics);
+        if run.violation <= tol && lin.is_finite() {
+            run.status = ProjectionStatus::Solved;
+        }
+        return run;
+    }
     for _ in 0..settings.scp_iterations.max(1) {
         if run.scp > 0 && settings.past_deadline() {
             break;

@@ -63,7 +63,7 @@ fn fly(
         let t = sim.time();
         tracker.observe(t, &sim.measure());
         let f = tracker.forecast(t, 32, sc.dt);
-        let u = command(t, &sim.drone_position().to_vec(), &f);
+        let u = command(t, sim.drone_position(), &f);
         rec.command_state(&u, 0.0, true, StageTimes::default(), None);
         sim.step(&u);
         rec.stepped(&sim);
@@ -182,7 +182,7 @@ fn the_evasive_target_backs_away_along_the_barrier_within_the_bound() {
         &ProjectionSettings::default(),
         0.3,
         &mut projector,
-        &[hover.clone()],
+        std::slice::from_ref(&hover),
     );
     assert!(safe, "the projected evasion is feasible");
     assert_eq!(first_violated_knot(&p, &plan, 1e-6), p.horizon + 1);
