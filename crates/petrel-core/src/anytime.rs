@@ -129,12 +129,12 @@ pub fn evasive_target(problem: &PlanningProblem, scale: f64) -> Trajectory {
 /// Which of `plans` is least violating: the latest first violated knot, then
 /// the smallest largest violation.
 pub fn least_violating(problem: &PlanningProblem, plans: &[Trajectory], tol: f64) -> usize {
-    let score = |t: &Trajectory| (first_violated_knot(problem, t, tol), -true_violation(problem, t, true));
+    let scores: Vec<(usize, f64)> = plans
+        .iter()
+        .map(|t| (first_violated_knot(problem, t, tol), -true_violation(problem, t, true)))
+        .collect();
     (0..plans.len())
-        .max_by(|&a, &b| {
-            let (sa, sb) = (score(&plans[a]), score(&plans[b]));
-            sa.0.cmp(&sb.0).then(sa.1.total_cmp(&sb.1))
-        })
+        .max_by(|&a, &b| scores[a].0.cmp(&scores[b].0).then(scores[a].1.total_cmp(&scores[b].1)))
         .unwrap_or(0)
 }
 

@@ -597,17 +597,16 @@ pub fn run_trial(
     let horizon = planner.horizon();
     let dt = scenario.dt;
     let mut rec = TrialRecorder::new(scenario, &sim, seed, trial, options.record_plans);
-    // With a latency: the plan on its way and when it lands, and until when
-    // the planner is busy.
+    // With a latency: the plan on its way and when it lands (the planner is
+    // busy until then, so it is called again only once nothing is pending).
     let mut pending: Option<(f64, Plan)> = None;
-    let mut busy_until = f64::NEG_INFINITY;
     while !rec.done(&sim) {
         let t = sim.time();
         let measurements = sim.measure();
         tracker.observe(t, &measurements);
         let forecast = tracker.forecast(t, horizon, dt);
         let position = sim.drone_position().to_vec();
-        if pending.is_none() && t >= busy_until - 1e-9 {
+        if pending.is_none() {
             let obs = Observation {
                 time: t,
                 position: &position,
@@ -629,7 +628,6 @@ pub fn run_trial(
                 plan.times,
                 Some((plan.candidates.clone(), plan.trajectory.clone())),
             );
-            busy_until = t + delay;
             pending = Some((t + delay, plan));
         }
         // The plan that lands within this period takes effect when it
