@@ -316,8 +316,18 @@ impl From<&ProjectionSettings> for pb::ProjectionSettings {
             row_backoff: s.row_backoff,
             max_solver_iterations: s.max_solver_iterations,
             clip_target_controls: s.clip_target_controls,
+            budget_us: budget_us(s.deadline),
         }
     }
+}
+
+/// The time left before `deadline`, in µs, for the wire: 0 for none, and at
+/// least 1 for a deadline already past (so it stays a deadline).
+fn budget_us(deadline: Option<std::time::Instant>) -> u64 {
+    deadline.map_or(0, |d| {
+        let left = d.saturating_duration_since(std::time::Instant::now());
+        (left.as_micros().min(u64::MAX as u128) as u64).max(1)
+    })
 }
 
 impl TryFrom<&pb::ProjectionSettings> for ProjectionSettings {
@@ -336,7 +346,10 @@ impl TryFrom<&pb::ProjectionSettings> for ProjectionSettings {
             row_backoff: m.row_backoff,
             max_solver_iterations: m.max_solver_iterations,
             clip_target_controls: m.clip_target_controls,
-            deadline: None,
+            // A budget too far out to be an instant is no deadline.
+            deadline: (m.budget_us > 0)
+                .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(m.budget_us)))
+                .flatten(),
         };
         s.validate()?;
         Ok(s)
@@ -686,6 +699,47 @@ mod tests {
                 prop_assert_eq!(job.warms, vec![None]);
             }
         }
+    }
+
+    #[test]
+    fn the_anytime_deadline_travels_as_the_time_left() {
+        use std::time::{Duration, Instant};
+        let mut s = ProjectionSettings::default();
+        let wire = pb::ProjectionSettings::from(&s);
+        assert_eq!(wire.budget_us, 0, "no deadline is no budget");
+        assert_eq!(ProjectionSettings::try_from(&wire).unwrap().deadline, None);
+
+        s.deadline = Some(Instant::now() + Duration::from_millis(40));
+        let wire = pb::ProjectionSettings::from(&s);
+        assert!(
+            wire.budget_us > 30_000 && wire.budget_us <= 40_000,
+            "{}",
+            wire.budget_us
+        );
+        let back = ProjectionSettings::try_from(&wire).unwrap();
+        let left = back
+            .deadline
+            .expect("a deadline")
+            .saturating_duration_since(Instant::now());
+        assert!(
+            left > Duration::from_millis(30) && left <= Duration::from_millis(40),
+            "{left:?}"
+        );
+
+        // A deadline already past stays a deadline (it is not read as none).
+        s.deadline = Some(Instant::now() - Duration::from_millis(5));
+        let wire = pb::ProjectionSettings::from(&s);
+        assert_eq!(wire.budget_us, 1);
+        let back = ProjectionSettings::try_from(&wire).unwrap();
+        let d = back.deadline.expect("still a deadline");
+        assert!(d.saturating_duration_since(Instant::now()) <= Duration::from_micros(1));
+
+        // A budget too large for an instant is refused as a deadline, without a panic.
+        let huge = pb::ProjectionSettings {
+            budget_us: u64::MAX,
+            ..wire
+        };
+        let _ = ProjectionSettings::try_from(&huge).unwrap();
     }
 
     #[test]

@@ -71,6 +71,12 @@ impl AnytimeSettings {
     }
 }
 
+/// Whether `deadline` (none: no deadline) has passed: the one test the
+/// planners and the projection share.
+pub fn past(deadline: Option<Instant>) -> bool {
+    deadline.is_some_and(|d| Instant::now() >= d)
+}
+
 /// The first knot (1..=H) whose true constraints are violated beyond `tol`,
 /// `H + 1` when none is.
 pub fn first_violated_knot(problem: &PlanningProblem, t: &Trajectory, tol: f64) -> usize {

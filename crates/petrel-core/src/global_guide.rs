@@ -49,6 +49,12 @@ pub struct GlobalGuideSettings {
     /// The cost-to-go is rebuilt when a static centre, radius or the goal
     /// moved by more than this (m), or the static set changed.
     pub rebuild_tolerance: f64,
+    /// How long (s) the static tracks may enclose the goal (or cover it)
+    /// before the planner refuses with the guide's error. Until then it plans
+    /// on the straight line: a new track has no velocity yet and looks
+    /// static — a rotor blade across a passage, a boat in a gap — and a
+    /// transient closure must not end the mission.
+    pub enclosed_patience: f64,
 }
 
 impl Default for GlobalGuideSettings {
@@ -62,6 +68,7 @@ impl Default for GlobalGuideSettings {
             static_displacement: 0.05,
             static_sigma: 0.2,
             rebuild_tolerance: 0.05,
+            enclosed_patience: 2.0,
         }
     }
 }
@@ -113,7 +120,8 @@ impl GlobalGuideSettings {
         positive("reach", self.reach)?;
         non_negative("static_displacement", self.static_displacement)?;
         non_negative("static_sigma", self.static_sigma)?;
-        non_negative("rebuild_tolerance", self.rebuild_tolerance)
+        non_negative("rebuild_tolerance", self.rebuild_tolerance)?;
+        non_negative("enclosed_patience", self.enclosed_patience)
     }
 
     /// The grid settings for `dim` dimensions.
@@ -156,23 +164,60 @@ pub struct GeodesicGuide {
     /// How many builds, and the wall time of the last one (ms).
     pub builds: usize,
     pub last_build_ms: f64,
+    /// Calls planned on the straight line because the static tracks
+    /// enclosed or covered the goal, and since when (observation time) that
+    /// has lasted.
+    pub fallbacks: usize,
+    enclosed_since: Option<f64>,
 }
 
 impl GeodesicGuide {
     /// Forgets the cached cost-to-go.
     pub fn reset(&mut self) {
         self.cache = None;
+        self.enclosed_since = None;
     }
 
     /// The cost-to-go for this observation: the cached one when it was built
     /// for the same static set and goal (within the tolerance), else a new
-    /// build. A goal the start cannot reach is an error naming why.
+    /// build. When the static tracks enclose the goal or cover it, `None`
+    /// (plan on the straight line) for up to `enclosed_patience` seconds,
+    /// then the error naming why; any other failure is an error at once.
     pub fn update(
         &mut self,
         settings: &GlobalGuideSettings,
         mission: &MissionSpec,
         obs: &Observation,
-    ) -> Result<Arc<CostToGo>, PlannerError> {
+    ) -> Result<Option<Arc<CostToGo>>, PlannerError> {
+        match self.try_update(settings, mission, obs) {
+            Ok(c) => {
+                self.enclosed_since = None;
+                Ok(Some(c))
+            }
+            Err(
+                e @ (GuideError::StartUnreachable {
+                    reason: Unreachable::Enclosed { .. },
+                    ..
+                }
+                | GuideError::GoalInObstacle { .. }),
+            ) => {
+                let since = *self.enclosed_since.get_or_insert(obs.time);
+                if obs.time - since >= settings.enclosed_patience {
+                    return Err(PlannerError::Guide(e));
+                }
+                self.fallbacks += 1;
+                Ok(None)
+            }
+            Err(e) => Err(PlannerError::Guide(e)),
+        }
+    }
+
+    fn try_update(
+        &mut self,
+        settings: &GlobalGuideSettings,
+        mission: &MissionSpec,
+        obs: &Observation,
+    ) -> Result<Arc<CostToGo>, GuideError> {
         let obstacles = static_obstacles(obs.forecast, settings.static_displacement, settings.static_sigma);
         let inflation = mission.robot_radius + mission.safety_margin;
         let fresh = self
@@ -188,8 +233,7 @@ impl GeodesicGuide {
                 inflation,
                 obs.goal,
                 &settings.grid(mission.dim),
-            )
-            .map_err(PlannerError::Guide)?;
+            )?;
             self.last_build_ms = start.elapsed().as_secs_f64() * 1e3;
             self.builds += 1;
             self.cache = Some(Arc::new(built));
@@ -204,7 +248,7 @@ impl GeodesicGuide {
                     reason: Unreachable::Enclosed { .. },
                     ..
                 },
-            ) => Err(PlannerError::Guide(e)),
+            ) => Err(e),
             _ => Ok(c),
         }
     }

@@ -97,9 +97,9 @@ impl Planner for MpcOnly {
         let mut problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &self.settings.margins);
         let mut times = StageTimes::default();
         let cost_to_go = if self.settings.guide.is_geodesic() {
-            Some(times.time(Stage::Guidance, || {
+            times.time(Stage::Guidance, || {
                 self.geodesic.update(&self.settings.guide, mission, obs)
-            })?)
+            })?
         } else {
             None
         };

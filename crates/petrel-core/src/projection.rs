@@ -66,7 +66,7 @@ pub struct ProjectionSettings {
 impl ProjectionSettings {
     /// Whether the deadline has passed.
     pub fn past_deadline(&self) -> bool {
-        self.deadline.is_some_and(|d| std::time::Instant::now() >= d)
+        crate::anytime::past(self.deadline)
     }
 }
 
@@ -191,20 +191,32 @@ pub trait Projector: Send {
 /// thread count.
 pub struct ParallelProjector {
     workers: Vec<std::sync::Mutex<StructuredProjector>>,
-    pool: rayon::ThreadPool,
+    pool: std::sync::Arc<rayon::ThreadPool>,
+}
+
+/// A pool of `threads` (at least 1) persistent threads: the planner's one
+/// pool, shared by its denoiser, its guidance and its projector (two pools on
+/// two cores spin against each other between their bursts of work).
+pub fn thread_pool(threads: usize) -> std::sync::Arc<rayon::ThreadPool> {
+    std::sync::Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .thread_name(|i| format!("petrel-worker-{i}"))
+            .build()
+            .expect("a thread pool of a few threads can be built"),
+    )
 }
 
 impl ParallelProjector {
-    /// `threads` workers (at least 1).
+    /// `threads` workers (at least 1) on a pool of their own.
     pub fn new(threads: usize) -> Self {
-        let threads = threads.max(1);
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("petrel-projection-{i}"))
-            .build()
-            .expect("a thread pool of a few threads can be built");
+        Self::on_pool(thread_pool(threads))
+    }
+
+    /// One worker per thread of `pool`, a pool shared with other work.
+    pub fn on_pool(pool: std::sync::Arc<rayon::ThreadPool>) -> Self {
         ParallelProjector {
-            workers: (0..threads)
+            workers: (0..pool.current_num_threads())
                 .map(|_| std::sync::Mutex::new(StructuredProjector::new()))
                 .collect(),
             pool,

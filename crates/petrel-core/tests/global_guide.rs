@@ -78,7 +78,9 @@ fn the_cost_to_go_is_cached_and_rebuilt_when_the_goal_moves() {
             goal: &goal,
             forecast: &f,
         };
-        g.update(&geodesic(), &m, &obs).expect("reachable");
+        g.update(&geodesic(), &m, &obs)
+            .expect("reachable")
+            .expect("a cost-to-go");
     }
     assert_eq!(g.builds, 1);
     let goal2 = [9.0, 5.0];
@@ -88,13 +90,15 @@ fn the_cost_to_go_is_cached_and_rebuilt_when_the_goal_moves() {
         goal: &goal2,
         forecast: &f,
     };
-    g.update(&geodesic(), &m, &obs).expect("reachable");
+    g.update(&geodesic(), &m, &obs)
+        .expect("reachable")
+        .expect("a cost-to-go");
     assert_eq!(g.builds, 2);
     assert!(g.last_build_ms < 200.0, "a 2D build took {} ms", g.last_build_ms);
 }
 
 #[test]
-fn an_enclosed_goal_is_a_typed_planner_error() {
+fn an_enclosed_goal_is_the_straight_line_for_a_while_then_a_typed_planner_error() {
     let m = mission();
     // A ring of obstacles around the goal.
     let obstacles = (0..24)
@@ -109,17 +113,45 @@ fn an_enclosed_goal_is_a_typed_planner_error() {
         dt: 0.1,
         obstacles,
     };
-    let obs = Observation {
-        time: 0.0,
+    let at = |time: f64| Observation {
+        time,
         position: &[1.0, 5.0],
         goal: &[7.0, 5.0],
         forecast: &f,
     };
-    let e = GeodesicGuide::default()
-        .update(&geodesic(), &m, &obs)
-        .expect_err("the goal is enclosed");
+    let settings = geodesic();
+    assert_eq!(settings.enclosed_patience, 2.0);
+    let mut g = GeodesicGuide::default();
+    // A closure shorter than the patience (a new track that looks static, a
+    // blade across the passage): no cost-to-go, the planner flies the line.
+    for k in 0..20 {
+        let c = g
+            .update(&settings, &m, &at(0.1 * k as f64))
+            .expect("within the patience");
+        assert!(c.is_none(), "step {k}");
+    }
+    assert_eq!(g.fallbacks, 20);
+    // Longer: the guide's error, naming why.
+    let e = g.update(&settings, &m, &at(2.0)).expect_err("the goal is enclosed");
     assert!(matches!(e, PlannerError::Guide(_)), "{e}");
     assert!(e.to_string().contains("enclosed"), "{e}");
+    // The ring opens: the cost-to-go is back, and the patience starts over.
+    let open = ObstacleForecast {
+        obstacles: f.obstacles[4..].to_vec(),
+        ..f.clone()
+    };
+    let obs = Observation {
+        forecast: &open,
+        ..at(2.1)
+    };
+    assert!(g.update(&settings, &m, &obs).expect("reachable").is_some());
+    assert!(g.update(&settings, &m, &at(2.2)).expect("patience again").is_none());
+    // With no patience the first enclosed call is the error.
+    let strict = GlobalGuideSettings {
+        enclosed_patience: 0.0,
+        ..geodesic()
+    };
+    assert!(GeodesicGuide::default().update(&strict, &m, &at(0.0)).is_err());
 }
 
 #[test]
@@ -134,7 +166,8 @@ fn the_subgoal_and_the_reference_go_around_the_wall() {
     };
     let c = GeodesicGuide::default()
         .update(&geodesic(), &m, &obs)
-        .expect("reachable");
+        .expect("reachable")
+        .expect("a cost-to-go");
     let sub = subgoal(&c, &p0, 2.56);
     // The passage is at the bottom: the subgoal is below the start, not toward the goal.
     assert!(sub[1] < 5.0 && sub[0] < 5.0, "{sub:?}");

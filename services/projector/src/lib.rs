@@ -92,3 +92,72 @@ pub async fn run(session: Session, config: ProjectorConfig, shutdown: Shutdown) 
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use petrel_core::problem::{Keepout, PlanningProblem};
+    use petrel_core::projection::ProjectionSettings;
+    use petrel_core::trajectory::Trajectory;
+    use std::time::Duration;
+
+    /// A straight line at full speed through a disc in its way.
+    fn through_an_obstacle() -> (PlanningProblem, Trajectory) {
+        let horizon = 32;
+        let problem = PlanningProblem {
+            dim: 2,
+            horizon,
+            dt: 0.1,
+            u_max: 1.0,
+            p0: vec![1.0, 5.0],
+            goal: vec![9.0, 5.0],
+            bounds_min: vec![0.0; 2],
+            bounds_max: vec![10.0; 2],
+            keepouts: vec![Keepout {
+                centers: (0..=horizon).flat_map(|_| [2.8, 5.05]).collect(),
+                required: vec![0.8; horizon + 1],
+            }],
+            cost_to_go: None,
+        };
+        let target = Trajectory::straight_line(&problem.p0, &problem.goal, horizon, 0.1, 1.0);
+        (problem, target)
+    }
+
+    fn ask(settings: &ProjectionSettings) -> pb::ProjectReply {
+        let (problem, target) = through_an_obstacle();
+        let request = petrel_msgs::project_request(
+            petrel_msgs::header("d1", 1, 0.0),
+            &problem,
+            settings,
+            &[target.clone(), target],
+            &[None, None],
+        );
+        answer(
+            &mut ParallelProjector::new(1),
+            &petrel_msgs::encode(&request),
+            &Stats::default(),
+        )
+    }
+
+    #[test]
+    fn a_replica_stops_at_the_planners_deadline_and_judges_what_it_has() {
+        // No deadline: the SCP runs and the line is pushed round the disc.
+        let free = ask(&ProjectionSettings::default());
+        assert!(free.error.is_empty(), "{}", free.error);
+        for r in &free.reports {
+            assert!(r.scp_iterations >= 1 && r.safe, "{r:?}");
+        }
+        // The planner's deadline already past when the request is sent: no QP
+        // starts, and the unprojected line is judged, so it is not safe.
+        let late = ask(&ProjectionSettings {
+            deadline: Some(Instant::now() - Duration::from_millis(1)),
+            ..ProjectionSettings::default()
+        });
+        assert!(late.error.is_empty(), "{}", late.error);
+        assert_eq!(late.reports.len(), 2);
+        for r in &late.reports {
+            assert_eq!(r.scp_iterations, 0, "{r:?}");
+            assert!(!r.safe && r.max_violation > 0.1, "{r:?}");
+        }
+    }
+}

@@ -22,7 +22,7 @@ use crate::planner::{
     truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
 };
 use crate::problem::{MissionSpec, PlanningProblem, SharedCostToGo};
-use crate::projection::{true_violation, ParallelProjector, ProjectionSettings, Projector};
+use crate::projection::{thread_pool, true_violation, ParallelProjector, ProjectionSettings, Projector};
 use crate::trajectory::Trajectory;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -89,9 +89,10 @@ pub struct DiffusionPlanner {
     guidance: Option<Box<dyn Guide>>,
     projector: Box<dyn Projector>,
     /// Threads for the denoiser's batch and the guidance of the candidates
-    /// (`projection_threads` of them; none when that is 1). Each candidate's
-    /// numbers are the same whichever thread computes them.
-    pool: Option<rayon::ThreadPool>,
+    /// (`projection_threads` of them; none when that is 1), the same pool as
+    /// the local projector's. Each candidate's numbers are the same whichever
+    /// thread computes them.
+    pool: Option<Arc<rayon::ThreadPool>>,
     rng: ChaCha8Rng,
     previous: Option<Trajectory>,
     /// The cached cost-to-go of the global guide (`guide.kind = "geodesic"`).
@@ -99,24 +100,39 @@ pub struct DiffusionPlanner {
 }
 
 impl DiffusionPlanner {
+    /// The planner with its local projector; one pool of
+    /// `projection_threads` threads serves the denoiser, the guidance and the
+    /// projection.
     pub fn new(name: &str, settings: DiffusionSettings) -> Result<Self, PlannerError> {
-        let threads = settings.projection_threads;
-        Self::with_projector(name, settings, Box::new(ParallelProjector::new(threads)))
+        settings.validate()?;
+        let pool = thread_pool(settings.projection_threads);
+        let projector = Box::new(ParallelProjector::on_pool(pool.clone()));
+        Self::build(
+            name,
+            settings,
+            projector,
+            (pool.current_num_threads() > 1).then_some(pool),
+        )
     }
 
+    /// The planner with another projector (the services' remote one); the
+    /// denoiser and the guidance get a pool of their own.
     pub fn with_projector(
         name: &str,
         settings: DiffusionSettings,
         projector: Box<dyn Projector>,
     ) -> Result<Self, PlannerError> {
         settings.validate()?;
-        let pool = (settings.projection_threads > 1).then(|| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(settings.projection_threads)
-                .thread_name(|i| format!("petrel-denoise-{i}"))
-                .build()
-                .expect("a thread pool of a few threads can be built")
-        });
+        let pool = (settings.projection_threads > 1).then(|| thread_pool(settings.projection_threads));
+        Self::build(name, settings, projector, pool)
+    }
+
+    fn build(
+        name: &str,
+        settings: DiffusionSettings,
+        projector: Box<dyn Projector>,
+        pool: Option<Arc<rayon::ThreadPool>>,
+    ) -> Result<Self, PlannerError> {
         Ok(DiffusionPlanner {
             name: name.to_string(),
             schedule: CosineSchedule::new(settings.steps),
@@ -419,15 +435,22 @@ impl Planner for DiffusionPlanner {
         // subgoal where the geodesic path leaves the horizon's reach (the
         // CLF and the selection then follow the geodesic distance).
         let mut times = StageTimes::default();
-        let target = if s.guide.is_geodesic() {
-            // The (cached) cost-to-go counts as guidance time.
+        // The (cached) cost-to-go counts as guidance time; none (the
+        // straight line) with the euclidean guide, or for a while when the
+        // static tracks enclose the goal.
+        let cost_to_go = if s.guide.is_geodesic() {
             let geodesic = &mut self.geodesic;
-            let c = times.time(Stage::Guidance, || geodesic.update(&s.guide, mission, obs))?;
-            let sub = subgoal(&c, obs.position, reach(&s.guide, mission, s.horizon));
-            problem.cost_to_go = Some(SharedCostToGo(c));
-            sub
+            times.time(Stage::Guidance, || geodesic.update(&s.guide, mission, obs))?
         } else {
-            obs.goal.to_vec()
+            None
+        };
+        let target = match cost_to_go {
+            Some(c) => {
+                let sub = subgoal(&c, obs.position, reach(&s.guide, mission, s.horizon));
+                problem.cost_to_go = Some(SharedCostToGo(c));
+                sub
+            }
+            None => obs.goal.to_vec(),
         };
         let b = s.candidates;
         let codec = Codec::new(&model, Frame::new(obs.position, &target), mission.dt);
@@ -443,7 +466,7 @@ impl Planner for DiffusionPlanner {
             schedule: &self.schedule,
             guidance: self.guidance.as_deref(),
             projector: self.projector.as_mut(),
-            pool: self.pool.as_ref(),
+            pool: self.pool.as_deref(),
             rng: &mut self.rng,
             model: &model,
             problem: &problem,
@@ -464,7 +487,7 @@ impl Planner for DiffusionPlanner {
             // Anytime: past the deadline, once every candidate has a
             // projection (the planners that project), stop and select among
             // the last projections.
-            if run.deadline.is_some_and(|d| Instant::now() >= d) && run.has_projections() {
+            if anytime::past(run.deadline) && run.has_projections() {
                 at_deadline = true;
                 projected_last = true;
                 break;
@@ -502,7 +525,7 @@ impl Planner for DiffusionPlanner {
             trajectory = t;
             safe = ok;
         }
-        at_deadline |= deadline.is_some_and(|d| Instant::now() >= d);
+        at_deadline |= anytime::past(deadline);
         self.previous = Some(trajectory.clone());
         Ok(Plan {
             command: trajectory.control(0).to_vec(),
