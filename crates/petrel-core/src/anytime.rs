@@ -32,6 +32,12 @@ pub struct AnytimeSettings {
     pub deadline_fraction: f64,
     /// Try the evasive fallback when no candidate is feasible.
     pub evasive: bool,
+    /// The evasive fallback's own deadline, as a fraction of the control
+    /// period from the call's start (at least `deadline_fraction`): it runs
+    /// after the candidates, often past their deadline, and it is the plan
+    /// that keeps the drone clear, so it gets QPs of its own rather than
+    /// none.
+    pub evasion_deadline_fraction: f64,
     /// Length scale (m) of the closeness weights of the evasive direction:
     /// an obstacle or wall `g` metres beyond its required distance weighs
     /// `exp(-g / scale)`.
@@ -43,6 +49,7 @@ impl Default for AnytimeSettings {
         AnytimeSettings {
             deadline_fraction: 0.6,
             evasive: true,
+            evasion_deadline_fraction: 0.85,
             evasion_scale: 0.3,
         }
     }
@@ -57,6 +64,12 @@ impl AnytimeSettings {
             "positive (inf for no deadline)",
         )?;
         check(
+            self.evasion_deadline_fraction > 0.0,
+            "evasion_deadline_fraction",
+            self.evasion_deadline_fraction,
+            "positive (inf for no deadline)",
+        )?;
+        check(
             self.evasion_scale.is_finite() && self.evasion_scale > 0.0,
             "evasion_scale",
             self.evasion_scale,
@@ -66,9 +79,19 @@ impl AnytimeSettings {
 
     /// The deadline of a call that started at `started`, with period `dt`.
     pub fn deadline(&self, started: Instant, dt: f64) -> Option<Instant> {
-        let s = self.deadline_fraction * dt;
-        (s.is_finite() && s < 1e6).then(|| started + Duration::from_secs_f64(s))
+        at_fraction(self.deadline_fraction, started, dt)
     }
+
+    /// The evasive fallback's deadline of that call: never before the
+    /// candidates' one, none when they have none.
+    pub fn evasion_deadline(&self, started: Instant, dt: f64) -> Option<Instant> {
+        at_fraction(self.evasion_deadline_fraction.max(self.deadline_fraction), started, dt)
+    }
+}
+
+fn at_fraction(fraction: f64, started: Instant, dt: f64) -> Option<Instant> {
+    let s = fraction * dt;
+    (s.is_finite() && s < 1e6).then(|| started + Duration::from_secs_f64(s))
 }
 
 /// Whether `deadline` (none: no deadline) has passed: the one test the

@@ -130,8 +130,12 @@ impl Planner for MpcOnly {
         let evasive = !safe && self.settings.anytime.evasive;
         if evasive {
             let (scale, projector) = (self.settings.anytime.evasion_scale, self.projector.as_mut());
+            let evasion = ProjectionSettings {
+                deadline: self.settings.anytime.evasion_deadline(started, mission.dt),
+                ..settings.clone()
+            };
             let (t, ok) = times.time(Stage::Projection, || {
-                anytime::evade(&problem, &settings, scale, projector, &candidates)
+                anytime::evade(&problem, &evasion, scale, projector, &candidates)
             });
             candidates.push(t.clone());
             (trajectory, safe) = (t, ok);

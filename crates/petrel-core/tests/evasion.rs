@@ -189,3 +189,31 @@ fn the_evasive_target_backs_away_along_the_barrier_within_the_bound() {
     // Least violating: the plan that breaks later wins.
     assert_eq!(least_violating(&p, &[hover, plan], 1e-6), 1);
 }
+
+#[test]
+fn the_evasive_fallback_has_a_later_deadline_of_its_own() {
+    use petrel_core::anytime::AnytimeSettings;
+    use std::time::{Duration, Instant};
+    let s = AnytimeSettings::default();
+    let t0 = Instant::now();
+    let (d, e) = (s.deadline(t0, 0.1).unwrap(), s.evasion_deadline(t0, 0.1).unwrap());
+    assert_eq!(d - t0, Duration::from_millis(60));
+    assert_eq!(e - t0, Duration::from_millis(85));
+    // Never before the candidates' deadline, and none when they have none.
+    let early = AnytimeSettings {
+        evasion_deadline_fraction: 0.3,
+        ..s.clone()
+    };
+    assert_eq!(early.evasion_deadline(t0, 0.1), early.deadline(t0, 0.1));
+    let none = AnytimeSettings {
+        deadline_fraction: f64::INFINITY,
+        ..s.clone()
+    };
+    assert_eq!(none.evasion_deadline(t0, 0.1), None);
+    let bad = AnytimeSettings {
+        evasion_deadline_fraction: 0.0,
+        ..s
+    };
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("evasion_deadline_fraction"), "{err}");
+}

@@ -514,7 +514,7 @@ impl Planner for DiffusionPlanner {
         let evasive = !safe && s.anytime.evasive && s.projection_mode != ProjectionMode::None;
         if evasive {
             let settings = ProjectionSettings {
-                deadline,
+                deadline: s.anytime.evasion_deadline(started, mission.dt),
                 ..s.projection.clone()
             };
             let projector = self.projector.as_mut();
