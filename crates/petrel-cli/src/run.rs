@@ -40,6 +40,12 @@ pub struct RunArgs {
     /// The edge's stale-plan limit (s).
     #[arg(long, default_value_t = 0.3)]
     stale_after: f64,
+    /// Lockstep: seconds the simulator waits for the command answering a
+    /// state before it steps with the latest command. A planner call slower
+    /// than this (the deadline off) makes the mission differ from `petrel
+    /// eval`, which always waits.
+    #[arg(long, default_value_t = 5.0)]
+    step_timeout: f64,
     /// Connect to this zenoh router (e.g. tcp/127.0.0.1:7447) instead of starting one.
     #[arg(long)]
     router: Option<String>,
@@ -63,6 +69,15 @@ pub fn run(a: RunArgs) -> Result<()> {
     m.tracker = a.tracker;
     m.pace = a.pace;
     m.edge.stale_after = a.stale_after;
+    m.step_timeout = std::time::Duration::try_from_secs_f64(a.step_timeout)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| {
+            crate::InputError(format!(
+                "--step-timeout must be positive seconds, got {}",
+                a.step_timeout
+            ))
+        })?;
     m.router = a.router.clone();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -39,6 +39,10 @@ pub struct MissionConfig {
     /// Connect to this router instead of starting one in the process.
     pub router: Option<String>,
     pub relay: RelaySettings,
+    /// Lockstep: how long the simulator waits for the command answering a
+    /// state before it steps with the latest one (a planner slower than this
+    /// makes the mission differ from `petrel eval`, which waits for ever).
+    pub step_timeout: std::time::Duration,
 }
 
 impl MissionConfig {
@@ -58,6 +62,7 @@ impl MissionConfig {
             edge,
             router: None,
             relay: exact_state_relay(),
+            step_timeout: std::time::Duration::from_secs(5),
         }
     }
 }
@@ -247,6 +252,7 @@ impl Services {
 pub fn sim_config(m: &MissionConfig) -> SimConfig {
     let mut sim = SimConfig::new(&m.drone, m.scenario.clone(), m.seed, m.trial);
     sim.pace = m.pace;
+    sim.step_timeout = m.step_timeout;
     if m.projectors > 0 {
         sim.wait_for.push("projector".into());
     }
