@@ -44,7 +44,7 @@ pub struct RunArgs {
     /// state before it steps with the latest command. A planner call slower
     /// than this (the deadline off) makes the mission differ from `petrel
     /// eval`, which always waits.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = petrel_sim::DEFAULT_STEP_TIMEOUT.as_secs_f64())]
     step_timeout: f64,
     /// Connect to this zenoh router (e.g. tcp/127.0.0.1:7447) instead of starting one.
     #[arg(long)]

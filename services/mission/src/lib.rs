@@ -62,7 +62,7 @@ impl MissionConfig {
             edge,
             router: None,
             relay: exact_state_relay(),
-            step_timeout: std::time::Duration::from_secs(5),
+            step_timeout: petrel_sim::DEFAULT_STEP_TIMEOUT,
         }
     }
 }

@@ -29,6 +29,10 @@ pub enum Pace {
     Realtime,
 }
 
+/// Lockstep: how long the simulator waits, by default, for the command
+/// answering a state before it steps with the latest command.
+pub const DEFAULT_STEP_TIMEOUT: Duration = Duration::from_secs(5);
+
 #[derive(Clone, Debug)]
 pub struct SimConfig {
     pub drone: String,
@@ -55,7 +59,7 @@ impl SimConfig {
             seed,
             trial,
             pace: Pace::Lockstep,
-            step_timeout: Duration::from_secs(5),
+            step_timeout: DEFAULT_STEP_TIMEOUT,
             wait_for: ["relay", "tracker", "sampler", "edge"].map(String::from).to_vec(),
             wait_timeout: Duration::from_secs(60),
             publish_goal: true,
