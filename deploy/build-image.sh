@@ -14,7 +14,7 @@ root=$(mktemp -d)
 trap 'rm -rf "$root"' EXIT
 mkdir -p "$root/usr/local/bin" "$root/petrel" "$root/tmp" "$root/out"
 chmod 1777 "$root/tmp"
-bins=(petrel-router petrel-relay petrel-tracker petrel-projector petrel-sim petrel-ctl petrel-sampler petrel)
+bins=(petrel-router petrel-relay petrel-tracker petrel-projector petrel-sim petrel-ctl petrel-sampler petrel-vehicle-sim petrel)
 for b in "${bins[@]}"; do cp "target/release/$b" "$root/usr/local/bin/"; done
 cp target/petrel-edge-nocandle "$root/usr/local/bin/petrel-edge"
 strip --strip-debug "$root"/usr/local/bin/*

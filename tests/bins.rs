@@ -51,6 +51,29 @@ fn bad_input_is_refused_with_a_clear_error() {
     assert!(!ok && text.contains("KEY:VALUE"), "{text}");
     let (ok, text) = run(&bin("petrel-ctl"), &["goal", "1"]);
     assert!(!ok, "a one-coordinate goal was accepted: {text}");
+    let (ok, text) = run(&bin("petrel-edge"), &["--dim", "2", "--vehicle", "udpin:0.0.0.0:14540"]);
+    assert!(!ok && text.contains("expected mavlink:<address>"), "{text}");
+    let (ok, text) = run(
+        &bin("petrel-edge"),
+        &[
+            "--dim",
+            "2",
+            "--vehicle",
+            "mavlink:udpin:0.0.0.0:14540",
+            "--origin-ned",
+            "1,2",
+        ],
+    );
+    assert!(!ok && text.contains("three finite numbers"), "{text}");
+    let (ok, text) = run(&bin("petrel-vehicle-sim"), &["--start-ned", "1,nan,0"]);
+    assert!(!ok && text.contains("three finite numbers"), "{text}");
+    let (ok, text) = run(&bin("petrel-vehicle-sim"), &["--tau", "0"]);
+    assert!(!ok && text.contains("--tau"), "{text}");
+    let (ok, text) = run(&bin("petrel-vehicle-sim"), &["--help"]);
+    assert!(
+        ok && text.contains("COM_OF_LOSS_T") && text.contains("--refuse-offboard"),
+        "{text}"
+    );
 }
 
 #[test]

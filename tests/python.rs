@@ -95,3 +95,89 @@ async fn the_python_tool_lists_reads_status_and_sets_a_goal_on_a_live_mission() 
     let _ = tokio::time::timeout(Duration::from_secs(30), flight).await;
     within(30, "stopping", services.shutdown()).await.unwrap();
 }
+
+/// Runs `tests/mavlink_peer.py ARGS` (pymavlink) and returns its JSON line.
+fn mavlink_peer(args: &[&str]) -> std::process::Child {
+    Command::new(python())
+        .arg(root().join("tests/mavlink_peer.py"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("running tests/mavlink_peer.py")
+}
+
+fn peer_result(child: std::process::Child) -> serde_json::Value {
+    let out = child.wait_with_output().expect("mavlink_peer.py ran");
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "pymavlink check failed: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
+}
+
+#[test]
+fn pymavlink_finds_the_vehicle_stand_in_behaving_as_px4() {
+    let port = petrel_system_tests::free_port();
+    let peer = mavlink_peer(&["vehicle", &port.to_string(), "3", "4", "-2"]);
+    let mut procs = petrel_system_tests::Procs::default();
+    procs.spawn(
+        "petrel-vehicle-sim",
+        Command::new(petrel_system_tests::bin("petrel-vehicle-sim")).args([
+            "--connect",
+            &format!("127.0.0.1:{port}"),
+            "--start-ned",
+            "3,4,-2",
+        ]),
+    );
+    let r = peer_result(peer);
+    // MAV_RESULT_TEMPORARILY_REJECTED without a stream and on the wrong mask or frame.
+    for k in ["offboard_without_stream", "offboard_wrong_mask", "offboard_wrong_frame"] {
+        assert_eq!(r[k], 1, "{k}: {r}");
+    }
+    let hold = r["hold_after_s"].as_f64().unwrap();
+    assert!((0.9..2.2).contains(&hold), "hold {hold} s after the setpoints stopped");
+}
+
+#[test]
+fn pymavlink_reads_the_edges_setpoints_as_px4_offboard_wants_them() {
+    let mavlink_port = petrel_system_tests::free_port();
+    let peer = mavlink_peer(&["edge", &mavlink_port.to_string()]);
+    let zport = petrel_system_tests::free_port();
+    let mut procs = petrel_system_tests::Procs::default();
+    procs.spawn(
+        "petrel-router",
+        Command::new(petrel_system_tests::bin("petrel-router")).args(["--listen", &format!("tcp/127.0.0.1:{zport}")]),
+    );
+    petrel_system_tests::wait_for_port(zport, "petrel-router");
+    procs.spawn(
+        "petrel-edge",
+        Command::new(petrel_system_tests::bin("petrel-edge"))
+            .current_dir(root())
+            .args([
+                "--scenario",
+                "scenarios/dynamic-1.toml",
+                "--vehicle",
+                &format!("mavlink:udpout:127.0.0.1:{mavlink_port}"),
+                "--arm",
+                "-m",
+                "client",
+                "-e",
+                &format!("tcp/127.0.0.1:{zport}"),
+            ]),
+    );
+    let r = peer_result(peer);
+    let after = r["offboard_after_s"].as_f64().unwrap();
+    assert!(
+        (1.0..3.0).contains(&after),
+        "offboard asked {after} s after the first setpoint"
+    );
+    // No plan: the edge hovers, a zero horizontal velocity.
+    let sp = r["last_setpoint"].as_array().unwrap();
+    assert!(
+        sp[0].as_f64().unwrap().abs() < 1e-6 && sp[1].as_f64().unwrap().abs() < 1e-6,
+        "{r}"
+    );
+}

@@ -22,6 +22,8 @@ kedefine!(
     pub plan_format: "petrel/${drone:*}/plan",
     // `petrel/<d>/cmd`: edge -> vehicle or simulator (VelocityCommand).
     pub cmd_format: "petrel/${drone:*}/cmd",
+    // `petrel/<d>/edge/resume` queryable: an operator resumes a link that lost its autopilot.
+    pub edge_resume_format: "petrel/${drone:*}/edge/resume",
     // `petrel/<d>/status/<service>` queryable (Status).
     pub status_format: "petrel/${drone:*}/status/${service:*}",
     // `petrel/svc/projector/<id>` queryable (ProjectRequest -> ProjectReply).
@@ -90,6 +92,12 @@ drone_key!(
     cmd_format
 );
 
+drone_key!(
+    /// `petrel/<d>/edge/resume`.
+    edge_resume,
+    edge_resume_format
+);
+
 /// `petrel/<d>/status/<service>`; query `petrel/<d>/status/**` for all.
 pub fn status(d: &str, service: &str) -> String {
     formatted(keformat!(status_format::formatter(), drone = d, service), "status", d)
@@ -125,6 +133,7 @@ pub enum DroneKey {
     Goal,
     Plan,
     Cmd,
+    EdgeResume,
     Status,
 }
 
@@ -146,6 +155,7 @@ pub fn parse_drone_key(key: &str) -> Option<(DroneKey, String)> {
         goal_format => DroneKey::Goal,
         plan_format => DroneKey::Plan,
         cmd_format => DroneKey::Cmd,
+        edge_resume_format => DroneKey::EdgeResume,
         status_format => DroneKey::Status
     );
     None
@@ -164,6 +174,7 @@ mod tests {
         assert_eq!(goal("d1"), "petrel/d1/goal");
         assert_eq!(plan("d1"), "petrel/d1/plan");
         assert_eq!(cmd("d1"), "petrel/d1/cmd");
+        assert_eq!(edge_resume("d1"), "petrel/d1/edge/resume");
         assert_eq!(status("d1", "edge"), "petrel/d1/status/edge");
         assert_eq!(projector("a"), "petrel/svc/projector/a");
         assert_eq!(alive("projector", "a"), "petrel/alive/projector/a");
@@ -186,6 +197,7 @@ mod tests {
             (goal("x"), DroneKey::Goal),
             (plan("x"), DroneKey::Plan),
             (cmd("x"), DroneKey::Cmd),
+            (edge_resume("x"), DroneKey::EdgeResume),
             (status("x", "sim"), DroneKey::Status),
         ] {
             assert_eq!(parse_drone_key(&key), Some((kind, "x".to_string())), "{key}");

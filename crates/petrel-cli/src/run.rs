@@ -49,10 +49,27 @@ pub struct RunArgs {
     /// Connect to this zenoh router (e.g. tcp/127.0.0.1:7447) instead of starting one.
     #[arg(long)]
     router: Option<String>,
+    /// Who flies the drone. sim: the simulator integrates the edge's
+    /// commands; mavlink: the edge speaks MAVLink over UDP on loopback to
+    /// the vehicle stand-in (`petrel-vehicle-sim`: PX4's offboard entry,
+    /// arming, a first-order velocity response, the setpoint-loss
+    /// failsafe), which flies it; the simulator plays the obstacles to its
+    /// measured position and judges. Real time, as a vehicle flies.
+    #[arg(long, value_enum, default_value_t = VehicleArg::Sim)]
+    vehicle: VehicleArg,
+    /// With --vehicle mavlink: the stand-in's velocity time constant (s).
+    #[arg(long, default_value_t = 0.15)]
+    vehicle_tau: f64,
     /// Write result.json, log.json and trajectory.png here
     /// [default: out/run/<scenario>-<planner>-s<seed>t<trial>].
     #[arg(long)]
     report: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VehicleArg {
+    Sim,
+    Mavlink,
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
@@ -79,6 +96,16 @@ pub fn run(a: RunArgs) -> Result<()> {
             ))
         })?;
     m.router = a.router.clone();
+    if a.vehicle == VehicleArg::Mavlink {
+        if !(a.vehicle_tau > 0.0 && a.vehicle_tau.is_finite()) {
+            return Err(crate::InputError(format!("--vehicle-tau must be positive, got {}", a.vehicle_tau)).into());
+        }
+        m.vehicle = Some(petrel_mission::VehicleMission {
+            tau: a.vehicle_tau,
+            ..Default::default()
+        });
+        m.pace = Pace::Realtime;
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -86,7 +113,11 @@ pub fn run(a: RunArgs) -> Result<()> {
     let r = rt.block_on(fly(&m))?;
     let s = &r.summary;
     let t = petrel_core::eval::TimeStats::of(&s.time_per_action_ms);
-    let title = plot::trial_title(&scenario.name, &format!("{} via services", a.planner), s);
+    let how = match a.vehicle {
+        VehicleArg::Sim => "via services",
+        VehicleArg::Mavlink => "via services, MAVLink vehicle",
+    };
+    let title = plot::trial_title(&scenario.name, &format!("{} {how}", a.planner), s);
     println!("{title}");
     println!(
         "time per control action through the services: median {:.1} ms, mean {:.1} ms, p95 {:.1} ms, p99 {:.1} ms, max {:.1} ms ({} projection replicas)",

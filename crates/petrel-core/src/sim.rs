@@ -175,6 +175,29 @@ impl Simulator {
             at(self.dt)
         };
         self.drone_path[OBSTACLE_SUBSTEPS] = self.drone.clone();
+        self.advance_obstacles();
+    }
+
+    /// One control period in which the drone went to `to` by a path the
+    /// simulator did not fly: a real or stand-in vehicle's measured position
+    /// (`petrel run --vehicle`). Within the period the judge takes it on the
+    /// line between the two measurements.
+    pub fn step_to(&mut self, to: &[f64]) {
+        assert_eq!(to.len(), self.dim, "position has the wrong dimension");
+        let from = self.drone.clone();
+        self.drone_path.clear();
+        self.drone_path.extend((0..=OBSTACLE_SUBSTEPS).map(|s| {
+            let t = s as f64 / OBSTACLE_SUBSTEPS as f64;
+            from.iter().zip(to).map(|(a, b)| a + t * (b - a)).collect::<Vec<f64>>()
+        }));
+        self.drone = to.to_vec();
+        self.drone_path[OBSTACLE_SUBSTEPS] = self.drone.clone();
+        self.advance_obstacles();
+    }
+
+    /// The obstacles over one control period, and the clock.
+    fn advance_obstacles(&mut self) {
+        let h = self.dt / OBSTACLE_SUBSTEPS as f64;
         self.path.clear();
         self.path.push(self.obstacle_positions());
         for s in 0..OBSTACLE_SUBSTEPS {
@@ -228,6 +251,24 @@ mod tests {
         };
         assert_eq!(run(3, 1), run(3, 1));
         assert_ne!(run(3, 1), run(3, 2));
+    }
+
+    #[test]
+    fn a_measured_step_moves_the_obstacles_as_a_flown_one() {
+        let s = scenario();
+        let (mut flown, mut measured) = (Simulator::new(&s, 2, 1), Simulator::new(&s, 2, 1));
+        for _ in 0..10 {
+            flown.step(&[0.3, -0.2]);
+            let to = flown.drone_position().to_vec();
+            measured.step_to(&to);
+            assert_eq!(measured.obstacle_positions(), flown.obstacle_positions());
+            assert_eq!(measured.last_step_obstacle_path(), flown.last_step_obstacle_path());
+            assert_eq!(measured.time(), flown.time());
+            let (a, b) = (measured.last_step_drone_path(), flown.last_step_drone_path());
+            for (p, q) in a.iter().zip(b) {
+                assert!(dist(p, q) < 1e-12);
+            }
+        }
     }
 
     #[test]

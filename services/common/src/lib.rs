@@ -464,3 +464,15 @@ pub async fn wait_for_services(
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 }
+
+/// Three finite numbers `a,b,c` (a flag's value, e.g. a NED position).
+pub fn parse_triple(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("`{x}`: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [a, b, c] if v.iter().all(|x| x.is_finite()) => Ok([a, b, c]),
+        _ => Err(format!("expected three finite numbers a,b,c, got `{s}`")),
+    }
+}

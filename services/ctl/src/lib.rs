@@ -47,6 +47,25 @@ pub async fn set_goal(session: &Session, drone: &str, position: &[f64]) -> Resul
     Ok(())
 }
 
+/// Asks drone `drone`'s edge to resume a vehicle link that lost its
+/// autopilot (the `petrel/<d>/edge/resume` query): its answer, or the
+/// edge's refusal with the reason as an error.
+pub async fn resume(session: &Session, drone: &str, timeout: Duration) -> Result<String> {
+    let key = keys::edge_resume(drone);
+    let replies = session
+        .get(&key)
+        .timeout(timeout)
+        .await
+        .zctx(|| format!("querying {key}"))?;
+    match tokio::time::timeout(timeout + Duration::from_millis(500), replies.recv_async()).await {
+        Ok(Ok(r)) => match r.result() {
+            Ok(s) => Ok(String::from_utf8_lossy(&s.payload().to_bytes()).to_string()),
+            Err(e) => bail!("the edge refused: {}", String::from_utf8_lossy(&e.payload().to_bytes())),
+        },
+        _ => bail!("no edge answered {key} within {:.1} s", timeout.as_secs_f64()),
+    }
+}
+
 /// The next message on `key`, decoded by the key's message type and shown
 /// as text; `None` after `timeout`.
 pub async fn next_on(session: &Session, key: &str, timeout: Duration) -> Result<Option<String>> {
@@ -77,6 +96,7 @@ pub fn describe(key: &str, bytes: &[u8]) -> String {
         Some(Goal) => show::<pb::Goal>(bytes),
         Some(Plan) => show::<pb::Plan>(bytes),
         Some(Cmd) => show::<pb::VelocityCommand>(bytes),
+        Some(EdgeResume) => String::from_utf8_lossy(bytes).to_string(),
         Some(Status) => show::<pb::Status>(bytes),
         None => format!("{} bytes", bytes.len()),
     }

@@ -43,6 +43,10 @@ enum Cmd {
         #[arg(num_args = 2..=3, allow_negative_numbers = true, required = true)]
         position: Vec<f64>,
     },
+    /// Resumes an edge whose vehicle link stopped on a lost autopilot
+    /// heartbeat (petrel/<d>/edge/resume): prints its answer, or fails with
+    /// the reason it refused (the heartbeat still missing, no vehicle).
+    Resume,
     /// Prints every message on KEY (e.g. petrel/d1/cmd, petrel/d1/**).
     Follow {
         key: String,
@@ -111,6 +115,7 @@ fn main() -> Result<()> {
                 println!("goal {position:?} sent to {}", keys::goal(d));
                 Ok(())
             }
+            Cmd::Resume => ctl::resume(&session, d, timeout).await.map(|a| println!("edge of {d}: {a}")),
             Cmd::Follow { key, count } => ctl::follow(&session, &key, count, &Shutdown::on_signals()).await,
         };
         let _ = session.close().await;

@@ -14,12 +14,16 @@
 //! `petrel eval` does (a plan is as old as the simulated time since the state
 //! it answers).
 
-use anyhow::Result;
+pub mod frame;
+pub mod vehicle;
+
+use anyhow::{anyhow, Result};
 use petrel_core::edge::{CommandReason, EdgeController, EdgeSettings};
 use petrel_core::prediction::ObstacleForecast;
 use petrel_msgs::{keys, pb};
 use petrel_service::{accept, announce, put, Shutdown, Stats, ZContext};
 use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, oneshot, watch};
 use zenoh::Session;
 
 #[derive(Clone, Debug)]
@@ -31,6 +35,9 @@ pub struct EdgeConfig {
     pub rate_hz: f64,
     pub settings: EdgeSettings,
     pub clock: EdgeClock,
+    /// Fly an autopilot over MAVLink (`--vehicle mavlink:<address>`): its
+    /// position becomes the drone's raw state, the commands its setpoints.
+    pub vehicle: Option<vehicle::MavlinkConfig>,
 }
 
 /// What the edge measures a plan's age with.
@@ -65,6 +72,8 @@ struct Edge {
     plan_seq: u64,
     plan_time_s: f64,
     last_reason: Option<CommandReason>,
+    /// The vehicle link's phase, when there is one.
+    link: Option<watch::Receiver<vehicle::LinkPhase>>,
 }
 
 impl Edge {
@@ -99,13 +108,37 @@ impl Edge {
         }
         stats.add("commands", 1.0);
         stats.add(&format!("commands:{}", reason_name(reason)), 1.0);
-        stats.set_state(reason_name(reason), format!("plan {}", self.plan_seq));
+        match self.link.as_ref().map(|l| *l.borrow()) {
+            Some(vehicle::LinkPhase::Lost) => stats.set_state(
+                "autopilot_lost",
+                format!(
+                    "plan {}; no setpoints until an operator resumes (petrel-ctl resume)",
+                    self.plan_seq
+                ),
+            ),
+            Some(p) => stats.set_state(
+                reason_name(reason),
+                format!("plan {}, vehicle {}", self.plan_seq, p.name()),
+            ),
+            None => stats.set_state(reason_name(reason), format!("plan {}", self.plan_seq)),
+        }
         pb::VelocityCommand {
             header: Some(petrel_msgs::header(drone, self.plan_seq, self.plan_time_s)),
             velocity: u,
             hover,
             reason: reason_name(reason).into(),
         }
+    }
+}
+
+/// A task that ends with its owner: the vehicle link must not outlive the
+/// edge (an edge killed mid-flight stops streaming setpoints, so the
+/// autopilot's failsafe takes over).
+struct AbortOnDrop<T>(tokio::task::JoinHandle<T>);
+
+impl<T> Drop for AbortOnDrop<T> {
+    fn drop(&mut self) {
+        self.0.abort();
     }
 }
 
@@ -126,6 +159,25 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     let obstacles = subscribe(keys::obstacles(d)).await?;
     let _presence = announce(&session, "edge", &config.id, d, keys::status(d, "edge"), stats.clone()).await?;
     let cmd_key = keys::cmd(d);
+    // The vehicle link: the latest command in a slot it streams from, the
+    // operator's resume queries through a channel.
+    let (command_tx, command_rx) = watch::channel(None::<Vec<f64>>);
+    let (resume_tx, resume_rx) = mpsc::channel::<oneshot::Sender<Result<(), String>>>(4);
+    let (phase_tx, phase_rx) = watch::channel(vehicle::LinkPhase::Streaming);
+    let mut link_task = match config.vehicle.clone() {
+        Some(v) => {
+            let (s, drone, dim, stats, stop) =
+                (session.clone(), d.clone(), config.dim, stats.clone(), shutdown.clone());
+            Some(AbortOnDrop(tokio::spawn(async move {
+                vehicle::run(s, drone, dim, v, command_rx, resume_rx, phase_tx, stats, stop).await
+            })))
+        }
+        None => None,
+    };
+    let resume_queries = session
+        .declare_queryable(keys::edge_resume(d))
+        .await
+        .zctx(|| "declaring the resume queryable".into())?;
     let mut edge = Edge {
         controller: EdgeController::new(config.settings.clone(), config.dim),
         clock: config.clock,
@@ -136,6 +188,16 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         plan_seq: 0,
         plan_time_s: 0.0,
         last_reason: None,
+        link: config.vehicle.is_some().then_some(phase_rx),
+    };
+    let send = |m: &pb::VelocityCommand| {
+        if config.vehicle.is_some() {
+            command_tx.send_replace(Some(if m.hover {
+                vec![0.0; config.dim]
+            } else {
+                m.velocity.clone()
+            }));
+        }
     };
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz.max(1.0)));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -154,12 +216,44 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
             _ = shutdown.wait() => break,
             _ = tick.tick() => {
                 let m = edge.command(d, &stats);
+                send(&m);
                 put(&session, &cmd_key, &m).await;
             }
             _ = stale_wakeup => {
                 stale_at = None;
                 let m = edge.command(d, &stats);
+                send(&m);
                 put(&session, &cmd_key, &m).await;
+            }
+            r = async { (&mut link_task.as_mut().expect("guarded").0).await }, if link_task.is_some() => {
+                link_task = None;
+                match r {
+                    Ok(Ok(())) => break,
+                    Ok(Err(e)) => {
+                        tracing::error!("vehicle link: {e:#}");
+                        return Err(e.context("the vehicle link failed"));
+                    }
+                    Err(e) => return Err(anyhow!("the vehicle link panicked: {e}")),
+                }
+            }
+            q = resume_queries.recv_async() => {
+                let Ok(q) = q else { continue };
+                let (tx, rx) = oneshot::channel();
+                let answer = if config.vehicle.is_none() {
+                    Err("this edge flies no vehicle (no --vehicle)".to_string())
+                } else if resume_tx.send(tx).await.is_err() {
+                    Err("the vehicle link has ended".to_string())
+                } else {
+                    rx.await.unwrap_or_else(|_| Err("the vehicle link has ended".to_string()))
+                };
+                let key = q.key_expr().clone();
+                let r = match answer {
+                    Ok(()) => q.reply(key, "resumed").await,
+                    Err(why) => q.reply_err(why).await,
+                };
+                if let Err(e) = r {
+                    tracing::warn!("answering a resume query: {e}");
+                }
             }
             s = plans.recv_async() => {
                 let Ok(s) = s else { break };
@@ -181,6 +275,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                     edge.plan_time_s = stamp.time_s;
                     // Answer a new plan at once with its first control.
                     let m = edge.command(d, &stats);
+                    send(&m);
                     put(&session, &cmd_key, &m).await;
                 }
             }
@@ -204,6 +299,15 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     stop.velocity = vec![0.0; config.dim];
     stop.hover = true;
     stop.reason = "shutdown".into();
+    send(&stop);
     put(&session, &cmd_key, &stop).await;
+    // The link leaves offboard (hold) on the shutdown it shares.
+    if let Some(mut t) = link_task {
+        match tokio::time::timeout(Duration::from_secs(5), &mut t.0).await {
+            Ok(Ok(Err(e))) => tracing::warn!("vehicle link: {e:#}"),
+            Err(_) => tracing::warn!("the vehicle link did not stop within 5 s"),
+            _ => {}
+        }
+    }
     Ok(())
 }

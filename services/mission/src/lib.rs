@@ -11,6 +11,8 @@ use petrel_core::problem::MissionSpec;
 use petrel_core::registry::PlannerConfig;
 use petrel_core::relay::RelaySettings;
 use petrel_core::scenario::Scenario;
+use petrel_edge::frame::VehicleFrame;
+use petrel_edge::vehicle::MavlinkConfig;
 use petrel_edge::{EdgeClock, EdgeConfig};
 use petrel_projector::ProjectorConfig;
 use petrel_relay::RelayConfig;
@@ -43,6 +45,30 @@ pub struct MissionConfig {
     /// state before it steps with the latest one (a planner slower than this
     /// makes the mission differ from `petrel eval`, which waits for ever).
     pub step_timeout: std::time::Duration,
+    /// Fly the vehicle stand-in over MAVLink (`petrel run --vehicle mavlink`)
+    /// instead of the simulator's drone.
+    pub vehicle: Option<VehicleMission>,
+}
+
+/// The vehicle of a mission flown over MAVLink: the stand-in
+/// (`petrel-vehicle-sim`) on UDP loopback, the edge's frame and response.
+#[derive(Clone, Debug)]
+pub struct VehicleMission {
+    pub frame: VehicleFrame,
+    /// The stand-in's velocity response time constant (s).
+    pub tau: f64,
+    /// The stand-in's COM_OF_LOSS_T (s).
+    pub offboard_loss: f64,
+}
+
+impl Default for VehicleMission {
+    fn default() -> Self {
+        VehicleMission {
+            frame: VehicleFrame::default(),
+            tau: 0.15,
+            offboard_loss: 1.0,
+        }
+    }
 }
 
 impl MissionConfig {
@@ -63,6 +89,7 @@ impl MissionConfig {
             router: None,
             relay: exact_state_relay(),
             step_timeout: petrel_sim::DEFAULT_STEP_TIMEOUT,
+            vehicle: None,
         }
     }
 }
@@ -110,6 +137,8 @@ pub struct Services {
     router: Option<Session>,
     pub running: Vec<Running>,
     pub sampler_stats: Option<SamplerStatsHandle>,
+    /// The edge's vehicle link, when the mission flies one.
+    pub mavlink: Option<MavlinkConfig>,
 }
 
 /// A free loopback TCP port (bound and released; the router takes it next).
@@ -139,6 +168,7 @@ impl Services {
             router,
             running: Vec::new(),
             sampler_stats: None,
+            mavlink: None,
         })
     }
 
@@ -214,10 +244,11 @@ impl Services {
             rate_hz: 20.0,
             settings: m.edge.clone(),
             // Lockstep: plans age in simulated time, as in `petrel eval`.
-            clock: match m.pace {
-                Pace::Lockstep => EdgeClock::Mission,
-                Pace::Realtime => EdgeClock::Wall,
+            clock: match (m.pace, &m.vehicle) {
+                (_, Some(_)) | (Pace::Realtime, _) => EdgeClock::Wall,
+                (Pace::Lockstep, None) => EdgeClock::Mission,
             },
+            vehicle: self.mavlink.clone(),
         };
         self.spawn("edge", |s, stop| petrel_edge::run(s, edge, stop)).await?;
         let mut sampler = SamplerConfig::new(&d, MissionSpec::from(sc), &m.planner);
@@ -259,15 +290,88 @@ pub fn sim_config(m: &MissionConfig) -> SimConfig {
     sim
 }
 
+/// A free loopback UDP port.
+fn free_udp_port() -> Result<u16> {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").context("while looking for a free UDP port")?;
+    Ok(s.local_addr()?.port())
+}
+
+/// The vehicle stand-in of mission `m` running in this process, sending to
+/// the edge at `edge_port`, at the trial's start.
+pub struct StandIn {
+    pub status: tokio::sync::watch::Receiver<petrel_vehicle::VehicleStatus>,
+    trigger: ShutdownTrigger,
+    task: JoinHandle<Result<()>>,
+}
+
+impl StandIn {
+    pub fn start(m: &MissionConfig, v: &VehicleMission, edge_port: u16) -> StandIn {
+        let (world, _) = m.scenario.draw_trial(m.seed, m.trial);
+        let config = petrel_vehicle::VehicleConfig {
+            connect: std::net::SocketAddr::from(([127, 0, 0, 1], edge_port)),
+            start_ned: v.frame.point_to_ned(&world.start),
+            tau: v.tau,
+            offboard_loss: v.offboard_loss,
+            ..petrel_vehicle::VehicleConfig::default()
+        };
+        let (tx, status) = petrel_vehicle::status_channel(config.start_ned);
+        let (trigger, shutdown) = Shutdown::new();
+        let task = tokio::spawn(petrel_vehicle::run(config, shutdown, tx));
+        StandIn { status, trigger, task }
+    }
+
+    pub async fn stop(self) -> Result<()> {
+        self.trigger.trigger();
+        self.task
+            .await
+            .map_err(|e| anyhow!("the vehicle stand-in panicked: {e}"))?
+    }
+
+    /// Kills it: no more heartbeats or positions, at once.
+    pub fn kill(self) {
+        self.task.abort();
+    }
+}
+
+/// The edge's MAVLink link to a stand-in on loopback port `port`.
+pub fn mavlink_for(m: &MissionConfig, v: &VehicleMission, port: u16) -> MavlinkConfig {
+    let mut c = MavlinkConfig::new(&format!("udpin:127.0.0.1:{port}"));
+    c.arm = true;
+    c.frame = v.frame.clone();
+    c.state_hz = 1.0 / m.scenario.dt;
+    c
+}
+
 /// Flies mission `m` with every service in this process.
 pub async fn fly(m: &MissionConfig) -> Result<TrialResult> {
     let mut services = Services::new(m.router.clone()).await?;
+    let stand_in = match &m.vehicle {
+        Some(v) => {
+            let port = free_udp_port()?;
+            services.mavlink = Some(mavlink_for(m, v, port));
+            Some(StandIn::start(m, v, port))
+        }
+        None => None,
+    };
     services.start_all(m).await?;
     let session = services.session().await?;
     let (_trigger, shutdown) = Shutdown::new();
-    let result = petrel_sim::run(session.clone(), sim_config(m), shutdown).await;
+    let result = match stand_in {
+        Some(_) => petrel_sim::run_vehicle(session.clone(), sim_config(m), shutdown).await,
+        None => petrel_sim::run(session.clone(), sim_config(m), shutdown).await,
+    };
     let _ = session.close().await;
     let stopped = services.shutdown().await;
+    if let Some(v) = stand_in {
+        let s = v.status.borrow().clone();
+        tracing::info!(
+            "vehicle stand-in: {} setpoints flown, {} refused, {} failsafes",
+            s.setpoints_accepted,
+            s.setpoints_refused,
+            s.failsafes
+        );
+        v.stop().await?;
+    }
     let result = result?;
     stopped?;
     Ok(result)

@@ -10,6 +10,14 @@
 //! after `step_timeout` with the latest command received, so a mission is
 //! reproducible whatever the machine's speed; `realtime` steps every `dt` of
 //! wall time with the latest command, as a vehicle would.
+//!
+//! With a vehicle ([`run_vehicle`], `petrel run --vehicle mavlink`) the
+//! simulator does not fly the drone: the vehicle does (a MAVLink autopilot
+//! or its stand-in, through the edge, which publishes its position as the
+//! raw state). The simulator plays the obstacles in step with that raw
+//! state — each raw state moves them one control period on, and their
+//! detections go out with its sequence number and stamp — and judges the
+//! measured path as `petrel eval` judges a flown one.
 
 use anyhow::{bail, Result};
 use petrel_core::eval::{TrialRecorder, TrialResult};
@@ -67,13 +75,31 @@ impl SimConfig {
     }
 }
 
-/// Flies the mission to its end and returns the trial, judged as `petrel eval` judges.
-pub async fn run(session: Session, config: SimConfig, shutdown: Shutdown) -> Result<TrialResult> {
-    let stats = Stats::default();
-    stats.set_state("waiting", "for the services");
+/// The obstacles' detections now, stamped `(seq, t)`.
+fn detections(sim: &mut Simulator, d: &str, seq: u64, t: f64) -> pb::Detections {
+    pb::Detections {
+        header: Some(petrel_msgs::header(d, seq, t)),
+        detections: sim
+            .measure()
+            .into_iter()
+            .map(|m| pb::Detection {
+                id: m.id as u32,
+                position: m.position,
+                radius: m.radius,
+            })
+            .collect(),
+    }
+}
+
+/// Subscribes to the commands and the plans, announces the simulator, waits
+/// for the services and publishes the goal: a mission's common start.
+async fn start(
+    session: &Session,
+    config: &SimConfig,
+    stats: &Stats,
+    shutdown: &Shutdown,
+) -> Result<(Simulator, TrialRecorder, Subscribers)> {
     let d = &config.drone;
-    let scenario = &config.scenario;
-    let dim = scenario.dim;
     let cmds = session
         .declare_subscriber(keys::cmd(d))
         .await
@@ -82,27 +108,176 @@ pub async fn run(session: Session, config: SimConfig, shutdown: Shutdown) -> Res
         .declare_subscriber(keys::plan(d))
         .await
         .zctx(|| "subscribing to the plans".into())?;
-    let _presence = announce(&session, "sim", "0", d, keys::status(d, "sim"), stats.clone()).await?;
-    wait_for_services(&session, &config.wait_for, config.wait_timeout, &shutdown).await?;
-
-    let mut sim = Simulator::new(scenario, config.seed, config.trial);
-    let mut rec = TrialRecorder::new(scenario, &sim, config.seed, config.trial, false);
+    let presence = announce(session, "sim", "0", d, keys::status(d, "sim"), stats.clone()).await?;
+    wait_for_services(session, &config.wait_for, config.wait_timeout, shutdown).await?;
+    let sim = Simulator::new(&config.scenario, config.seed, config.trial);
+    let rec = TrialRecorder::new(&config.scenario, &sim, config.seed, config.trial, false);
     if config.publish_goal {
         let goal = pb::Goal {
             header: Some(petrel_msgs::header(d, 0, 0.0)),
             position: sim.world.goal.clone(),
         };
-        put(&session, &keys::goal(d), &goal).await;
+        put(session, &keys::goal(d), &goal).await;
     }
     tracing::info!(
         "flying {} seed {} trial {}: start {:?}, goal {:?}",
-        scenario.name,
+        config.scenario.name,
         config.seed,
         config.trial,
         sim.world.start,
         sim.world.goal
     );
     stats.set_state("flying", "");
+    Ok((
+        sim,
+        rec,
+        Subscribers {
+            cmds,
+            plans,
+            _presence: presence,
+        },
+    ))
+}
+
+type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+struct Subscribers {
+    cmds: Sub,
+    plans: Sub,
+    _presence: petrel_service::Presence,
+}
+
+/// The command and the stage times a message carries, if it is one.
+fn command_of(s: &zenoh::sample::Sample, stats: &Stats, d: &str, dim: usize) -> Option<(u64, Vec<f64>, String)> {
+    accept(s, stats, "VelocityCommand", |m: pb::VelocityCommand| {
+        petrel_msgs::velocity_command(&m, d, dim).map(|(st, u)| (st.seq, u, m.reason))
+    })
+}
+
+fn plan_times_of(s: &zenoh::sample::Sample, stats: &Stats, d: &str, dim: usize) -> Option<(u64, StageTimes)> {
+    accept(s, stats, "Plan", |m: pb::Plan| {
+        petrel_msgs::plan(&m, d, dim).map(|(st, _, _)| {
+            (
+                st.seq,
+                StageTimes {
+                    denoise: m.denoise_ms,
+                    guidance: m.guidance_ms,
+                    projection: m.projection_ms,
+                    selection: m.selection_ms,
+                },
+            )
+        })
+    })
+}
+
+/// The trial judged, and the status saying how it ended.
+fn judged(rec: TrialRecorder, sim: &Simulator, stats: &Stats) -> TrialResult {
+    let result = rec.finish(sim);
+    let s = &result.summary;
+    stats.set_state(
+        "done",
+        format!(
+            "goal reached {}, collision {}, {} steps",
+            s.goal_reached, s.collision, s.steps
+        ),
+    );
+    result
+}
+
+/// How long the vehicle may send no raw state before the mission stops.
+pub const VEHICLE_SILENCE: Duration = Duration::from_secs(5);
+
+/// Plays the obstacles to a vehicle's measured flight and judges it (the
+/// module's header); returns the trial.
+pub async fn run_vehicle(session: Session, config: SimConfig, shutdown: Shutdown) -> Result<TrialResult> {
+    let stats = Stats::default();
+    stats.set_state("waiting", "for the services");
+    let d = config.drone.clone();
+    let dim = config.scenario.dim;
+    let raw = session
+        .declare_subscriber(keys::state_raw(&d))
+        .await
+        .zctx(|| "subscribing to the raw state".into())?;
+    let (mut sim, mut rec, subs) = start(&session, &config, &stats, &shutdown).await?;
+    let det_key = keys::detections(&d);
+    let mut latest: Vec<f64> = vec![0.0; dim];
+    let mut latest_reason = String::from("none");
+    let mut stages: HashMap<u64, StageTimes> = HashMap::new();
+    let mut published: Option<(u64, Instant)> = None;
+    let mut answered: Option<f64> = None;
+    let mut first = true;
+    while !rec.done(&sim) {
+        let state = tokio::select! {
+            _ = shutdown.wait() => bail!("stopped at step {}", sim.steps()),
+            _ = tokio::time::sleep(VEHICLE_SILENCE) => bail!(
+                "no raw state from the vehicle for {:.0} s (at step {})", VEHICLE_SILENCE.as_secs_f64(), sim.steps()
+            ),
+            s = raw.recv_async() => {
+                let Ok(s) = s else { bail!("the raw state subscriber closed") };
+                accept(&s, &stats, "DroneState", |m: pb::DroneState| petrel_msgs::raw_state(&m, &d, dim))
+            }
+            s = subs.cmds.recv_async() => {
+                let Ok(s) = s else { bail!("the command subscriber closed") };
+                if let Some((seq, u, reason)) = command_of(&s, &stats, &d, dim) {
+                    if let Some((p, at)) = published {
+                        if seq == p && answered.is_none() {
+                            answered = Some(at.elapsed().as_secs_f64() * 1e3);
+                        }
+                    }
+                    latest = u;
+                    latest_reason = reason;
+                }
+                continue;
+            }
+            s = subs.plans.recv_async() => {
+                let Ok(s) = s else { bail!("the plan subscriber closed") };
+                if let Some((seq, times)) = plan_times_of(&s, &stats, &d, dim) {
+                    stages.insert(seq, times);
+                }
+                continue;
+            }
+        };
+        let Some(state) = state else { continue };
+        if first {
+            let off = petrel_core::geometry::dist(&state.position, sim.drone_position());
+            if off > 0.5 {
+                bail!(
+                    "the vehicle is at {:?}, {off:.2} m from the trial's start {:?}: start it there",
+                    state.position,
+                    sim.drone_position()
+                );
+            }
+            first = false;
+        } else {
+            let ms = answered.take().unwrap_or_else(|| {
+                stats.add("steps_without_answer", 1.0);
+                published.map_or(0.0, |(_, at)| at.elapsed().as_secs_f64() * 1e3)
+            });
+            let times = published.and_then(|(p, _)| stages.remove(&p)).unwrap_or_default();
+            rec.command(&sim, &latest, ms, latest_reason != "unsafe", times, None);
+            sim.step_to(&state.position);
+            rec.stepped(&sim);
+            stats.set("step", sim.steps() as f64);
+            if sim.steps().is_multiple_of(50) {
+                tracing::info!("step {}: drone at {:?}", sim.steps(), sim.drone_position());
+            }
+        }
+        let seq = state.stamp.seq;
+        put(&session, &det_key, &detections(&mut sim, &d, seq, state.stamp.time_s)).await;
+        published = Some((seq, Instant::now()));
+    }
+    Ok(judged(rec, &sim, &stats))
+}
+
+/// Flies the mission to its end and returns the trial, judged as `petrel eval` judges.
+pub async fn run(session: Session, config: SimConfig, shutdown: Shutdown) -> Result<TrialResult> {
+    let stats = Stats::default();
+    stats.set_state("waiting", "for the services");
+    let d = &config.drone;
+    let scenario = &config.scenario;
+    let dim = scenario.dim;
+    let (mut sim, mut rec, subs) = start(&session, &config, &stats, &shutdown).await?;
+    let (cmds, plans) = (&subs.cmds, &subs.plans);
     let (det_key, raw_key) = (keys::detections(d), keys::state_raw(d));
     let mut latest: Vec<f64> = vec![0.0; dim];
     let mut latest_reason = String::from("none");
@@ -113,19 +288,7 @@ pub async fn run(session: Session, config: SimConfig, shutdown: Shutdown) -> Res
         }
         let seq = sim.steps() as u64 + 1;
         let t = sim.time();
-        let detections = pb::Detections {
-            header: Some(petrel_msgs::header(d, seq, t)),
-            detections: sim
-                .measure()
-                .into_iter()
-                .map(|m| pb::Detection {
-                    id: m.id as u32,
-                    position: m.position,
-                    radius: m.radius,
-                })
-                .collect(),
-        };
-        put(&session, &det_key, &detections).await;
+        put(&session, &det_key, &detections(&mut sim, d, seq, t)).await;
         let state = pb::DroneState {
             header: Some(petrel_msgs::header(d, seq, t)),
             position: sim.drone_position().to_vec(),
@@ -151,26 +314,18 @@ pub async fn run(session: Session, config: SimConfig, shutdown: Shutdown) -> Res
                 _ = tokio::time::sleep(deadline - now) => break,
                 s = cmds.recv_async() => {
                     let Ok(s) = s else { break };
-                    let parsed = accept(&s, &stats, "VelocityCommand", |m: pb::VelocityCommand| {
-                        petrel_msgs::velocity_command(&m, d, dim).map(|(st, u)| (st, u, m.reason))
-                    });
-                    if let Some((st, u, reason)) = parsed {
+                    if let Some((st, u, reason)) = command_of(&s, &stats, d, dim) {
                         latest = u;
                         latest_reason = reason;
-                        if st.seq == seq && answered.is_none() {
+                        if st == seq && answered.is_none() {
                             answered = Some(published.elapsed().as_secs_f64() * 1e3);
                         }
                     }
                 }
                 s = plans.recv_async() => {
                     let Ok(s) = s else { break };
-                    if let Some((st, times)) = accept(&s, &stats, "Plan", |m: pb::Plan| {
-                        petrel_msgs::plan(&m, d, dim).map(|(st, _, _)| (st, StageTimes {
-                            denoise: m.denoise_ms, guidance: m.guidance_ms,
-                            projection: m.projection_ms, selection: m.selection_ms,
-                        }))
-                    }) {
-                        stages.insert(st.seq, times);
+                    if let Some((st, times)) = plan_times_of(&s, &stats, d, dim) {
+                        stages.insert(st, times);
                     }
                 }
             }
@@ -192,16 +347,7 @@ pub async fn run(session: Session, config: SimConfig, shutdown: Shutdown) -> Res
             tracing::info!("step {}: drone at {:?}", sim.steps(), sim.drone_position());
         }
     }
-    let result = rec.finish(&sim);
-    let s = &result.summary;
-    stats.set_state(
-        "done",
-        format!(
-            "goal reached {}, collision {}, {} steps",
-            s.goal_reached, s.collision, s.steps
-        ),
-    );
-    Ok(result)
+    Ok(judged(rec, &sim, &stats))
 }
 
 /// Writes `result.json` (the format of `petrel eval`, one trial) and
