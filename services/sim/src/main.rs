@@ -2,14 +2,16 @@
 use anyhow::Context;
 use clap::Parser;
 use petrel_service::{serve, ZenohArgs};
-use petrel_sim::{run, write_report, Pace, SimConfig};
+use petrel_sim::{run, run_vehicle, write_report, Pace, SimConfig};
 use std::time::Duration;
 
 /// Petrel simulator: plays trial (--seed, --trial) of --scenario over the bus
 /// (publishes petrel/<d>/obstacles/detections and petrel/<d>/state/raw, takes
 /// petrel/<d>/cmd), waits for the services first, flies the mission to its
 /// end, prints the outcome and writes --report. Exit code 0 when the goal was
-/// reached safely, 1 otherwise.
+/// reached safely, 1 otherwise. With --vehicle the drone is a MAVLink vehicle
+/// flown by the edge: the simulator takes petrel/<d>/state/raw instead of
+/// publishing it.
 #[derive(Parser)]
 #[command(version)]
 struct Args {
@@ -24,6 +26,11 @@ struct Args {
     /// lockstep: step when the command answering the state arrives; realtime: every dt.
     #[arg(long, value_enum, default_value_t = Pace::Lockstep)]
     pace: Pace,
+    /// The drone is a vehicle flown through the edge (`petrel-edge
+    /// --vehicle mavlink:…`): take its raw state, play the obstacles in step
+    /// with it and judge its measured path (--pace is then moot).
+    #[arg(long)]
+    vehicle: bool,
     /// Lockstep: seconds to wait for the answering command.
     #[arg(long, default_value_t = 5.0)]
     step_timeout: f64,
@@ -53,7 +60,11 @@ fn main() -> anyhow::Result<()> {
     config.wait_timeout = Duration::from_secs_f64(a.wait_timeout.max(0.0));
     let mut ok = false;
     serve(&a.zenoh, |session, stop| async {
-        let r = run(session, config, stop).await?;
+        let r = if a.vehicle {
+            run_vehicle(session, config, stop).await?
+        } else {
+            run(session, config, stop).await?
+        };
         let s = &r.summary;
         println!(
             "{} seed {} trial {}: goal reached {}, collision {}, safety violation {}, failure {}, {} steps, min clearance {:.3} m",
