@@ -31,6 +31,7 @@ pub mod settings;
 pub mod sim;
 pub mod tracker;
 pub mod trajectory;
+pub mod vehicle_frame;
 
 pub use planner::{Plan, Planner, PlannerError};
 pub use prediction::{ObstacleForecast, ObstaclePredictor, PredictedObstacle};

@@ -14,7 +14,9 @@
 //! `petrel eval` does (a plan is as old as the simulated time since the state
 //! it answers).
 
-pub mod frame;
+/// The world frame in the autopilot's NED frame (in the core: the vehicle
+/// stand-in places its start with it too).
+pub use petrel_core::vehicle_frame as frame;
 pub mod vehicle;
 
 use anyhow::{anyhow, Result};

@@ -20,8 +20,26 @@ struct Args {
     #[arg(long, default_value = "0.0.0.0:0")]
     bind: String,
     /// Where the vehicle starts, north,east,down (m) in its local frame.
-    #[arg(long, default_value = "0,0,0", value_parser = petrel_service::parse_triple)]
+    #[arg(long, default_value = "0,0,0", value_parser = petrel_service::parse_triple, conflicts_with = "scenario")]
     start_ned: [f64; 3],
+    /// Start at trial (--seed, --trial) of this scenario's start instead,
+    /// placed in NED by the edge's frame flags (--heading, --origin-ned,
+    /// --altitude, which must match the edge's).
+    #[arg(long)]
+    scenario: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 0, requires = "scenario")]
+    seed: u64,
+    #[arg(long, default_value_t = 0, requires = "scenario")]
+    trial: u64,
+    /// With --scenario: the compass heading of the world's +x axis (degrees).
+    #[arg(long, default_value_t = 90.0)]
+    heading: f64,
+    /// With --scenario: the world origin in NED, north,east,down (m).
+    #[arg(long, default_value = "0,0,0", value_parser = petrel_service::parse_triple)]
+    origin_ned: [f64; 3],
+    /// With --scenario, a 2D one: the flight altitude above the origin (m).
+    #[arg(long, default_value_t = 2.0)]
+    altitude: f64,
     /// Velocity response time constant (s).
     #[arg(long, default_value_t = 0.15)]
     tau: f64,
@@ -48,10 +66,31 @@ fn main() -> anyhow::Result<()> {
             .next()
             .with_context(|| format!("--{what} `{s}` resolves to no address"))
     };
+    let start_ned = match &a.scenario {
+        None => a.start_ned,
+        Some(path) => {
+            let sc = petrel_core::scenario::Scenario::load(path)?;
+            let (world, _) = sc.draw_trial(a.seed, a.trial);
+            let frame = petrel_core::vehicle_frame::VehicleFrame {
+                origin_ned: a.origin_ned,
+                heading: a.heading.to_radians(),
+                altitude: a.altitude,
+            };
+            let n = frame.point_to_ned(&world.start);
+            tracing::info!(
+                "starting at {} seed {} trial {}'s start {:?}: NED {n:?}",
+                sc.name,
+                a.seed,
+                a.trial,
+                world.start
+            );
+            n
+        }
+    };
     let config = VehicleConfig {
         connect: resolve(&a.connect, "connect")?,
         bind: resolve(&a.bind, "bind")?,
-        start_ned: a.start_ned,
+        start_ned,
         tau: a.tau,
         offboard_loss: a.offboard_loss,
         refuse_offboard: a.refuse_offboard,

@@ -1,4 +1,5 @@
-//! Petrel's world frame in an autopilot's local NED frame.
+//! Petrel's world frame in an autopilot's local NED frame (the edge's MAVLink
+//! link, `petrel-edge --vehicle`, and the vehicle stand-in's start).
 //!
 //! The world frame is right-handed with z up; `heading` is the compass
 //! heading of its +x axis (0 = north, pi/2 = east, the default: x east,
