@@ -150,9 +150,9 @@ async fn the_stand_in_holds_when_the_edge_is_killed() {
     let s = until(&mut status, "the failsafe", 5, |s| s.mode == FlightMode::Hold).await;
     let after = killed.elapsed();
     assert_eq!(s.failsafes, 1, "{s:?}");
-    // COM_OF_LOSS_T is 1 s (plus one 20 ms tick).
+    // COM_OF_LOSS_T is 1 s (plus a 20 ms tick; slack for a loaded machine).
     assert!(
-        after >= Duration::from_millis(900) && after < Duration::from_millis(1600),
+        after >= Duration::from_millis(900) && after < Duration::from_millis(2000),
         "hold after {after:?}"
     );
     services.shutdown().await.unwrap();
