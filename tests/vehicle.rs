@@ -5,7 +5,7 @@
 
 use petrel_edge::vehicle::MavlinkConfig;
 use petrel_edge::{EdgeClock, EdgeConfig};
-use petrel_mission::{fly, mavlink_for, MissionConfig, Services, StandIn, VehicleMission};
+use petrel_mission::{fly, free_udp_port, mavlink_for, MissionConfig, Services, StandIn, VehicleMission};
 use petrel_msgs::{keys, pb};
 use petrel_system_tests::{scenario, within};
 use petrel_vehicle::{FlightMode, VehicleStatus};
@@ -13,12 +13,17 @@ use std::time::Duration;
 use tokio::sync::watch;
 use zenoh::Session;
 
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+/// The edge of mission `m` flying over `link`, on the wall clock.
+fn edge_config(m: &MissionConfig, link: MavlinkConfig) -> EdgeConfig {
+    EdgeConfig {
+        drone: m.drone.clone(),
+        dim: m.scenario.dim,
+        id: "0".into(),
+        rate_hz: 20.0,
+        settings: m.edge.clone(),
+        clock: EdgeClock::Wall,
+        vehicle: Some(link),
+    }
 }
 
 /// A router and an edge flying a stand-in on a fresh UDP port (no planner:
@@ -28,19 +33,11 @@ async fn edge_and_stand_in(
     tune: impl FnOnce(&mut MavlinkConfig),
 ) -> (Services, StandIn, MissionConfig, u16) {
     let m = MissionConfig::new(scenario("dynamic-1"), "mpc-only", 0, 0);
-    let port = free_udp_port();
+    let port = free_udp_port().unwrap();
     let mut link = mavlink_for(&m, v, port);
     tune(&mut link);
     let mut services = within(30, "a router", Services::new(None)).await.unwrap();
-    let edge = EdgeConfig {
-        drone: m.drone.clone(),
-        dim: m.scenario.dim,
-        id: "0".into(),
-        rate_hz: 20.0,
-        settings: m.edge.clone(),
-        clock: EdgeClock::Wall,
-        vehicle: Some(link),
-    };
+    let edge = edge_config(&m, link);
     services
         .spawn("edge", |s, stop| petrel_edge::run(s, edge, stop))
         .await
@@ -225,7 +222,7 @@ async fn the_edge_stops_commanding_when_the_heartbeat_goes_and_resumes_on_an_ope
 async fn a_refused_mode_switch_ends_the_edge_with_an_error_naming_it() {
     let m = MissionConfig::new(scenario("dynamic-1"), "mpc-only", 0, 0);
     let v = VehicleMission::default();
-    let port = free_udp_port();
+    let port = free_udp_port().unwrap();
     let link = mavlink_for(&m, &v, port);
     let mut config = petrel_vehicle::VehicleConfig {
         connect: std::net::SocketAddr::from(([127, 0, 0, 1], port)),
@@ -238,15 +235,7 @@ async fn a_refused_mode_switch_ends_the_edge_with_an_error_naming_it() {
     let vehicle = tokio::spawn(petrel_vehicle::run(config, vehicle_shutdown, tx));
     let services = within(30, "a router", Services::new(None)).await.unwrap();
     let session = services.session().await.unwrap();
-    let edge = EdgeConfig {
-        drone: "d1".into(),
-        dim: 2,
-        id: "0".into(),
-        rate_hz: 20.0,
-        settings: m.edge.clone(),
-        clock: EdgeClock::Wall,
-        vehicle: Some(link),
-    };
+    let edge = edge_config(&m, link);
     let (_trigger, shutdown) = petrel_service::Shutdown::new();
     let err = within(20, "the edge's refusal", petrel_edge::run(session, edge, shutdown))
         .await

@@ -192,7 +192,8 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         last_reason: None,
         link: config.vehicle.is_some().then_some(phase_rx),
     };
-    let send = |m: &pb::VelocityCommand| {
+    // Every command goes on the bus and, with a vehicle, into the link's slot.
+    let emit = async |m: &pb::VelocityCommand| {
         if config.vehicle.is_some() {
             command_tx.send_replace(Some(if m.hover {
                 vec![0.0; config.dim]
@@ -200,6 +201,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                 m.velocity.clone()
             }));
         }
+        put(&session, &cmd_key, m).await;
     };
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz.max(1.0)));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -218,14 +220,12 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
             _ = shutdown.wait() => break,
             _ = tick.tick() => {
                 let m = edge.command(d, &stats);
-                send(&m);
-                put(&session, &cmd_key, &m).await;
+                emit(&m).await;
             }
             _ = stale_wakeup => {
                 stale_at = None;
                 let m = edge.command(d, &stats);
-                send(&m);
-                put(&session, &cmd_key, &m).await;
+                emit(&m).await;
             }
             r = async { (&mut link_task.as_mut().expect("guarded").0).await }, if link_task.is_some() => {
                 link_task = None;
@@ -277,8 +277,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                     edge.plan_time_s = stamp.time_s;
                     // Answer a new plan at once with its first control.
                     let m = edge.command(d, &stats);
-                    send(&m);
-                    put(&session, &cmd_key, &m).await;
+                    emit(&m).await;
                 }
             }
             s = states.recv_async() => {
@@ -301,8 +300,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     stop.velocity = vec![0.0; config.dim];
     stop.hover = true;
     stop.reason = "shutdown".into();
-    send(&stop);
-    put(&session, &cmd_key, &stop).await;
+    emit(&stop).await;
     // The link leaves offboard (hold) on the shutdown it shares.
     if let Some(mut t) = link_task {
         match tokio::time::timeout(Duration::from_secs(5), &mut t.0).await {

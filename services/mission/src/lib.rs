@@ -290,8 +290,8 @@ pub fn sim_config(m: &MissionConfig) -> SimConfig {
     sim
 }
 
-/// A free loopback UDP port.
-fn free_udp_port() -> Result<u16> {
+/// A free loopback UDP port (bound and released; a stand-in's edge takes it next).
+pub fn free_udp_port() -> Result<u16> {
     let s = std::net::UdpSocket::bind("127.0.0.1:0").context("while looking for a free UDP port")?;
     Ok(s.local_addr()?.port())
 }
