@@ -441,7 +441,6 @@ pub async fn run(
     for t in [&mut setpoint_tick, &mut state_tick, &mut heartbeat_tick, &mut watchdog] {
         t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     }
-    let mut offboard_asked = false;
     let mut offboard_tries = 0;
     let result: Result<()> = loop {
         tokio::select! {
@@ -461,8 +460,7 @@ pub async fn run(
                     tracing::warn!("{e}");
                 }
                 stats.add("setpoints", 1.0);
-                if phase == LinkPhase::Streaming && !offboard_asked && streaming_since.elapsed() >= config.offboard_after {
-                    offboard_asked = true;
+                if phase == LinkPhase::Streaming && streaming_since.elapsed() >= config.offboard_after {
                     // Keep streaming while the autopilot answers.
                     let (mut pos, mut hb) = (position, (last_heartbeat, autopilot));
                     let mut keep = |m: Incoming| match m {
@@ -487,7 +485,6 @@ pub async fn run(
                         Err(e) if e.is::<TemporarilyRejected>() && offboard_tries < config.attempts => {
                             offboard_tries += 1;
                             tracing::warn!("{e}: streaming on, asking again");
-                            offboard_asked = false;
                             streaming_since = Instant::now() - config.offboard_after + Duration::from_millis(500);
                             continue;
                         }
@@ -544,7 +541,6 @@ pub async fn run(
                 } else {
                     tracing::info!("resuming on the operator's command: streaming, then offboard again");
                     phase = LinkPhase::Streaming;
-                    offboard_asked = false;
                     offboard_tries = 0;
                     streaming_since = Instant::now();
                     set_phase(phase, &stats);
