@@ -74,6 +74,25 @@ fn bad_input_is_refused_with_a_clear_error() {
         ok && text.contains("COM_OF_LOSS_T") && text.contains("--refuse-offboard"),
         "{text}"
     );
+    // Recordings: a missing file, a file that is not MCAP, a bad speed, a
+    // bad key expression, each named; nothing touches the bus.
+    let (ok, text) = run(&bin("petrel"), &["replay", "no/such/flight.mcap"]);
+    assert!(!ok && text.contains("no/such/flight.mcap does not exist"), "{text}");
+    let (ok, text) = run(&bin("petrel"), &["replay", "Cargo.toml", "--speed", "0"]);
+    assert!(!ok && text.contains("--speed must be a positive number"), "{text}");
+    let not_mcap = std::env::temp_dir().join(format!("petrel-not-mcap-{}.mcap", std::process::id()));
+    std::fs::write(&not_mcap, b"not an mcap file").unwrap();
+    let (ok, text) = run(&bin("petrel"), &["replay", not_mcap.to_str().unwrap()]);
+    let _ = std::fs::remove_file(&not_mcap);
+    assert!(!ok && text.contains("is not an MCAP file"), "{text}");
+    let out = std::env::temp_dir().join(format!("petrel-bad-keys-{}.mcap", std::process::id()));
+    let (ok, text) = run(
+        &bin("petrel"),
+        &["record", "--out", out.to_str().unwrap(), "--keys", "petrel//x"],
+    );
+    assert!(!ok && text.contains("is not a key expression"), "{text}");
+    let (ok, text) = run(&bin("petrel"), &["record", "--help"]);
+    assert!(ok && text.contains("Foxglove") && text.contains("--keys"), "{text}");
 }
 
 #[test]

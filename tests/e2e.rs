@@ -237,8 +237,13 @@ async fn malformed_payloads_on_every_key_are_logged_counted_and_survived() {
         .put(keys::goal("d1"), petrel_msgs::encode(&other))
         .await
         .unwrap();
-    // A goal outside the workspace is refused by the sampler.
-    petrel_ctl::set_goal(&session, "d1", &[-100.0, 5.0]).await.unwrap();
+    // A goal outside the workspace is refused by the sampler, which says why.
+    let refused = petrel_ctl::set_goal(&session, "d1", &[-100.0, 5.0], Duration::from_secs(5)).await;
+    let why = format!("{:#}", refused.expect_err("a goal outside the workspace was accepted"));
+    assert!(why.contains("outside the workspace"), "{why}");
+    let wrong = petrel_ctl::set_goal(&session, "d1", &[1.0, 2.0, 3.0], Duration::from_secs(5)).await;
+    let why = format!("{:#}", wrong.expect_err("a 3D goal was accepted by a 2D sampler"));
+    assert!(why.contains("expected 2"), "{why}");
     // Garbage to a projection replica gets an error reply, not silence.
     let replies = session
         .get(keys::projector("0"))
@@ -254,7 +259,7 @@ async fn malformed_payloads_on_every_key_are_logged_counted_and_survived() {
         ("relay", "malformed", 2.0),
         ("tracker", "malformed", 1.0),
         ("sampler", "malformed", 5.0),
-        ("sampler", "refused_goals", 1.0),
+        ("sampler", "refused_goals", 2.0),
         ("edge", "malformed", 3.0),
         ("projector", "malformed", 1.0),
     ] {

@@ -167,6 +167,22 @@ async fn delivered(
     got
 }
 
+/// Whether a query on `key` by `user` is answered (the queryable answers
+/// every query it receives).
+async fn answered(port: u16, user: &str, key: &str) -> bool {
+    let s = session_as(port, user).await;
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let mut got = false;
+    while !got && Instant::now() < deadline {
+        let replies = s.get(key).timeout(Duration::from_millis(100)).await.unwrap();
+        while let Ok(r) = replies.recv_async().await {
+            got |= r.result().is_ok();
+        }
+    }
+    let _ = s.close().await;
+    got
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn the_deployment_router_lets_only_the_sampler_plan_and_only_operators_set_goals() {
     let port = free_port();
@@ -206,6 +222,28 @@ async fn the_deployment_router_lets_only_the_sampler_plan_and_only_operators_set
         !delivered(port, "sampler", "petrel/d1/goal", &goals).await,
         "the sampler set a goal"
     );
+    // The operators' commands are queries (the sampler answers goal/set,
+    // the edge resume): only the operator roles may ask.
+    let answering = session_as(port, "projector").await;
+    let mut queryables = Vec::new();
+    for key in ["petrel/d1/goal/set", "petrel/d1/edge/resume"] {
+        let q = answering
+            .declare_queryable(key)
+            .callback(|q| {
+                let key = q.key_expr().clone();
+                let _ = zenoh::Wait::wait(q.reply(key, "answered"));
+            })
+            .await
+            .unwrap();
+        queryables.push(q);
+        assert!(
+            answered(port, "operator", key).await,
+            "the operator's {key} query was stopped"
+        );
+        for user in ["sampler", "relay", "edge"] {
+            assert!(!answered(port, user, key).await, "{user} was answered on {key}");
+        }
+    }
     // A session without credentials is refused.
     let anon = petrel_service::open(&petrel_service::ZenohArgs::client_of(&format!("tcp/127.0.0.1:{port}"))).await;
     assert!(anon.is_err(), "a session without credentials was let in");

@@ -4,38 +4,30 @@
 use petrel_mission::{sim_config, MissionConfig, Services};
 use petrel_service::Shutdown;
 use petrel_sim::{self as sim, Pace};
-use petrel_system_tests::{root, scenario, within};
-use std::path::PathBuf;
+use petrel_system_tests::{python, root, scenario, within};
 use std::process::Command;
 use std::time::Duration;
 
-/// `$PETREL_PYTHON`, else the virtual environment `.ci/run` makes.
-fn python() -> PathBuf {
-    let p = std::env::var_os("PETREL_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("tools/.venv/bin/python"));
-    assert!(
-        p.exists(),
-        "{} is missing: python3 -m venv tools/.venv && tools/.venv/bin/pip install -r tools/requirements.txt",
-        p.display()
-    );
-    p
-}
-
-fn op(endpoint: &str, args: &[&str]) -> String {
+/// `petrel_op.py ARGS`: whether it succeeded, and what it printed.
+fn op_result(endpoint: &str, args: &[&str]) -> (bool, String) {
     let out = Command::new(python())
         .arg(root().join("tools/petrel_op.py"))
         .args(["--connect", endpoint])
         .args(args)
         .output()
         .expect("running the Python tool");
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        out.status.success(),
-        "petrel_op.py {args:?} failed: {stdout}{}",
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    stdout
+    (out.status.success(), text)
+}
+
+fn op(endpoint: &str, args: &[&str]) -> String {
+    let (ok, text) = op_result(endpoint, args);
+    assert!(ok, "petrel_op.py {args:?} failed: {text}");
+    text
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -72,9 +64,16 @@ async fn the_python_tool_lists_reads_status_and_sets_a_goal_on_a_live_mission() 
         .find(|v| v["service"] == "sampler")
         .unwrap_or_else(|| panic!("no sampler status:\n{status}"));
     assert!(sampler["stats"]["plans"].as_f64().unwrap() >= 3.0, "{sampler}");
-    tokio::task::spawn_blocking(move || op(&ep4, &["goal", "5.5", "4.5"]))
+    let answer = tokio::task::spawn_blocking(move || op(&ep4, &["goal", "5.5", "4.5"]))
         .await
         .unwrap();
+    assert!(answer.contains("accepted goal [5.5, 4.5]"), "{answer}");
+    // A goal outside the workspace: refused, the reason printed, exit 1.
+    let ep5 = ep.clone();
+    let (ok, refusal) = tokio::task::spawn_blocking(move || op_result(&ep5, &["goal", "--", "-100", "4.5"]))
+        .await
+        .unwrap();
+    assert!(!ok && refusal.contains("outside the workspace"), "{refusal}");
     let got = within(10, "the sampler taking the Python tool's goal", async {
         loop {
             let all = petrel_ctl::statuses(&session, "d1", Duration::from_secs(1))

@@ -18,6 +18,19 @@ pub fn root() -> PathBuf {
         .to_path_buf()
 }
 
+/// `$PETREL_PYTHON`, else the virtual environment `scripts/test` makes.
+pub fn python() -> PathBuf {
+    let p = std::env::var_os("PETREL_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("tools/.venv/bin/python"));
+    assert!(
+        p.exists(),
+        "{} is missing: python3 -m venv tools/.venv && tools/.venv/bin/pip install -r tools/requirements.txt",
+        p.display()
+    );
+    p
+}
+
 /// A public scenario, `scenarios/<name>.toml`.
 pub fn scenario(name: &str) -> Scenario {
     Scenario::load(root().join("scenarios").join(format!("{name}.toml"))).expect("a public scenario")

@@ -102,9 +102,16 @@ def cmd_goal(session, args, pb):
     g.header.drone_id = args.drone
     g.header.stamp_us = int(time.time() * 1e6)
     g.position.extend(args.position)
-    session.put(f"petrel/{args.drone}/goal", g.SerializeToString())
-    print(f"goal {args.position} sent to petrel/{args.drone}/goal")
-    return 0
+    key = f"petrel/{args.drone}/goal/set"
+    # A query the sampler answers: accepted, or refused with the reason.
+    for reply in session.get(key, payload=g.SerializeToString(), timeout=args.timeout):
+        if reply.ok is not None:
+            print(f"sampler of {args.drone}: {reply.ok.payload.to_bytes().decode(errors='replace')}")
+            return 0
+        print(f"error: the sampler refused: {reply.err.payload.to_bytes().decode(errors='replace')}", file=sys.stderr)
+        return 1
+    print(f"error: no sampler answered {key} within {args.timeout} s", file=sys.stderr)
+    return 1
 
 
 def main():
@@ -117,7 +124,7 @@ def main():
     sub.add_parser("list", help="the live services (liveliness tokens petrel/alive/<service>/<id>)")
     st = sub.add_parser("status", help="every service's status and statistics")
     st.add_argument("--json", action="store_true")
-    g = sub.add_parser("goal", help="set the goal: X Y [Z]")
+    g = sub.add_parser("goal", help="set the goal X Y [Z] (a query the sampler answers: accepted, or refused with the reason)")
     g.add_argument("position", type=float, nargs="+")
     args = p.parse_args()
     if args.cmd == "goal" and len(args.position) not in (2, 3):

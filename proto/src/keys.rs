@@ -18,6 +18,9 @@ kedefine!(
     pub obstacles_format: "petrel/${drone:*}/obstacles",
     // `petrel/<d>/goal`: operator -> sampler (Goal).
     pub goal_format: "petrel/${drone:*}/goal",
+    // `petrel/<d>/goal/set` queryable: an operator sets the goal (Goal) and
+    // the sampler answers: accepted, or refused with the reason.
+    pub goal_set_format: "petrel/${drone:*}/goal/set",
     // `petrel/<d>/plan`: sampler -> edge (Plan).
     pub plan_format: "petrel/${drone:*}/plan",
     // `petrel/<d>/cmd`: edge -> vehicle or simulator (VelocityCommand).
@@ -82,6 +85,11 @@ drone_key!(
     goal_format
 );
 drone_key!(
+    /// `petrel/<d>/goal/set`.
+    goal_set,
+    goal_set_format
+);
+drone_key!(
     /// `petrel/<d>/plan`.
     plan,
     plan_format
@@ -131,6 +139,7 @@ pub enum DroneKey {
     Detections,
     Obstacles,
     Goal,
+    GoalSet,
     Plan,
     Cmd,
     EdgeResume,
@@ -153,6 +162,7 @@ pub fn parse_drone_key(key: &str) -> Option<(DroneKey, String)> {
         detections_format => DroneKey::Detections,
         obstacles_format => DroneKey::Obstacles,
         goal_format => DroneKey::Goal,
+        goal_set_format => DroneKey::GoalSet,
         plan_format => DroneKey::Plan,
         cmd_format => DroneKey::Cmd,
         edge_resume_format => DroneKey::EdgeResume,
@@ -172,6 +182,7 @@ mod tests {
         assert_eq!(detections("d1"), "petrel/d1/obstacles/detections");
         assert_eq!(obstacles("d1"), "petrel/d1/obstacles");
         assert_eq!(goal("d1"), "petrel/d1/goal");
+        assert_eq!(goal_set("d1"), "petrel/d1/goal/set");
         assert_eq!(plan("d1"), "petrel/d1/plan");
         assert_eq!(cmd("d1"), "petrel/d1/cmd");
         assert_eq!(edge_resume("d1"), "petrel/d1/edge/resume");
@@ -195,6 +206,7 @@ mod tests {
             (detections("x"), DroneKey::Detections),
             (obstacles("x"), DroneKey::Obstacles),
             (goal("x"), DroneKey::Goal),
+            (goal_set("x"), DroneKey::GoalSet),
             (plan("x"), DroneKey::Plan),
             (cmd("x"), DroneKey::Cmd),
             (edge_resume("x"), DroneKey::EdgeResume),

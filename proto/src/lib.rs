@@ -11,6 +11,14 @@ pub mod pb {
     include!(concat!(env!("OUT_DIR"), "/petrel.v1.rs"));
 }
 
+/// The compiled `petrel.proto` as an encoded `google.protobuf.FileDescriptorSet`:
+/// the protobuf schema of every wire message (a recording's channels carry
+/// it, so any protobuf reader decodes them without Petrel's sources).
+pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/petrel.fds"));
+
+/// The protobuf package of every wire message: `petrel.v1.Plan` is [`pb::Plan`].
+pub const PACKAGE: &str = "petrel.v1";
+
 use petrel_core::prediction::{ObstacleForecast, PredictedObstacle};
 use petrel_core::problem::{Keepout, PlanningProblem};
 use petrel_core::projection::{ProjectionReport, ProjectionSettings, ProjectionStatus};

@@ -1,6 +1,7 @@
 //! `petrel`: evaluate planners on scenarios, plot trials, check scenario files.
 
 mod plot;
+mod recording;
 mod run;
 mod table;
 
@@ -46,6 +47,11 @@ enum Command {
     Run(run::RunArgs),
     /// Run (or reuse) every planner on every scenario; write Table I (md, csv), Fig. 2 and Fig. 1 plots.
     Table(table::TableArgs),
+    /// Record the bus into an MCAP file that Foxglove opens (protobuf
+    /// schemas on every channel, the mission drawn in 3D), until Ctrl-C.
+    Record(recording::RecordArgs),
+    /// Play an MCAP recording back onto the bus at its recorded pace.
+    Replay(recording::ReplayArgs),
 }
 
 #[derive(Args)]
@@ -243,6 +249,8 @@ fn main() -> ExitCode {
         Command::Collect(a) => collect_cmd(a),
         Command::Train(a) => train_cmd(a),
         Command::Bench(a) => bench_cmd(a),
+        Command::Record(a) => recording::record(a),
+        Command::Replay(a) => recording::replay_cmd(a),
         Command::Table(a) => table::run(a),
         Command::Run(a) => run::run(a),
     };

@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use petrel_core::registry::planner_names;
 use petrel_core::scenario::Scenario;
-use petrel_mission::{fly, MissionConfig};
+use petrel_mission::{fly_recorded, MissionConfig};
 use petrel_sim::{write_report, Pace};
 use petrel_tracker::TrackerKind;
 use std::path::PathBuf;
@@ -60,6 +60,10 @@ pub struct RunArgs {
     /// With --vehicle mavlink: the stand-in's velocity time constant (s).
     #[arg(long, default_value_t = 0.15)]
     vehicle_tau: f64,
+    /// Record the mission's bus (every key of the drone) into this MCAP
+    /// file, with the scene Foxglove draws; see `petrel record`.
+    #[arg(long)]
+    record: Option<PathBuf>,
     /// Write result.json, log.json and trajectory.png here
     /// [default: out/run/<scenario>-<planner>-s<seed>t<trial>].
     #[arg(long)]
@@ -96,6 +100,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             ))
         })?;
     m.router = a.router.clone();
+    m.record = a.record.clone();
     if a.vehicle == VehicleArg::Mavlink {
         if !(a.vehicle_tau > 0.0 && a.vehicle_tau.is_finite()) {
             return Err(crate::InputError(format!("--vehicle-tau must be positive, got {}", a.vehicle_tau)).into());
@@ -110,7 +115,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         .enable_all()
         .build()
         .context("while starting the async runtime")?;
-    let r = rt.block_on(fly(&m))?;
+    let (r, recording) = rt.block_on(fly_recorded(&m))?;
     let s = &r.summary;
     let t = petrel_core::eval::TimeStats::of(&s.time_per_action_ms);
     let how = match a.vehicle {
@@ -138,5 +143,8 @@ pub fn run(a: RunArgs) -> Result<()> {
         &dir.join("trajectory.png"),
     )?;
     println!("report: {}", dir.display());
+    if let Some(s) = &recording {
+        crate::recording::print_summary(s);
+    }
     Ok(())
 }

@@ -4,7 +4,7 @@
 
 use anyhow::{bail, Context, Result};
 use petrel_msgs::{keys, pb};
-use petrel_service::{put, ZContext};
+use petrel_service::ZContext;
 use std::time::Duration;
 use zenoh::Session;
 
@@ -34,8 +34,10 @@ pub async fn statuses(session: &Session, drone: &str, timeout: Duration) -> Resu
     Ok(out)
 }
 
-/// Publishes a goal for `drone`.
-pub async fn set_goal(session: &Session, drone: &str, position: &[f64]) -> Result<()> {
+/// Sets drone `drone`'s goal by asking its sampler (the
+/// `petrel/<d>/goal/set` query): the sampler's answer, or its refusal with
+/// the reason as an error.
+pub async fn set_goal(session: &Session, drone: &str, position: &[f64], timeout: Duration) -> Result<String> {
     if position.is_empty() || !position.iter().all(|x| x.is_finite()) {
         bail!("a goal needs finite coordinates, got {position:?}");
     }
@@ -43,27 +45,42 @@ pub async fn set_goal(session: &Session, drone: &str, position: &[f64]) -> Resul
         header: Some(petrel_msgs::header(drone, 0, 0.0)),
         position: position.to_vec(),
     };
-    put(session, &keys::goal(drone), &m).await;
-    Ok(())
+    ask(
+        session,
+        &keys::goal_set(drone),
+        Some(petrel_msgs::encode(&m)),
+        timeout,
+        "sampler",
+    )
+    .await
+}
+
+/// The first answer to a query on `key`, as text; a refusal (an error
+/// reply) as an error with its reason; none within `timeout` as an error
+/// naming `who` did not answer.
+async fn ask(session: &Session, key: &str, payload: Option<Vec<u8>>, timeout: Duration, who: &str) -> Result<String> {
+    let mut get = session.get(key).timeout(timeout);
+    if let Some(p) = payload {
+        get = get.payload(p);
+    }
+    let replies = get.await.zctx(|| format!("querying {key}"))?;
+    match tokio::time::timeout(timeout + Duration::from_millis(500), replies.recv_async()).await {
+        Ok(Ok(r)) => match r.result() {
+            Ok(s) => Ok(String::from_utf8_lossy(&s.payload().to_bytes()).to_string()),
+            Err(e) => bail!(
+                "the {who} refused: {}",
+                String::from_utf8_lossy(&e.payload().to_bytes())
+            ),
+        },
+        _ => bail!("no {who} answered {key} within {:.1} s", timeout.as_secs_f64()),
+    }
 }
 
 /// Asks drone `drone`'s edge to resume a vehicle link that lost its
 /// autopilot (the `petrel/<d>/edge/resume` query): its answer, or the
 /// edge's refusal with the reason as an error.
 pub async fn resume(session: &Session, drone: &str, timeout: Duration) -> Result<String> {
-    let key = keys::edge_resume(drone);
-    let replies = session
-        .get(&key)
-        .timeout(timeout)
-        .await
-        .zctx(|| format!("querying {key}"))?;
-    match tokio::time::timeout(timeout + Duration::from_millis(500), replies.recv_async()).await {
-        Ok(Ok(r)) => match r.result() {
-            Ok(s) => Ok(String::from_utf8_lossy(&s.payload().to_bytes()).to_string()),
-            Err(e) => bail!("the edge refused: {}", String::from_utf8_lossy(&e.payload().to_bytes())),
-        },
-        _ => bail!("no edge answered {key} within {:.1} s", timeout.as_secs_f64()),
-    }
+    ask(session, &keys::edge_resume(drone), None, timeout, "edge").await
 }
 
 /// The next message on `key`, decoded by the key's message type and shown
@@ -97,6 +114,7 @@ pub fn describe(key: &str, bytes: &[u8]) -> String {
         Some(Plan) => show::<pb::Plan>(bytes),
         Some(Cmd) => show::<pb::VelocityCommand>(bytes),
         Some(EdgeResume) => String::from_utf8_lossy(bytes).to_string(),
+        Some(GoalSet) => show::<pb::Goal>(bytes),
         Some(Status) => show::<pb::Status>(bytes),
         None => format!("{} bytes", bytes.len()),
     }

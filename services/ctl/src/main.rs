@@ -38,7 +38,9 @@ enum Cmd {
     State,
     /// The next plan.
     Plan,
-    /// Sets the goal: X Y [Z].
+    /// Sets the goal X Y [Z] by asking the sampler (petrel/<d>/goal/set):
+    /// prints its answer, or fails with the reason it refused (outside the
+    /// workspace, the wrong dimension, not finite).
     Goal {
         #[arg(num_args = 2..=3, allow_negative_numbers = true, required = true)]
         position: Vec<f64>,
@@ -110,11 +112,9 @@ fn main() -> Result<()> {
                     None => Err(anyhow::anyhow!("nothing on {key} within {:.1} s", timeout.as_secs_f64())),
                 }
             }
-            Cmd::Goal { position } => {
-                ctl::set_goal(&session, d, &position).await?;
-                println!("goal {position:?} sent to {}", keys::goal(d));
-                Ok(())
-            }
+            Cmd::Goal { position } => ctl::set_goal(&session, d, &position, timeout)
+                .await
+                .map(|a| println!("sampler of {d}: {a}")),
             Cmd::Resume => ctl::resume(&session, d, timeout).await.map(|a| println!("edge of {d}: {a}")),
             Cmd::Follow { key, count } => ctl::follow(&session, &key, count, &Shutdown::on_signals()).await,
         };

@@ -15,6 +15,8 @@ use petrel_edge::frame::VehicleFrame;
 use petrel_edge::vehicle::MavlinkConfig;
 use petrel_edge::{EdgeClock, EdgeConfig};
 use petrel_projector::ProjectorConfig;
+use petrel_recorder::scene::SceneConfig;
+use petrel_recorder::{RecordConfig, RecordSummary, Recorder};
 use petrel_relay::RelayConfig;
 use petrel_sampler::{SamplerConfig, SamplerStatsHandle};
 use petrel_service::{open, Mode, Shutdown, ShutdownTrigger, ZenohArgs};
@@ -48,6 +50,9 @@ pub struct MissionConfig {
     /// Fly the vehicle stand-in over MAVLink (`petrel run --vehicle mavlink`)
     /// instead of the simulator's drone.
     pub vehicle: Option<VehicleMission>,
+    /// Record the bus into this MCAP file (`petrel run --record`), with
+    /// the scene drawn for the scenario's drone and margin.
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// The vehicle of a mission flown over MAVLink: the stand-in
@@ -90,6 +95,20 @@ impl MissionConfig {
             relay: exact_state_relay(),
             step_timeout: petrel_sim::DEFAULT_STEP_TIMEOUT,
             vehicle: None,
+            record: None,
+        }
+    }
+
+    /// The recorder's settings for this mission: every key of its drone,
+    /// the scene drawn with the scenario's drone radius and margin.
+    pub fn record_config(&self) -> RecordConfig {
+        RecordConfig {
+            keys: format!("petrel/{}/**", self.drone),
+            scene: Some(SceneConfig {
+                robot_radius: self.scenario.robot.radius,
+                safety_margin: self.scenario.safety.margin,
+                ..SceneConfig::default()
+            }),
         }
     }
 }
@@ -263,8 +282,8 @@ impl Services {
         Ok(())
     }
 
-    /// Stops every service and the router.
-    pub async fn shutdown(mut self) -> Result<()> {
+    /// Stops every service (the router stays), the last started first.
+    pub async fn stop_all(&mut self) -> Result<()> {
         let mut first_error = None;
         for r in self.running.drain(..).rev() {
             if let Err(e) = r.stop().await {
@@ -272,10 +291,16 @@ impl Services {
                 first_error.get_or_insert(e);
             }
         }
+        first_error.map_or(Ok(()), Err)
+    }
+
+    /// Stops every service and the router.
+    pub async fn shutdown(mut self) -> Result<()> {
+        let stopped = self.stop_all().await;
         if let Some(router) = self.router.take() {
             let _ = router.close().await;
         }
-        first_error.map_or(Ok(()), Err)
+        stopped
     }
 }
 
@@ -344,7 +369,22 @@ pub fn mavlink_for(m: &MissionConfig, v: &VehicleMission, port: u16) -> MavlinkC
 
 /// Flies mission `m` with every service in this process.
 pub async fn fly(m: &MissionConfig) -> Result<TrialResult> {
+    Ok(fly_recorded(m).await?.0)
+}
+
+/// [`fly`], and what the recording holds when `m.record` asks for one: the
+/// recorder subscribes before the first service starts and stops after the
+/// last one did, so it has every message of the mission.
+pub async fn fly_recorded(m: &MissionConfig) -> Result<(TrialResult, Option<RecordSummary>)> {
     let mut services = Services::new(m.router.clone()).await?;
+    let (recorder, recorder_session) = match &m.record {
+        Some(path) => {
+            let session = services.session().await?;
+            let r = Recorder::start(&session, path, m.record_config()).await?;
+            (Some(r), Some(session))
+        }
+        None => (None, None),
+    };
     let stand_in = match &m.vehicle {
         Some(v) => {
             let port = free_udp_port()?;
@@ -361,7 +401,20 @@ pub async fn fly(m: &MissionConfig) -> Result<TrialResult> {
         None => petrel_sim::run(session.clone(), sim_config(m), shutdown).await,
     };
     let _ = session.close().await;
-    let stopped = services.shutdown().await;
+    let mut stopped = services.stop_all().await;
+    let recording = match recorder {
+        Some(r) => {
+            // What the last services sent is still on its way.
+            tokio::time::sleep(Duration::from_millis(200)).await;
+            let summary = r.finish().await;
+            if let Some(s) = recorder_session {
+                let _ = s.close().await;
+            }
+            Some(summary?)
+        }
+        None => None,
+    };
+    stopped = stopped.and(services.shutdown().await);
     if let Some(v) = stand_in {
         let s = v.status.borrow().clone();
         tracing::info!(
@@ -374,5 +427,5 @@ pub async fn fly(m: &MissionConfig) -> Result<TrialResult> {
     }
     let result = result?;
     stopped?;
-    Ok(result)
+    Ok((result, recording))
 }

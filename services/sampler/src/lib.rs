@@ -286,8 +286,17 @@ enum Input {
     Goal(Vec<f64>),
 }
 
-fn inside(mission: &MissionSpec, p: &[f64]) -> bool {
-    (0..mission.dim).all(|a| p[a] >= mission.bounds_min[a] && p[a] <= mission.bounds_max[a])
+/// A goal the sampler takes: inside the workspace (its dimension and
+/// finiteness are the decoder's), or the reason it does not.
+pub fn check_goal(mission: &MissionSpec, p: &[f64]) -> Result<(), String> {
+    if (0..mission.dim).all(|a| p[a] >= mission.bounds_min[a] && p[a] <= mission.bounds_max[a]) {
+        Ok(())
+    } else {
+        Err(format!(
+            "refused goal {p:?}: outside the workspace [{:?}, {:?}]",
+            mission.bounds_min, mission.bounds_max
+        ))
+    }
 }
 
 /// The planning thread: plans on every new state once the goal and the
@@ -325,24 +334,18 @@ fn plan_loop(
                     }
                 }
                 Input::Forecast(st, f) => forecast = Some((st, f)),
-                Input::Goal(g) => {
-                    if inside(mission, &g) {
+                Input::Goal(g) => match check_goal(mission, &g) {
+                    Ok(()) => {
                         tracing::info!("new goal {g:?}");
                         stats.set_state("planning", format!("goal {g:?}"));
                         goal = Some(g);
-                    } else {
-                        tracing::warn!(
-                            "refused goal {g:?}: outside the workspace [{:?}, {:?}]",
-                            mission.bounds_min,
-                            mission.bounds_max
-                        );
-                        stats.add("refused_goals", 1.0);
-                        stats.set_state(
-                            if goal.is_some() { "planning" } else { "waiting" },
-                            format!("refused goal {g:?}: outside the workspace"),
-                        );
                     }
-                }
+                    Err(why) => {
+                        tracing::warn!("{why}");
+                        stats.add("refused_goals", 1.0);
+                        stats.set_state(if goal.is_some() { "planning" } else { "waiting" }, why);
+                    }
+                },
             }
         }
         let (Some(g), Some((s, arrived))) = (goal.as_ref(), state.as_ref()) else {
@@ -378,6 +381,7 @@ fn plan_loop(
                     guidance_ms: plan.times.guidance,
                     projection_ms: plan.times.projection,
                     selection_ms: plan.times.selection,
+                    candidates: plan.candidates.iter().map(Into::into).collect(),
                 };
                 if let Err(e) = session.put(&plan_key, petrel_msgs::encode(&m)).wait() {
                     tracing::warn!("could not publish the plan: {e}");
@@ -410,6 +414,31 @@ pub async fn run(session: Session, config: SamplerConfig, shutdown: Shutdown) ->
     run_with(session, config, shutdown, Stats::default()).await
 }
 
+/// An operator's goal query (`petrel/<d>/goal/set`, a Goal as payload):
+/// answered `accepted goal [..]`, or refused with the reason (not a Goal,
+/// another drone, a NaN, the wrong dimension, outside the workspace); the
+/// goal to plan to when accepted.
+async fn answer_goal(q: &zenoh::query::Query, config: &SamplerConfig, stats: &Stats) -> Option<Input> {
+    let bytes = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+    let checked = petrel_msgs::decode::<pb::Goal>(&bytes)
+        .and_then(|m| petrel_msgs::goal(&m, &config.drone, config.mission.dim))
+        .map_err(|e| format!("refused goal: {e}"))
+        .and_then(|(_, g)| check_goal(&config.mission, &g).map(|()| g));
+    let key = q.key_expr().clone();
+    let (reply, input) = match checked {
+        Ok(g) => (q.reply(key, format!("accepted goal {g:?}")).await, Some(Input::Goal(g))),
+        Err(why) => {
+            tracing::warn!("{why}");
+            stats.add("refused_goals", 1.0);
+            (q.reply_err(why).await, None)
+        }
+    };
+    if let Err(e) = reply {
+        tracing::warn!("answering a goal query: {e}");
+    }
+    input
+}
+
 /// [`run`], keeping its statistics in `stats`.
 pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdown, stats: Stats) -> Result<()> {
     stats.set_state("waiting", "no goal yet");
@@ -439,6 +468,10 @@ pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdow
     let states = subscribe(keys::state(&d)).await?;
     let forecasts = subscribe(keys::obstacles(&d)).await?;
     let goals = subscribe(keys::goal(&d)).await?;
+    let goal_queries = session
+        .declare_queryable(keys::goal_set(&d))
+        .await
+        .zctx(|| "declaring the goal queryable".into())?;
     let (tx, rx) = mpsc::channel();
     let stop = Arc::new(AtomicBool::new(false));
     let thread = {
@@ -472,6 +505,10 @@ pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdow
             s = goals.recv_async() => {
                 let Ok(s) = s else { break };
                 accept(&s, &stats, "Goal", |m: pb::Goal| petrel_msgs::goal(&m, &d, dim)).map(|(_, g)| Input::Goal(g))
+            }
+            q = goal_queries.recv_async() => {
+                let Ok(q) = q else { break };
+                answer_goal(&q, &config, &stats).await
             }
         };
         if let Some(i) = input {
