@@ -5,6 +5,7 @@
 //! numbers, a vector of the wrong dimension, an unknown drone id) with a
 //! typed [`MessageError`].
 
+#[cfg(feature = "keys")]
 pub mod keys;
 
 pub mod pb {
@@ -417,6 +418,13 @@ impl TryFrom<&pb::ProjectRequest> for ProjectJob {
                 }
             })
             .collect::<Result<_, _>>()?;
+        if !warms.is_empty() && warms.len() != targets.len() {
+            return Err(MessageError::Dimension {
+                field: "request.warms (one per target, or none)".into(),
+                expected: targets.len(),
+                got: warms.len(),
+            });
+        }
         for t in targets.iter().chain(warms.iter().flatten()) {
             if t.dim != problem.dim || t.horizon != problem.horizon {
                 return Err(MessageError::Dimension {
@@ -705,6 +713,14 @@ mod tests {
                 prop_assert_eq!(job.settings, settings);
                 prop_assert_eq!(job.targets, vec![t]);
                 prop_assert_eq!(job.warms, vec![None]);
+                // Warms are one per target or none: two for one target is refused.
+                let mut two = back.clone();
+                two.warms.push(pb::Trajectory::default());
+                let refused = matches!(ProjectJob::try_from(&two), Err(MessageError::Dimension { .. }));
+                prop_assert!(refused, "two warms for one target were accepted");
+                let mut none = back;
+                none.warms.clear();
+                prop_assert_eq!(ProjectJob::try_from(&none).unwrap().warms, vec![]);
             }
         }
     }

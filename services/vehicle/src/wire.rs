@@ -91,7 +91,8 @@ pub fn decode_all(mut buf: &[u8]) -> Vec<Result<Frame, WireError>> {
             }
             Err((e, used)) => {
                 out.push(Err(e));
-                buf = &buf[used.max(1)..];
+                // A signed frame's signature may run past the datagram.
+                buf = &buf[used.clamp(1, buf.len())..];
             }
         }
     }
@@ -322,5 +323,14 @@ mod tests {
         assert_eq!(bytes[1], 3);
         let f = decode_all(&bytes).remove(0).unwrap();
         assert_eq!(f.payload, p);
+    }
+
+    #[test]
+    fn a_signed_frame_cut_short_is_refused_not_a_panic() {
+        // Seen while writing the fuzz target (fuzz/fuzz_targets/mavlink.rs):
+        // the signature's 13 bytes ran past the end of the datagram.
+        let mut bytes = encode(0, 1, 1, HEARTBEAT, &heartbeat(0, 2, 12, 0, 4));
+        bytes[2] |= 0x01;
+        assert_eq!(decode_all(&bytes), vec![Err(WireError::Signed)]);
     }
 }
