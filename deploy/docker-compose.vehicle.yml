@@ -17,10 +17,10 @@ services:
   edge:
     command: ["petrel-edge", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--vehicle", "mavlink:udpin:0.0.0.0:14540", "--arm",
               "--cfg", "transport/auth/usrpwd/user:\"edge\"", "--cfg", "transport/auth/usrpwd/password:\"edge-secret\"",
-              "-m", "client", "-e", "tcp/router:7447"]
+              "-m", "client"]
   sim:
     depends_on: [router, relay, tracker, projector, sampler, edge, vehicle]
     command: ["petrel-sim", "--vehicle", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}",
               "--wait-for", "relay,tracker,projector,sampler,edge", "--report", "/out/${SCENARIO:-dynamic-1}",
               "--cfg", "transport/auth/usrpwd/user:\"sim\"", "--cfg", "transport/auth/usrpwd/password:\"sim-secret\"",
-              "-m", "client", "-e", "tcp/router:7447"]
+              "-m", "client"]

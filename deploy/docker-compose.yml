@@ -15,6 +15,9 @@ x-petrel: &petrel
   depends_on: [router]
   init: true
   stop_grace_period: 5s
+  # Where every service connects (docker-compose.tls.yml: tls/router:7447).
+  environment:
+    PETREL_CONNECT: tcp/router:7447
 
 services:
   router:
@@ -24,29 +27,29 @@ services:
   relay:
     <<: *petrel
     command: ["petrel-relay", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--cfg", "transport/auth/usrpwd/user:\"relay\"", "--cfg", "transport/auth/usrpwd/password:\"relay-secret\"",
-              "-m", "client", "-e", "tcp/router:7447"]
+              "-m", "client"]
   tracker:
     <<: *petrel
     command: ["petrel-tracker", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--kind", "associate", "--cfg", "transport/auth/usrpwd/user:\"tracker\"", "--cfg", "transport/auth/usrpwd/password:\"tracker-secret\"",
-              "-m", "client", "-e", "tcp/router:7447"]
+              "-m", "client"]
   projector:
     <<: *petrel
     scale: 3
     command: ["petrel-projector", "--threads", "1", "--cfg", "transport/auth/usrpwd/user:\"projector\"", "--cfg", "transport/auth/usrpwd/password:\"projector-secret\"",
-              "-m", "client", "-e", "tcp/router:7447"]
+              "-m", "client"]
   sampler:
     <<: *petrel
     command: ["petrel-sampler", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}", "--cfg", "transport/auth/usrpwd/user:\"sampler\"", "--cfg", "transport/auth/usrpwd/password:\"sampler-secret\"",
-              "-m", "client", "-e", "tcp/router:7447"]
+              "-m", "client"]
   edge:
     <<: *petrel
     command: ["petrel-edge", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--cfg", "transport/auth/usrpwd/user:\"edge\"", "--cfg", "transport/auth/usrpwd/password:\"edge-secret\"",
-              "-m", "client", "-e", "tcp/router:7447"]
+              "-m", "client"]
   sim:
     <<: *petrel
     depends_on: [router, relay, tracker, projector, sampler, edge]
     command: ["petrel-sim", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}",
               "--wait-for", "relay,tracker,projector,sampler,edge", "--report", "/out/${SCENARIO:-dynamic-1}",
               "--cfg", "transport/auth/usrpwd/user:\"sim\"", "--cfg", "transport/auth/usrpwd/password:\"sim-secret\"",
-              "-m", "client", "-e", "tcp/router:7447"]
+              "-m", "client"]
     volumes: ["./out:/out"]

@@ -2,8 +2,9 @@
 # Builds the image and flies a mission with one container per service (3
 # projection replicas, the associating tracker) through the router
 # container, then the same mission flown by the MAVLink vehicle stand-in in a
-# container of its own (docker-compose.vehicle.yml); fails unless the
-# simulator reports the goal reached safely both times.
+# container of its own (docker-compose.vehicle.yml), then over TLS with
+# mutual authentication (docker-compose.tls.yml, certificates made here);
+# fails unless the simulator reports the goal reached safely each time.
 set -euo pipefail
 cd "$(dirname "$0")"
 scenario="${SCENARIO:-dynamic-1}"
@@ -14,7 +15,9 @@ cleanup() { docker-compose -p "$project" down --remove-orphans -t 5 >/dev/null 2
 trap cleanup EXIT
 export SCENARIO="$scenario"
 # The report goes to ./out (the compose file's volume) of a copy in $out.
-cp docker-compose.yml docker-compose.vehicle.yml "$out/"
+cp docker-compose.yml docker-compose.vehicle.yml docker-compose.tls.yml "$out/"
+# TLS: a CA and a certificate per role, made here (never committed).
+../target/release/petrel-ctl certs --out "$out/certs" --hosts router,localhost,127.0.0.1 >/dev/null
 
 fly() {
   local label="$1"; shift
@@ -41,3 +44,4 @@ PY
 
 fly "simulated drone" docker-compose.yml
 fly "MAVLink vehicle stand-in" docker-compose.yml docker-compose.vehicle.yml
+fly "TLS with mutual authentication" docker-compose.yml docker-compose.tls.yml

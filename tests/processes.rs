@@ -2,7 +2,7 @@
 //! connected through a zenoh router on loopback: Petrel's small router, and
 //! the upstream `zenohd` 1.10.2.
 
-use petrel_system_tests::{bin, free_port, root, wait_for_port, Procs};
+use petrel_system_tests::{bin, deployment_router, free_port, root, wait_for_port, Procs};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -187,18 +187,7 @@ async fn answered(port: u16, user: &str, key: &str) -> bool {
 async fn the_deployment_router_lets_only_the_sampler_plan_and_only_operators_set_goals() {
     let port = free_port();
     let mut procs = Procs::default();
-    procs.spawn(
-        "router",
-        Command::new(bin("petrel-router"))
-            .args([
-                "-c",
-                "deploy/router.json5",
-                "--listen",
-                &format!("tcp/127.0.0.1:{port}"),
-            ])
-            .current_dir(root()),
-    );
-    wait_for_port(port, "petrel-router with the deployment's access control");
+    deployment_router(&mut procs, &format!("tcp/127.0.0.1:{port}"), port, &[]);
     let edge = session_as(port, "edge").await;
     let plans = edge.declare_subscriber("petrel/d1/plan").await.unwrap();
     let goals = edge.declare_subscriber("petrel/d1/goal").await.unwrap();

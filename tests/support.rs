@@ -95,6 +95,20 @@ pub fn wait_for_port(port: u16, what: &str) {
     }
 }
 
+/// `petrel-router` with the deployment's configuration (deploy/router.json5:
+/// authentication, access control) listening on `endpoint`, with `extra`
+/// flags; returns once the port takes connections.
+pub fn deployment_router(procs: &mut Procs, endpoint: &str, port: u16, extra: &[&std::ffi::OsStr]) {
+    procs.spawn(
+        "router",
+        Command::new(bin("petrel-router"))
+            .args(["-c", "deploy/router.json5", "--listen", endpoint])
+            .args(extra)
+            .current_dir(root()),
+    );
+    wait_for_port(port, "petrel-router with the deployment's configuration");
+}
+
 /// Children killed on drop, so a failing test leaves nothing running.
 #[derive(Default)]
 pub struct Procs(pub Vec<(String, Child)>);

@@ -38,12 +38,25 @@ pub struct ZenohArgs {
     /// The zenoh session mode [default: peer, or what --config says].
     #[arg(short, long, value_enum)]
     pub mode: Option<Mode>,
-    /// An endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
-    #[arg(short = 'e', long)]
+    /// An endpoint to connect to, e.g. tcp/127.0.0.1:7447 or
+    /// tls/router:7447 (repeatable; or comma-separated in $PETREL_CONNECT).
+    #[arg(short = 'e', long, env = "PETREL_CONNECT", value_delimiter = ',')]
     pub connect: Vec<String>,
-    /// An endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
-    #[arg(short = 'l', long)]
+    /// An endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; or
+    /// comma-separated in $PETREL_LISTEN).
+    #[arg(short = 'l', long, env = "PETREL_LISTEN", value_delimiter = ',')]
     pub listen: Vec<String>,
+    /// TLS with mutual authentication: the CA that signed every certificate
+    /// of the deployment (zenoh's transport/link/tls/root_ca_certificate;
+    /// `petrel-ctl certs` makes one). With --tls-cert and --tls-key.
+    #[arg(long, env = "PETREL_TLS_CA", requires_all = ["tls_cert", "tls_key"])]
+    pub tls_ca: Option<PathBuf>,
+    /// This session's certificate, its role's name as the common name.
+    #[arg(long, env = "PETREL_TLS_CERT", requires = "tls_ca")]
+    pub tls_cert: Option<PathBuf>,
+    /// This session's private key.
+    #[arg(long, env = "PETREL_TLS_KEY", requires = "tls_ca")]
+    pub tls_key: Option<PathBuf>,
     /// A zenoh configuration file (JSON5); the flags above override it.
     #[arg(short = 'c', long)]
     pub config: Option<PathBuf>,
@@ -90,6 +103,16 @@ impl ZenohArgs {
             set("listen/endpoints", serde_json::to_string(&self.listen)?)?;
         }
         set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        if let (Some(ca), Some(cert), Some(key)) = (&self.tls_ca, &self.tls_cert, &self.tls_key) {
+            let path = |p: &PathBuf| serde_json::to_string(&p.display().to_string());
+            set("transport/link/tls/root_ca_certificate", path(ca)?)?;
+            // The same identity whether this session listens or connects.
+            set("transport/link/tls/listen_certificate", path(cert)?)?;
+            set("transport/link/tls/listen_private_key", path(key)?)?;
+            set("transport/link/tls/connect_certificate", path(cert)?)?;
+            set("transport/link/tls/connect_private_key", path(key)?)?;
+            set("transport/link/tls/enable_mtls", "true".into())?;
+        }
         for kv in &self.cfg {
             let (k, v) = kv
                 .split_once(':')

@@ -2,6 +2,8 @@
 //! services, read a drone's state, plan, statistics and status, set a goal,
 //! follow a key.
 
+pub mod certs;
+
 use anyhow::{bail, Context, Result};
 use petrel_msgs::{keys, pb};
 use petrel_service::ZContext;

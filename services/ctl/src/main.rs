@@ -49,6 +49,24 @@ enum Cmd {
     /// heartbeat (petrel/<d>/edge/resume): prints its answer, or fails with
     /// the reason it refused (the heartbeat still missing, no vehicle).
     Resume,
+    /// Makes a certificate authority and one certificate per role for TLS
+    /// with mutual authentication (no bus needed): DIR/ca.pem, ca.key and
+    /// <role>.pem, <role>.key, each role's name its common name (the
+    /// router's access control keys on it). Keep ca.key offline.
+    Certs {
+        /// Where to write them.
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// The roles [default: router relay tracker projector sampler edge sim operator].
+        #[arg(long, value_delimiter = ',')]
+        names: Vec<String>,
+        /// Host names and addresses every certificate is valid for (besides its role's name).
+        #[arg(long, value_delimiter = ',', default_value = "localhost,127.0.0.1")]
+        hosts: Vec<String>,
+        /// Replace an existing CA and its certificates.
+        #[arg(long)]
+        force: bool,
+    },
     /// Prints every message on KEY (e.g. petrel/d1/cmd, petrel/d1/**).
     Follow {
         key: String,
@@ -62,6 +80,27 @@ fn main() -> Result<()> {
     let a = Args::parse();
     if !keys::valid_drone_id(&a.drone) {
         bail!("drone id `{}` is not one key chunk", a.drone);
+    }
+    if let Cmd::Certs {
+        out,
+        names,
+        hosts,
+        force,
+    } = &a.cmd
+    {
+        let names: Vec<String> = if names.is_empty() {
+            ctl::certs::ROLES.iter().map(|s| s.to_string()).collect()
+        } else {
+            names.clone()
+        };
+        let files = ctl::certs::make(out, &names, hosts, *force)?;
+        println!(
+            "wrote {} files into {}: ca.pem, ca.key (keep it offline), {}",
+            files.len(),
+            out.display(),
+            names.join(", ")
+        );
+        return Ok(());
     }
     init_tracing();
     let timeout = Duration::from_secs_f64(a.timeout.max(0.01));
@@ -117,6 +156,7 @@ fn main() -> Result<()> {
                 .map(|a| println!("sampler of {d}: {a}")),
             Cmd::Resume => ctl::resume(&session, d, timeout).await.map(|a| println!("edge of {d}: {a}")),
             Cmd::Follow { key, count } => ctl::follow(&session, &key, count, &Shutdown::on_signals()).await,
+            Cmd::Certs { .. } => unreachable!("made before the session opens"),
         };
         let _ = session.close().await;
         result
