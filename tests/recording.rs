@@ -316,7 +316,8 @@ async fn petrel_run_record_writes_a_mission_that_python_reads_back() {
     let file = dir.path().join("mission.mcap");
     let mut m = MissionConfig::new(scenario("dynamic-1"), "mpc-only", 0, 0);
     m.record = Some(file.clone());
-    let (r, recording) = within(120, "the recorded mission", fly_recorded(&m)).await.unwrap();
+    let flight = within(120, "the recorded mission", fly_recorded(&m)).await.unwrap();
+    let (r, recording) = (flight.result, flight.recording);
     assert!(r.summary.goal_reached && !r.summary.collision);
     let recording = recording.expect("a recording was asked for");
     assert_eq!(

@@ -5,6 +5,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use petrel_core::registry::planner_names;
 use petrel_core::scenario::Scenario;
+use petrel_mission::faults::FaultSpec;
 use petrel_mission::{fly_recorded, MissionConfig};
 use petrel_sim::{write_report, Pace};
 use petrel_tracker::TrackerKind;
@@ -60,6 +61,16 @@ pub struct RunArgs {
     /// With --vehicle mavlink: the stand-in's velocity time constant (s).
     #[arg(long, default_value_t = 0.15)]
     vehicle_tau: f64,
+    /// Inject a fault (repeatable): kill-projector@T, kill-sampler@T,
+    /// restart-sampler@T, restart-router@T+D, freeze-state@T+D (the relay
+    /// gets no raw state), drop-detections@T+D (the tracker gets none), with
+    /// T and D seconds from the first step; loss=P drops each message a
+    /// service takes in with probability P (seeded by the trial; not the
+    /// edge's commands to the vehicle, a link on the drone when deployed). Faults fly
+    /// in real time (--pace realtime is implied); the report lists each one
+    /// and what the system did (faults.json beside result.json).
+    #[arg(long = "fault", value_name = "SPEC")]
+    faults: Vec<String>,
     /// Record the mission's bus (every key of the drone) into this MCAP
     /// file, with the scene Foxglove draws; see `petrel record`.
     #[arg(long)]
@@ -101,6 +112,17 @@ pub fn run(a: RunArgs) -> Result<()> {
         })?;
     m.router = a.router.clone();
     m.record = a.record.clone();
+    for spec in &a.faults {
+        match spec.parse::<FaultSpec>() {
+            Ok(FaultSpec::Timed(f)) => m.faults.push(f),
+            Ok(FaultSpec::Loss(p)) => m.loss = Some(p),
+            Err(e) => return Err(crate::InputError(e.to_string()).into()),
+        }
+    }
+    if !a.faults.is_empty() && m.pace != Pace::Realtime {
+        println!("faults are timed in wall time: flying in real time (--pace realtime)");
+        m.pace = Pace::Realtime;
+    }
     if a.vehicle == VehicleArg::Mavlink {
         if !(a.vehicle_tau > 0.0 && a.vehicle_tau.is_finite()) {
             return Err(crate::InputError(format!("--vehicle-tau must be positive, got {}", a.vehicle_tau)).into());
@@ -115,7 +137,8 @@ pub fn run(a: RunArgs) -> Result<()> {
         .enable_all()
         .build()
         .context("while starting the async runtime")?;
-    let (r, recording) = rt.block_on(fly_recorded(&m))?;
+    let flight = rt.block_on(fly_recorded(&m))?;
+    let (r, recording) = (flight.result, flight.recording);
     let s = &r.summary;
     let t = petrel_core::eval::TimeStats::of(&s.time_per_action_ms);
     let how = match a.vehicle {
@@ -142,6 +165,16 @@ pub fn run(a: RunArgs) -> Result<()> {
         &plot::Extras::default(),
         &dir.join("trajectory.png"),
     )?;
+    if !a.faults.is_empty() {
+        println!("faults and what the system did (s from the first step):");
+        for e in &flight.fault_events {
+            println!("  {:>6.2}  {}", e.t, e.what);
+        }
+        let path = dir.join("faults.json");
+        let json = serde_json::json!({"faults": m.faults, "loss": m.loss, "events": flight.fault_events});
+        std::fs::write(&path, serde_json::to_string_pretty(&json)?)
+            .with_context(|| format!("while writing {}", path.display()))?;
+    }
     println!("report: {}", dir.display());
     if let Some(s) = &recording {
         crate::recording::print_summary(s);

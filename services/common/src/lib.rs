@@ -3,6 +3,8 @@
 //! answers its status query with, its liveliness token, decoding a sample
 //! with the malformed-message counter, and settings files.
 
+pub mod faults;
+
 use anyhow::{anyhow, bail, Context, Result};
 use petrel_msgs::{pb, MessageError};
 use std::collections::{BTreeMap, BTreeSet};
@@ -303,6 +305,10 @@ pub fn accept_bytes<M, T>(
 where
     M: prost::Message + Default,
 {
+    if faults::drops(key) {
+        stats.add("fault_dropped", 1.0);
+        return None;
+    }
     match petrel_msgs::decode::<M>(bytes).and_then(validate) {
         Ok(v) => Some(v),
         Err(e) => {

@@ -15,6 +15,8 @@ use petrel_edge::frame::VehicleFrame;
 use petrel_edge::vehicle::MavlinkConfig;
 use petrel_edge::{EdgeClock, EdgeConfig};
 use petrel_projector::ProjectorConfig;
+pub mod faults;
+use faults::{Fault, FaultEvent, FaultKind};
 use petrel_recorder::scene::SceneConfig;
 use petrel_recorder::{RecordConfig, RecordSummary, Recorder};
 use petrel_relay::RelayConfig;
@@ -53,6 +55,10 @@ pub struct MissionConfig {
     /// Record the bus into this MCAP file (`petrel run --record`), with
     /// the scene drawn for the scenario's drone and margin.
     pub record: Option<std::path::PathBuf>,
+    /// Faults injected while it flies (`petrel run --fault`, faults.rs).
+    pub faults: Vec<Fault>,
+    /// Each message a service takes in is dropped with this probability.
+    pub loss: Option<f64>,
 }
 
 /// The vehicle of a mission flown over MAVLink: the stand-in
@@ -96,6 +102,8 @@ impl MissionConfig {
             step_timeout: petrel_sim::DEFAULT_STEP_TIMEOUT,
             vehicle: None,
             record: None,
+            faults: Vec::new(),
+            loss: None,
         }
     }
 
@@ -191,6 +199,25 @@ impl Services {
         })
     }
 
+    /// Closes the in-process router (a `restart-router` fault); the
+    /// services' sessions stay open and try to reconnect.
+    pub async fn stop_router(&mut self) {
+        if let Some(r) = self.router.take() {
+            let _ = r.close().await;
+        }
+    }
+
+    /// Opens the in-process router again on the same endpoint.
+    pub async fn start_router(&mut self) -> Result<()> {
+        let args = ZenohArgs {
+            mode: Some(Mode::Router),
+            listen: vec![self.endpoint.clone()],
+            ..ZenohArgs::default()
+        };
+        self.router = Some(open(&args).await.context("while restarting the in-process router")?);
+        Ok(())
+    }
+
     /// A new client session on the router.
     pub async fn session(&self) -> Result<Session> {
         open(&ZenohArgs::client_of(&self.endpoint)).await
@@ -270,6 +297,13 @@ impl Services {
             vehicle: self.mavlink.clone(),
         };
         self.spawn("edge", |s, stop| petrel_edge::run(s, edge, stop)).await?;
+        self.start_sampler(m).await
+    }
+
+    /// Starts the sampler for `m` (again, after a `restart-sampler` fault):
+    /// it finds the projectors by their liveliness and waits for a goal.
+    pub async fn start_sampler(&mut self, m: &MissionConfig) -> Result<()> {
+        let (d, sc) = (m.drone.clone(), &m.scenario);
         let mut sampler = SamplerConfig::new(&d, MissionSpec::from(sc), &m.planner);
         sampler.planner_config = m.planner_config.clone();
         sampler.seed = m.seed;
@@ -369,13 +403,21 @@ pub fn mavlink_for(m: &MissionConfig, v: &VehicleMission, port: u16) -> MavlinkC
 
 /// Flies mission `m` with every service in this process.
 pub async fn fly(m: &MissionConfig) -> Result<TrialResult> {
-    Ok(fly_recorded(m).await?.0)
+    Ok(fly_recorded(m).await?.result)
+}
+
+/// What a flown mission gives: the simulator's judgement, the recording's
+/// summary (when one was asked for) and what happened with the faults.
+pub struct Flight {
+    pub result: TrialResult,
+    pub recording: Option<RecordSummary>,
+    pub fault_events: Vec<FaultEvent>,
 }
 
 /// [`fly`], and what the recording holds when `m.record` asks for one: the
 /// recorder subscribes before the first service starts and stops after the
 /// last one did, so it has every message of the mission.
-pub async fn fly_recorded(m: &MissionConfig) -> Result<(TrialResult, Option<RecordSummary>)> {
+pub async fn fly_recorded(m: &MissionConfig) -> Result<Flight> {
     let mut services = Services::new(m.router.clone()).await?;
     let (recorder, recorder_session) = match &m.record {
         Some(path) => {
@@ -396,10 +438,21 @@ pub async fn fly_recorded(m: &MissionConfig) -> Result<(TrialResult, Option<Reco
     services.start_all(m).await?;
     let session = services.session().await?;
     let (_trigger, shutdown) = Shutdown::new();
-    let result = match stand_in {
-        Some(_) => petrel_sim::run_vehicle(session.clone(), sim_config(m), shutdown).await,
-        None => petrel_sim::run(session.clone(), sim_config(m), shutdown).await,
+    let sim = {
+        let (session, config) = (session.clone(), sim_config(m));
+        match stand_in {
+            Some(_) => tokio::spawn(petrel_sim::run_vehicle(session, config, shutdown)),
+            None => tokio::spawn(petrel_sim::run(session, config, shutdown)),
+        }
     };
+    let (result, fault_events) = if m.faults.is_empty() && m.loss.is_none() {
+        (sim.await, Vec::new())
+    } else {
+        drive_faults(&mut services, m, &session, sim).await
+    };
+    let result = result
+        .map_err(|e| anyhow!("the simulator panicked: {e}"))
+        .and_then(|r| r);
     let _ = session.close().await;
     let mut stopped = services.stop_all().await;
     let recording = match recorder {
@@ -427,5 +480,149 @@ pub async fn fly_recorded(m: &MissionConfig) -> Result<(TrialResult, Option<Reco
     }
     let result = result?;
     stopped?;
-    Ok((result, recording))
+    Ok(Flight {
+        result,
+        recording,
+        fault_events,
+    })
+}
+
+/// Applies `m`'s faults at their times while the simulator flies, and
+/// notes what the system did (the edge's brakes, plans resuming); returns
+/// the simulator's result and the events.
+async fn drive_faults(
+    services: &mut Services,
+    m: &MissionConfig,
+    session: &Session,
+    mut sim: JoinHandle<Result<TrialResult>>,
+) -> (
+    std::result::Result<Result<TrialResult>, tokio::task::JoinError>,
+    Vec<FaultEvent>,
+) {
+    let mut events = Vec::new();
+    let note = |events: &mut Vec<FaultEvent>, t: f64, what: String| {
+        tracing::info!("fault report t = {t:.2} s: {what}");
+        events.push(FaultEvent { t, what });
+    };
+    if let Some(p) = m.loss {
+        petrel_service::faults::set_loss(p, m.seed.wrapping_mul(1_000_003).wrapping_add(m.trial));
+        // The commands go from the edge to the vehicle on the drone (MAVLink
+        // on a serial line when deployed); only the embedded simulator takes
+        // them from the bus. The loss is the bus's, not that link's.
+        petrel_service::faults::exempt_from_loss(&petrel_msgs::keys::cmd(&m.drone));
+        note(
+            &mut events,
+            0.0,
+            format!("loss: each message in dropped with probability {p}"),
+        );
+    }
+    // (time, fault index, starts): every start, and every end of a lasting fault.
+    let mut actions: Vec<(f64, usize, bool)> = Vec::new();
+    for (i, f) in m.faults.iter().enumerate() {
+        actions.push((f.at, i, true));
+        if let Some(d) = f.duration {
+            actions.push((f.at + d, i, false));
+        }
+    }
+    actions.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut next = 0;
+    let (raw, cmds) = match (
+        session.declare_subscriber(petrel_msgs::keys::state_raw(&m.drone)).await,
+        session.declare_subscriber(petrel_msgs::keys::cmd(&m.drone)).await,
+    ) {
+        (Ok(r), Ok(c)) => (r, c),
+        _ => return (sim.await, events),
+    };
+    let mut t0: Option<std::time::Instant> = None;
+    let mut brakes = faults::BrakeWatch::default();
+    // After a fault: the plan count then, to note when plans resume.
+    let mut awaiting_plans: Option<(f64, f64)> = None;
+    let plans = |s: &Services| s.sampler_stats.as_ref().map_or(0.0, |h| h.get("plans"));
+    let result = loop {
+        tokio::select! {
+            r = &mut sim => break r,
+            _ = tokio::time::sleep(Duration::from_millis(20)) => {}
+        }
+        if t0.is_none() && raw.try_recv().ok().flatten().is_some() {
+            t0 = Some(std::time::Instant::now());
+        }
+        let Some(start) = t0 else { continue };
+        let t = start.elapsed().as_secs_f64();
+        while let Ok(Some(c)) = cmds.try_recv() {
+            if let Some(e) = brakes.command(&c.payload().to_bytes(), t) {
+                note(&mut events, e.t, e.what);
+            }
+        }
+        if let Some((since, count)) = awaiting_plans {
+            if plans(services) > count {
+                note(&mut events, t, format!("plans resumed, {:.2} s after", t - since));
+                awaiting_plans = None;
+            }
+        }
+        while next < actions.len() && actions[next].0 <= t {
+            let (_, i, starts) = actions[next];
+            next += 1;
+            let f = m.faults[i];
+            let what = match (f.kind, starts) {
+                (FaultKind::KillProjector, _) => match services.take("projector-0") {
+                    Some(r) => {
+                        r.kill().await;
+                        "projection replica 0 killed".to_string()
+                    }
+                    None => "no projection replica 0 to kill".to_string(),
+                },
+                (FaultKind::KillSampler | FaultKind::RestartSampler, _) => {
+                    let killed = match services.take("sampler") {
+                        Some(r) => {
+                            r.kill().await;
+                            "sampler killed"
+                        }
+                        None => "no sampler to kill",
+                    };
+                    if f.kind == FaultKind::RestartSampler {
+                        match services.start_sampler(m).await {
+                            Ok(()) => format!("{killed}; a new sampler started"),
+                            Err(e) => format!("{killed}; the new sampler did not start: {e:#}"),
+                        }
+                    } else {
+                        killed.to_string()
+                    }
+                }
+                (FaultKind::RestartRouter, true) => {
+                    services.stop_router().await;
+                    "router down".to_string()
+                }
+                (FaultKind::RestartRouter, false) => match services.start_router().await {
+                    Ok(()) => "router up again".to_string(),
+                    Err(e) => format!("the router did not come back: {e:#}"),
+                },
+                (kind, starts) => {
+                    let key = faults::blocked_key(kind, &m.drone).unwrap_or_default();
+                    if starts {
+                        petrel_service::faults::block(&key);
+                        format!("{key}: no longer received")
+                    } else {
+                        petrel_service::faults::unblock(&key);
+                        format!("{key}: received again")
+                    }
+                }
+            };
+            note(&mut events, t, format!("{f}: {what}"));
+            let ends = f.duration.is_none() || !starts;
+            if ends && f.kind != FaultKind::KillSampler {
+                awaiting_plans = Some((t, plans(services)));
+            }
+        }
+    };
+    let dropped = petrel_service::faults::dropped();
+    if dropped > 0 {
+        let t = t0.map_or(0.0, |s| s.elapsed().as_secs_f64());
+        note(
+            &mut events,
+            t,
+            format!("{dropped} messages dropped at the services' intake"),
+        );
+    }
+    petrel_service::faults::clear();
+    (result, events)
 }
