@@ -73,6 +73,9 @@ struct Edge {
     forecast: Option<ObstacleForecast>,
     plan_seq: u64,
     plan_time_s: f64,
+    /// The steps of the newest state estimate and forecast received.
+    state_seq: u64,
+    forecast_seq: u64,
     last_reason: Option<CommandReason>,
     /// The vehicle link's phase, when there is one.
     link: Option<watch::Receiver<vehicle::LinkPhase>>,
@@ -189,6 +192,8 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         forecast: None,
         plan_seq: 0,
         plan_time_s: 0.0,
+        state_seq: 0,
+        forecast_seq: 0,
         last_reason: None,
         link: config.vehicle.is_some().then_some(phase_rx),
     };
@@ -209,7 +214,39 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     // stale, so braking starts at the limit whatever the tick's phase.
     let stale_after = Duration::from_secs_f64(config.settings.stale_after) + Duration::from_millis(1);
     let mut stale_at: Option<tokio::time::Instant> = None;
+    // On the mission clock (lockstep) a plan waits, up to `MISSION_WAIT`,
+    // for the state estimate and the forecast of its own step, so that the
+    // edge filters it with what `petrel eval` would: the messages come from
+    // different services and need not arrive in order.
+    const MISSION_WAIT: Duration = Duration::from_millis(200);
+    let mut pending: Option<(
+        petrel_msgs::Stamp,
+        petrel_core::trajectory::Trajectory,
+        bool,
+        tokio::time::Instant,
+    )> = None;
     loop {
+        if let Some((stamp, _, _, until)) = &pending {
+            let ready = edge.state_seq >= stamp.seq && edge.forecast_seq >= stamp.seq;
+            if ready || tokio::time::Instant::now() >= *until {
+                let (stamp, traj, safe, _) = pending.take().expect("checked");
+                if !ready {
+                    stats.add("plans_without_their_step", 1.0);
+                }
+                edge.controller.set_plan(traj, safe, stamp.time_s);
+                stale_at = Some(tokio::time::Instant::now() + stale_after);
+                edge.plan_seq = stamp.seq;
+                edge.plan_time_s = stamp.time_s;
+                let m = edge.command(d, &stats);
+                emit(&m).await;
+            }
+        }
+        let pending_wakeup = async {
+            match &pending {
+                Some((_, _, _, until)) => tokio::time::sleep_until(*until).await,
+                None => std::future::pending().await,
+            }
+        };
         let stale_wakeup = async {
             match stale_at {
                 Some(t) => tokio::time::sleep_until(t).await,
@@ -222,6 +259,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                 let m = edge.command(d, &stats);
                 emit(&m).await;
             }
+            _ = pending_wakeup => {}
             _ = stale_wakeup => {
                 stale_at = None;
                 let m = edge.command(d, &stats);
@@ -266,12 +304,14 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                         continue;
                     }
                     edge.saw(stamp.time_s);
-                    // On the mission clock the plan is as old as its state.
-                    let received = match edge.clock {
-                        EdgeClock::Wall => edge.now(),
-                        EdgeClock::Mission => stamp.time_s,
-                    };
-                    edge.controller.set_plan(traj, safe, received);
+                    if edge.clock == EdgeClock::Mission {
+                        // On the mission clock the plan is as old as its
+                        // state; it is flown once its step's state and
+                        // forecast are here (the loop's head).
+                        pending = Some((stamp, traj, safe, tokio::time::Instant::now() + MISSION_WAIT));
+                        continue;
+                    }
+                    edge.controller.set_plan(traj, safe, edge.now());
                     stale_at = Some(tokio::time::Instant::now() + stale_after);
                     edge.plan_seq = stamp.seq;
                     edge.plan_time_s = stamp.time_s;
@@ -284,12 +324,14 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                 let Ok(s) = s else { break };
                 if let Some(st) = accept(&s, &stats, "StateEstimate", |m: pb::StateEstimate| petrel_msgs::state_estimate(&m, d, config.dim)) {
                     edge.saw(st.stamp.time_s);
+                    edge.state_seq = edge.state_seq.max(st.stamp.seq);
                     edge.position = Some(st.position);
                 }
             }
             s = obstacles.recv_async() => {
                 let Ok(s) = s else { break };
-                if let Some((_, f)) = accept(&s, &stats, "ObstacleForecast", |m: pb::ObstacleForecast| petrel_msgs::forecast(&m, d, config.dim)) {
+                if let Some((st, f)) = accept(&s, &stats, "ObstacleForecast", |m: pb::ObstacleForecast| petrel_msgs::forecast(&m, d, config.dim)) {
+                    edge.forecast_seq = edge.forecast_seq.max(st.seq);
                     edge.forecast = Some(f);
                 }
             }
