@@ -2,7 +2,8 @@
 //! real zenoh sessions in real time: what each must give — no collision and
 //! no margin violation, the edge braking while the plan is stale, plans
 //! resuming, the services reconnecting by themselves after a router
-//! restart, the goal reached on a lossy bus.
+//! restart, a restarted sampler taking the goal back, the goal reached on a
+//! lossy bus.
 
 use petrel_mission::faults::{FaultEvent, FaultSpec};
 use petrel_mission::{fly_recorded, MissionConfig};
@@ -77,4 +78,13 @@ async fn a_bus_losing_a_fifth_of_its_messages_still_reaches_the_goal() {
         .find(|e| e.what.contains("messages dropped"))
         .unwrap_or_else(|| panic!("nothing was dropped: {events:#?}"));
     assert!(!dropped.what.starts_with("0 "), "{dropped:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_sampler_restarted_mid_mission_takes_the_goal_back_from_the_edge() {
+    let (_, events) = fly(&["restart-sampler@4"]).await;
+    let show = format!("{events:#?}");
+    let restarted = first(&events, "a new sampler started", 4.0).expect(&show);
+    let resumed = first(&events, "plans resumed", restarted.t).expect(&show);
+    assert!(resumed.t - restarted.t < 5.0, "{show}");
 }

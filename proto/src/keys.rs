@@ -21,6 +21,9 @@ kedefine!(
     // `petrel/<d>/goal/set` queryable: an operator sets the goal (Goal) and
     // the sampler answers: accepted, or refused with the reason.
     pub goal_set_format: "petrel/${drone:*}/goal/set",
+    // `petrel/<d>/goal/active`: sampler -> edge (Goal), the goal it plans to;
+    // the edge keeps it and answers queries on it (a restarted sampler asks).
+    pub goal_active_format: "petrel/${drone:*}/goal/active",
     // `petrel/<d>/plan`: sampler -> edge (Plan).
     pub plan_format: "petrel/${drone:*}/plan",
     // `petrel/<d>/cmd`: edge -> vehicle or simulator (VelocityCommand).
@@ -90,6 +93,11 @@ drone_key!(
     goal_set_format
 );
 drone_key!(
+    /// `petrel/<d>/goal/active`.
+    goal_active,
+    goal_active_format
+);
+drone_key!(
     /// `petrel/<d>/plan`.
     plan,
     plan_format
@@ -140,6 +148,7 @@ pub enum DroneKey {
     Obstacles,
     Goal,
     GoalSet,
+    GoalActive,
     Plan,
     Cmd,
     EdgeResume,
@@ -163,6 +172,7 @@ pub fn parse_drone_key(key: &str) -> Option<(DroneKey, String)> {
         obstacles_format => DroneKey::Obstacles,
         goal_format => DroneKey::Goal,
         goal_set_format => DroneKey::GoalSet,
+        goal_active_format => DroneKey::GoalActive,
         plan_format => DroneKey::Plan,
         cmd_format => DroneKey::Cmd,
         edge_resume_format => DroneKey::EdgeResume,
@@ -183,6 +193,7 @@ mod tests {
         assert_eq!(obstacles("d1"), "petrel/d1/obstacles");
         assert_eq!(goal("d1"), "petrel/d1/goal");
         assert_eq!(goal_set("d1"), "petrel/d1/goal/set");
+        assert_eq!(goal_active("d1"), "petrel/d1/goal/active");
         assert_eq!(plan("d1"), "petrel/d1/plan");
         assert_eq!(cmd("d1"), "petrel/d1/cmd");
         assert_eq!(edge_resume("d1"), "petrel/d1/edge/resume");
@@ -207,6 +218,7 @@ mod tests {
             (obstacles("x"), DroneKey::Obstacles),
             (goal("x"), DroneKey::Goal),
             (goal_set("x"), DroneKey::GoalSet),
+            (goal_active("x"), DroneKey::GoalActive),
             (plan("x"), DroneKey::Plan),
             (cmd("x"), DroneKey::Cmd),
             (edge_resume("x"), DroneKey::EdgeResume),

@@ -116,7 +116,7 @@ pub fn describe(key: &str, bytes: &[u8]) -> String {
         Some(Plan) => show::<pb::Plan>(bytes),
         Some(Cmd) => show::<pb::VelocityCommand>(bytes),
         Some(EdgeResume) => String::from_utf8_lossy(bytes).to_string(),
-        Some(GoalSet) => show::<pb::Goal>(bytes),
+        Some(GoalSet | GoalActive) => show::<pb::Goal>(bytes),
         Some(Status) => show::<pb::Status>(bytes),
         None => format!("{} bytes", bytes.len()),
     }

@@ -23,7 +23,7 @@ use anyhow::{anyhow, Result};
 use petrel_core::edge::{CommandReason, EdgeController, EdgeSettings};
 use petrel_core::prediction::ObstacleForecast;
 use petrel_msgs::{keys, pb};
-use petrel_service::{accept, announce, put, Shutdown, Stats, ZContext};
+use petrel_service::{accept, accept_bytes, announce, put, Shutdown, Stats, ZContext};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, oneshot, watch};
 use zenoh::Session;
@@ -179,6 +179,16 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         }
         None => None,
     };
+    // The goal the sampler plans to, kept for a sampler that starts later.
+    let active_goals = session
+        .declare_subscriber(keys::goal_active(d))
+        .await
+        .zctx(|| "subscribing to the active goal".into())?;
+    let active_goal_queries = session
+        .declare_queryable(keys::goal_active(d))
+        .await
+        .zctx(|| "declaring the active goal queryable".into())?;
+    let mut active_goal: Option<Vec<u8>> = None;
     let resume_queries = session
         .declare_queryable(keys::edge_resume(d))
         .await
@@ -274,6 +284,24 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                         return Err(e.context("the vehicle link failed"));
                     }
                     Err(e) => return Err(anyhow!("the vehicle link panicked: {e}")),
+                }
+            }
+            s = active_goals.recv_async() => {
+                let Ok(s) = s else { break };
+                let bytes = s.payload().to_bytes().into_owned();
+                if accept_bytes(s.key_expr().as_str(), &bytes, &stats, "Goal", |m: pb::Goal| petrel_msgs::goal(&m, d, config.dim)).is_some() {
+                    active_goal = Some(bytes);
+                }
+            }
+            q = active_goal_queries.recv_async() => {
+                let Ok(q) = q else { continue };
+                let key = q.key_expr().clone();
+                let r = match &active_goal {
+                    Some(bytes) => q.reply(key, bytes.clone()).await,
+                    None => q.reply_err("no active goal yet").await,
+                };
+                if let Err(e) = r {
+                    tracing::warn!("answering an active goal query: {e}");
                 }
             }
             q = resume_queries.recv_async() => {

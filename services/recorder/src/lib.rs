@@ -92,7 +92,7 @@ fn schema_name(kind: DroneKey) -> Option<&'static str> {
         DroneKey::State => "petrel.v1.StateEstimate",
         DroneKey::Detections => "petrel.v1.Detections",
         DroneKey::Obstacles => "petrel.v1.ObstacleForecast",
-        DroneKey::Goal => "petrel.v1.Goal",
+        DroneKey::Goal | DroneKey::GoalActive => "petrel.v1.Goal",
         DroneKey::Plan => "petrel.v1.Plan",
         DroneKey::Cmd => "petrel.v1.VelocityCommand",
         // Queryables: nothing is published on them.
@@ -148,6 +148,7 @@ fn decoded(
         DroneKey::Detections => as_type!(pb::Detections),
         DroneKey::Obstacles => as_type!(pb::ObstacleForecast, obstacles),
         DroneKey::Goal => as_type!(pb::Goal, goal),
+        DroneKey::GoalActive => as_type!(pb::Goal),
         DroneKey::Plan => as_type!(pb::Plan, plan),
         DroneKey::Cmd => as_type!(pb::VelocityCommand),
         DroneKey::GoalSet | DroneKey::EdgeResume | DroneKey::Status => Ok((None, Vec::new())),

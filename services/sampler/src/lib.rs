@@ -338,6 +338,14 @@ fn plan_loop(
                     Ok(()) => {
                         tracing::info!("new goal {g:?}");
                         stats.set_state("planning", format!("goal {g:?}"));
+                        // The edge keeps it for a sampler that starts later.
+                        let active = pb::Goal {
+                            header: Some(petrel_msgs::header(&d, 0, 0.0)),
+                            position: g.clone(),
+                        };
+                        if let Err(e) = session.put(keys::goal_active(&d), petrel_msgs::encode(&active)).wait() {
+                            tracing::warn!("could not publish the active goal: {e}");
+                        }
                         goal = Some(g);
                     }
                     Err(why) => {
@@ -439,6 +447,26 @@ async fn answer_goal(q: &zenoh::query::Query, config: &SamplerConfig, stats: &St
     input
 }
 
+/// The goal the edge holds as active (`petrel/<d>/goal/active`), if it
+/// answers with a valid one within a second.
+async fn active_goal(session: &Session, config: &SamplerConfig) -> Option<Vec<f64>> {
+    let key = keys::goal_active(&config.drone);
+    let replies = session.get(&key).timeout(Duration::from_secs(1)).await.ok()?;
+    while let Ok(r) = replies.recv_async().await {
+        let Ok(s) = r.result() else { continue };
+        let bytes = s.payload().to_bytes();
+        let checked = petrel_msgs::decode::<pb::Goal>(&bytes)
+            .and_then(|m| petrel_msgs::goal(&m, &config.drone, config.mission.dim))
+            .ok()
+            .map(|(_, g)| g)
+            .filter(|g| check_goal(&config.mission, g).is_ok());
+        if checked.is_some() {
+            return checked;
+        }
+    }
+    None
+}
+
 /// [`run`], keeping its statistics in `stats`.
 pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdown, stats: Stats) -> Result<()> {
     stats.set_state("waiting", "no goal yet");
@@ -473,6 +501,12 @@ pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdow
         .await
         .zctx(|| "declaring the goal queryable".into())?;
     let (tx, rx) = mpsc::channel();
+    // A sampler that starts mid-mission (restarted) takes the goal its
+    // predecessor planned to from the edge, which keeps it.
+    if let Some(g) = active_goal(&session, &config).await {
+        tracing::info!("took the active goal {g:?} from the edge");
+        let _ = tx.send(Input::Goal(g));
+    }
     let stop = Arc::new(AtomicBool::new(false));
     let thread = {
         let (session, stats, stop, config) = (session.clone(), stats.clone(), stop.clone(), config.clone());
