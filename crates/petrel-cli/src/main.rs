@@ -598,7 +598,10 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
             "projection": median(&|s| s.projection),
             "selection": median(&|s| s.selection),
         },
-        "threads": std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
+        // The global rayon pool's size (candle's matmuls; `petrel` sets 1
+        // when it is unset), not the projection's own pool, which is the
+        // planner's setting.
+        "rayon_num_threads": std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
     });
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
