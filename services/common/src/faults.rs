@@ -5,7 +5,12 @@
 //! message (a lossy link; seeded, so a run can be repeated). Nothing is set
 //! in a deployed service: the gate is open unless a mission sets it.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
+
+/// Whether anything is set: every message takes this path, and a deployed
+/// service never sets it, so it costs one load instead of a lock.
+static ARMED: AtomicBool = AtomicBool::new(false);
 
 struct Gate {
     blocked: Vec<String>,
@@ -27,16 +32,23 @@ fn gate() -> std::sync::MutexGuard<'static, Gate> {
     GATE.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+fn arm(g: &Gate) {
+    ARMED.store(!g.blocked.is_empty() || g.loss > 0.0, Ordering::Release);
+}
+
 /// Drops every message on `key` (exact) until [`unblock`].
 pub fn block(key: &str) {
     let mut g = gate();
     if !g.blocked.iter().any(|k| k == key) {
         g.blocked.push(key.to_string());
     }
+    arm(&g);
 }
 
 pub fn unblock(key: &str) {
-    gate().blocked.retain(|k| k != key);
+    let mut g = gate();
+    g.blocked.retain(|k| k != key);
+    arm(&g);
 }
 
 /// Drops each message with probability `p` (0 turns it off), from `seed`.
@@ -44,6 +56,7 @@ pub fn set_loss(p: f64, seed: u64) {
     let mut g = gate();
     g.loss = if p.is_finite() { p.clamp(0.0, 1.0) } else { 0.0 };
     g.rng = seed ^ 0x9E37_79B9_7F4A_7C15;
+    arm(&g);
 }
 
 /// The loss spares messages on `key` (exact): a link that is not the bus's.
@@ -61,6 +74,7 @@ pub fn clear() {
     g.exempt.clear();
     g.loss = 0.0;
     g.dropped = 0;
+    arm(&g);
 }
 
 /// Messages dropped so far.
@@ -70,6 +84,9 @@ pub fn dropped() -> u64 {
 
 /// Whether the message on `key` is dropped.
 pub(crate) fn drops(key: &str) -> bool {
+    if !ARMED.load(Ordering::Acquire) {
+        return false;
+    }
     let mut g = gate();
     let blocked = g.blocked.iter().any(|k| k == key);
     let lost = g.loss > 0.0 && !g.exempt.iter().any(|k| k == key) && {

@@ -224,10 +224,12 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     // stale, so braking starts at the limit whatever the tick's phase.
     let stale_after = Duration::from_secs_f64(config.settings.stale_after) + Duration::from_millis(1);
     let mut stale_at: Option<tokio::time::Instant> = None;
-    // On the mission clock (lockstep) a plan waits, up to `MISSION_WAIT`,
-    // for the state estimate and the forecast of its own step, so that the
-    // edge filters it with what `petrel eval` would: the messages come from
-    // different services and need not arrive in order.
+    // A new plan is flown at the loop's head. On the mission clock
+    // (lockstep) it waits there, up to `MISSION_WAIT`, for the state
+    // estimate and the forecast of its own step, so that the edge filters it
+    // with what `petrel eval` would: the messages come from different
+    // services and need not arrive in order. On the wall clock it is flown
+    // at once.
     const MISSION_WAIT: Duration = Duration::from_millis(200);
     let mut pending: Option<(
         petrel_msgs::Stamp,
@@ -237,13 +239,19 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     )> = None;
     loop {
         if let Some((stamp, _, _, until)) = &pending {
-            let ready = edge.state_seq >= stamp.seq && edge.forecast_seq >= stamp.seq;
+            let ready =
+                edge.clock == EdgeClock::Wall || (edge.state_seq >= stamp.seq && edge.forecast_seq >= stamp.seq);
             if ready || tokio::time::Instant::now() >= *until {
                 let (stamp, traj, safe, _) = pending.take().expect("checked");
                 if !ready {
                     stats.add("plans_without_their_step", 1.0);
                 }
-                edge.controller.set_plan(traj, safe, stamp.time_s);
+                // On the mission clock the plan is as old as its state.
+                let received = match edge.clock {
+                    EdgeClock::Wall => edge.now(),
+                    EdgeClock::Mission => stamp.time_s,
+                };
+                edge.controller.set_plan(traj, safe, received);
                 stale_at = Some(tokio::time::Instant::now() + stale_after);
                 edge.plan_seq = stamp.seq;
                 edge.plan_time_s = stamp.time_s;
@@ -332,20 +340,8 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                         continue;
                     }
                     edge.saw(stamp.time_s);
-                    if edge.clock == EdgeClock::Mission {
-                        // On the mission clock the plan is as old as its
-                        // state; it is flown once its step's state and
-                        // forecast are here (the loop's head).
-                        pending = Some((stamp, traj, safe, tokio::time::Instant::now() + MISSION_WAIT));
-                        continue;
-                    }
-                    edge.controller.set_plan(traj, safe, edge.now());
-                    stale_at = Some(tokio::time::Instant::now() + stale_after);
-                    edge.plan_seq = stamp.seq;
-                    edge.plan_time_s = stamp.time_s;
-                    // Answer a new plan at once with its first control.
-                    let m = edge.command(d, &stats);
-                    emit(&m).await;
+                    // Flown (answered with its first control) at the loop's head.
+                    pending = Some((stamp, traj, safe, tokio::time::Instant::now() + MISSION_WAIT));
                 }
             }
             s = states.recv_async() => {

@@ -168,6 +168,16 @@ pub struct Services {
     pub mavlink: Option<MavlinkConfig>,
 }
 
+/// A router session listening on `endpoint`.
+async fn open_router(endpoint: &str) -> Result<Session> {
+    open(&ZenohArgs {
+        mode: Some(Mode::Router),
+        listen: vec![endpoint.to_string()],
+        ..ZenohArgs::default()
+    })
+    .await
+}
+
 /// A free loopback TCP port (bound and released; the router takes it next).
 fn free_port() -> Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0").context("while looking for a free port")?;
@@ -181,12 +191,9 @@ impl Services {
             Some(e) => (e, None),
             None => {
                 let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
-                let args = ZenohArgs {
-                    mode: Some(Mode::Router),
-                    listen: vec![endpoint.clone()],
-                    ..ZenohArgs::default()
-                };
-                let router = open(&args).await.context("while starting the in-process router")?;
+                let router = open_router(&endpoint)
+                    .await
+                    .context("while starting the in-process router")?;
                 (endpoint, Some(router))
             }
         };
@@ -209,12 +216,10 @@ impl Services {
 
     /// Opens the in-process router again on the same endpoint.
     pub async fn start_router(&mut self) -> Result<()> {
-        let args = ZenohArgs {
-            mode: Some(Mode::Router),
-            listen: vec![self.endpoint.clone()],
-            ..ZenohArgs::default()
-        };
-        self.router = Some(open(&args).await.context("while restarting the in-process router")?);
+        let router = open_router(&self.endpoint)
+            .await
+            .context("while restarting the in-process router")?;
+        self.router = Some(router);
         Ok(())
     }
 

@@ -29,7 +29,7 @@ use petrel_msgs::keys::{parse_drone_key, DroneKey};
 use petrel_msgs::pb;
 use petrel_service::Shutdown;
 use prost::Message;
-use scene::{Derived, Kind, Scene, SceneConfig};
+use scene::{Derived, Scene, SceneConfig};
 use std::collections::{BTreeMap, HashMap};
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -156,18 +156,21 @@ fn decoded(
 }
 
 /// The file's writer, on its own thread: the subscriber's callback only
-/// queues what arrives, so a slow disk never holds the bus up.
+/// queues what arrives, so a slow disk never holds the bus up. What the
+/// recording holds (counts, span) is the MCAP writer's own summary.
 struct FileWriter {
+    path: PathBuf,
     mcap: mcap::Writer<BufWriter<std::fs::File>>,
-    petrel_schemas: HashMap<&'static str, u16>,
-    derived_schemas: HashMap<Kind, u16>,
+    /// Schema ids by name (the writer would hash each schema's data again
+    /// on every message to find its id).
+    schemas: HashMap<String, u16>,
     channels: HashMap<(String, String), u16>,
     sequence: HashMap<u16, u32>,
     scene: Option<Scene>,
-    summary: RecordSummary,
-    first_ns: Option<u64>,
-    last_ns: u64,
 }
+
+/// The metadata key naming why a channel's messages are kept raw.
+const RAW_REASON: &str = "petrel.raw";
 
 impl FileWriter {
     fn create(path: &Path, scene: Option<SceneConfig>) -> Result<FileWriter> {
@@ -179,19 +182,22 @@ impl FileWriter {
             .create(BufWriter::new(file))
             .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
         Ok(FileWriter {
+            path: path.to_path_buf(),
             mcap,
-            petrel_schemas: HashMap::new(),
-            derived_schemas: HashMap::new(),
+            schemas: HashMap::new(),
             channels: HashMap::new(),
             sequence: HashMap::new(),
             scene: scene.map(Scene::new),
-            summary: RecordSummary {
-                path: path.to_path_buf(),
-                ..Default::default()
-            },
-            first_ns: None,
-            last_ns: 0,
         })
+    }
+
+    fn schema(&mut self, name: &str, encoding: &str, data: &[u8]) -> Result<u16> {
+        if let Some(&id) = self.schemas.get(name) {
+            return Ok(id);
+        }
+        let id = self.mcap.add_schema(name, encoding, data)?;
+        self.schemas.insert(name.to_string(), id);
+        Ok(id)
     }
 
     fn channel(&mut self, topic: &str, schema: u16, encoding: &str, raw_reason: Option<&str>) -> Result<u16> {
@@ -201,14 +207,14 @@ impl FileWriter {
         }
         let mut metadata = BTreeMap::new();
         if let Some(r) = raw_reason {
-            metadata.insert("petrel.raw".to_string(), r.to_string());
+            metadata.insert(RAW_REASON.to_string(), r.to_string());
         }
         let id = self.mcap.add_channel(schema, topic, encoding, &metadata)?;
         self.channels.insert(id_key, id);
         Ok(id)
     }
 
-    fn write(&mut self, channel: u16, topic: &str, log_ns: u64, publish_ns: u64, data: &[u8]) -> Result<()> {
+    fn write(&mut self, channel: u16, log_ns: u64, publish_ns: u64, data: &[u8]) -> Result<()> {
         let seq = self.sequence.entry(channel).or_insert(0);
         *seq += 1;
         self.mcap.write_to_known_channel(
@@ -220,67 +226,57 @@ impl FileWriter {
             },
             data,
         )?;
-        *self.summary.messages.entry(topic.to_string()).or_insert(0) += 1;
-        self.first_ns.get_or_insert(log_ns);
-        self.last_ns = self.last_ns.max(log_ns);
         Ok(())
+    }
+
+    fn raw(&mut self, a: &Arrival, why: &str) -> Result<()> {
+        let ch = self.channel(&a.key, 0, RAW_ENCODING, Some(why))?;
+        self.write(ch, a.log_ns, a.log_ns, &a.payload)
     }
 
     fn arrival(&mut self, a: Arrival) -> Result<()> {
         let typed = parse_drone_key(&a.key).and_then(|(kind, d)| Some((kind, d, schema_name(kind)?)));
         let Some((kind, drone, name)) = typed else {
-            let ch = self.channel(&a.key, 0, RAW_ENCODING, Some("not a key of petrel's table"))?;
-            self.summary.raw += 1;
-            return self.write(ch, &a.key, a.log_ns, a.log_ns, &a.payload);
+            return self.raw(&a, "not a key of petrel's table");
         };
         match decoded(kind, &drone, &a.payload, a.log_ns, self.scene.as_mut()) {
             Ok((stamp, derived)) => {
-                let schema = match self.petrel_schemas.get(name) {
-                    Some(&id) => id,
-                    None => {
-                        let id = self
-                            .mcap
-                            .add_schema(name, "protobuf", petrel_msgs::FILE_DESCRIPTOR_SET)?;
-                        self.petrel_schemas.insert(name, id);
-                        id
-                    }
-                };
+                let schema = self.schema(name, "protobuf", petrel_msgs::FILE_DESCRIPTOR_SET)?;
                 let ch = self.channel(&a.key, schema, "protobuf", None)?;
-                self.write(ch, &a.key, a.log_ns, stamp.unwrap_or(a.log_ns), &a.payload)?;
+                self.write(ch, a.log_ns, stamp.unwrap_or(a.log_ns), &a.payload)?;
                 for d in derived {
-                    self.derived(d, a.log_ns)?;
+                    let s = d.kind.schema();
+                    let schema = self.schema(&s.name, &s.encoding, &s.data)?;
+                    let ch = self.channel(&d.topic, schema, "protobuf", None)?;
+                    self.write(ch, a.log_ns, a.log_ns, &d.data)?;
                 }
+                Ok(())
             }
             Err(e) => {
                 tracing::warn!("{}: not a {name} ({e}): recorded raw", a.key);
-                let ch = self.channel(&a.key, 0, RAW_ENCODING, Some(&format!("not a {name}")))?;
-                self.summary.raw += 1;
-                self.write(ch, &a.key, a.log_ns, a.log_ns, &a.payload)?;
+                self.raw(&a, &format!("not a {name}"))
             }
         }
-        Ok(())
-    }
-
-    fn derived(&mut self, d: Derived, log_ns: u64) -> Result<()> {
-        let schema = match self.derived_schemas.get(&d.kind) {
-            Some(&id) => id,
-            None => {
-                let s = d.kind.schema();
-                let id = self.mcap.add_schema(&s.name, &s.encoding, &s.data)?;
-                self.derived_schemas.insert(d.kind, id);
-                id
-            }
-        };
-        let ch = self.channel(&d.topic, schema, "protobuf", None)?;
-        self.write(ch, &d.topic, log_ns, log_ns, &d.data)
     }
 
     fn finish(mut self) -> Result<RecordSummary> {
-        self.mcap.finish().context("while finishing the MCAP file")?;
+        let written = self.mcap.finish().context("while finishing the MCAP file")?;
         drop(self.mcap);
-        let mut s = self.summary;
-        s.bytes = std::fs::metadata(&s.path).map(|m| m.len()).unwrap_or(0);
-        s.span_s = self.first_ns.map_or(0.0, |f| (self.last_ns - f) as f64 * 1e-9);
+        let mut s = RecordSummary {
+            bytes: std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0),
+            path: self.path,
+            ..Default::default()
+        };
+        if let Some(stats) = &written.stats {
+            s.span_s = stats.message_end_time.saturating_sub(stats.message_start_time) as f64 * 1e-9;
+            for (id, n) in &stats.channel_message_counts {
+                let Some(ch) = written.channels.get(id) else { continue };
+                *s.messages.entry(ch.topic.clone()).or_insert(0) += n;
+                if ch.metadata.contains_key(RAW_REASON) {
+                    s.raw += n;
+                }
+            }
+        }
         Ok(s)
     }
 }

@@ -422,16 +422,23 @@ pub async fn run(session: Session, config: SamplerConfig, shutdown: Shutdown) ->
     run_with(session, config, shutdown, Stats::default()).await
 }
 
+/// A goal from a Goal message's bytes: decoded, validated for this drone
+/// and mission, inside the workspace; or the reason it is refused.
+fn goal_from(bytes: &[u8], config: &SamplerConfig) -> Result<Vec<f64>, String> {
+    let (_, g) = petrel_msgs::decode::<pb::Goal>(bytes)
+        .and_then(|m| petrel_msgs::goal(&m, &config.drone, config.mission.dim))
+        .map_err(|e| format!("refused goal: {e}"))?;
+    check_goal(&config.mission, &g)?;
+    Ok(g)
+}
+
 /// An operator's goal query (`petrel/<d>/goal/set`, a Goal as payload):
 /// answered `accepted goal [..]`, or refused with the reason (not a Goal,
 /// another drone, a NaN, the wrong dimension, outside the workspace); the
 /// goal to plan to when accepted.
 async fn answer_goal(q: &zenoh::query::Query, config: &SamplerConfig, stats: &Stats) -> Option<Input> {
     let bytes = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-    let checked = petrel_msgs::decode::<pb::Goal>(&bytes)
-        .and_then(|m| petrel_msgs::goal(&m, &config.drone, config.mission.dim))
-        .map_err(|e| format!("refused goal: {e}"))
-        .and_then(|(_, g)| check_goal(&config.mission, &g).map(|()| g));
+    let checked = goal_from(&bytes, config);
     let key = q.key_expr().clone();
     let (reply, input) = match checked {
         Ok(g) => (q.reply(key, format!("accepted goal {g:?}")).await, Some(Input::Goal(g))),
@@ -454,14 +461,8 @@ async fn active_goal(session: &Session, config: &SamplerConfig) -> Option<Vec<f6
     let replies = session.get(&key).timeout(Duration::from_secs(1)).await.ok()?;
     while let Ok(r) = replies.recv_async().await {
         let Ok(s) = r.result() else { continue };
-        let bytes = s.payload().to_bytes();
-        let checked = petrel_msgs::decode::<pb::Goal>(&bytes)
-            .and_then(|m| petrel_msgs::goal(&m, &config.drone, config.mission.dim))
-            .ok()
-            .map(|(_, g)| g)
-            .filter(|g| check_goal(&config.mission, g).is_ok());
-        if checked.is_some() {
-            return checked;
+        if let Ok(g) = goal_from(&s.payload().to_bytes(), config) {
+            return Some(g);
         }
     }
     None
