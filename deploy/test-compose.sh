@@ -30,6 +30,7 @@ fly() {
   status=$(docker inspect -f '{{.State.ExitCode}}' "${project}_sim_1" 2>/dev/null || echo missing)
   local result="$out/out/$scenario/result.json"
   if [ "$status" != "0" ] || ! [ -f "$result" ]; then
+    docker-compose -p "$project" "${files[@]}" logs --no-color --tail 40 sim router edge sampler >&2 || true
     echo "the mission in containers ($label) failed (simulator exit $status)" >&2
     exit 1
   fi
