@@ -129,6 +129,10 @@ pub fn alive(service: &str, id: &str) -> String {
     formatted(keformat!(alive_format::formatter(), service, id), "alive", id)
 }
 
+/// Every drone's state estimate: `petrel/*/state` (a fleet's trackers
+/// forecast the other drones from them).
+pub const ALL_STATES: &str = "petrel/*/state";
+
 /// Every live projector: `petrel/alive/projector/*`.
 pub const ALIVE_PROJECTORS: &str = "petrel/alive/projector/*";
 

@@ -1,5 +1,6 @@
 //! `petrel`: evaluate planners on scenarios, plot trials, check scenario files.
 
+mod load;
 mod plot;
 mod recording;
 mod run;
@@ -45,6 +46,10 @@ enum Command {
     Bench(BenchArgs),
     /// Fly a mission through the services (relay, tracker, projectors, sampler, edge, simulator) in one process.
     Run(run::RunArgs),
+    /// Fleets of growing size on one bus (`petrel run --drones N` for each
+    /// N and replica count): plans per second, p99 time per action and
+    /// missed control periods, with a plot.
+    Load(load::LoadArgs),
     /// Run (or reuse) every planner on every scenario; write Table I (md, csv), Fig. 2 and Fig. 1 plots.
     Table(table::TableArgs),
     /// Record the bus into an MCAP file that Foxglove opens (protobuf
@@ -253,6 +258,7 @@ fn main() -> ExitCode {
         Command::Replay(a) => recording::replay_cmd(a),
         Command::Table(a) => table::run(a),
         Command::Run(a) => run::run(a),
+        Command::Load(a) => load::load(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

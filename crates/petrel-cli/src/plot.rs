@@ -268,3 +268,168 @@ fn draw_panel(
     }
     Ok(())
 }
+
+/// Distinct colours for a fleet's drones.
+fn fleet_colour(i: usize) -> RGBColor {
+    const C: [(u8, u8, u8); 8] = [
+        (31, 119, 180),
+        (214, 39, 40),
+        (44, 160, 44),
+        (148, 103, 189),
+        (255, 127, 14),
+        (23, 190, 207),
+        (140, 86, 75),
+        (227, 119, 194),
+    ];
+    let (r, g, b) = C[i % C.len()];
+    RGBColor(r, g, b)
+}
+
+/// Draws a fleet's flight to a PNG: the scenario's obstacles (their last
+/// positions and, for moving ones, their paths), every drone's path in its
+/// own colour from its start (dot) to its goal (plus), thin where it flew on
+/// after its trial ended, and each collision or margin violation.
+pub fn plot_fleet(scenario: &Scenario, logs: &[(String, &TrialLog)], title: &str, out: &Path) -> Result<()> {
+    register_font();
+    let planes: Vec<(usize, usize)> = if scenario.dim == 3 {
+        vec![(0, 1), (0, 2)]
+    } else {
+        vec![(0, 1)]
+    };
+    let (w, h) = if scenario.dim == 3 { (1600, 880) } else { (900, 980) };
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
+    }
+    let root = BitMapBackend::new(out, (w, h)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (header, body) = root.split_vertically(96);
+    let size = (22.0f64).min((w as f64 - 40.0) / (0.55 * title.chars().count().max(1) as f64));
+    header.draw(&Text::new(
+        title.to_string(),
+        (20, 10),
+        ("sans-serif", size).into_font(),
+    ))?;
+    let grey = RGBColor(80, 80, 80);
+    header.draw(&Text::new(
+        "each drone its colour: ●start ✚goal, path thick until its trial ended (goal or step limit), thin after (holding); ✖collision •margin violation",
+        (20, 40),
+        ("sans-serif", 13).into_font().color(&grey),
+    ))?;
+    header.draw(&Text::new(
+        "obstacles grey (moving ones: dotted path, last position blue), rings: contact + margin",
+        (20, 58),
+        ("sans-serif", 13).into_font().color(&grey),
+    ))?;
+    let mut x = 20;
+    for (i, (name, _)) in logs.iter().enumerate() {
+        header.draw(&Text::new(
+            name.clone(),
+            (x, 76),
+            ("sans-serif", 15).into_font().color(&fleet_colour(i)),
+        ))?;
+        x += 14 + 9 * name.len() as i32;
+    }
+    let n = logs.len();
+    let world = logs[0].1.radii.len() - (n - 1);
+    let panels = body.split_evenly((1, planes.len()));
+    for (area, &(ax, ay)) in panels.iter().zip(&planes) {
+        let names = ["x", "y", "z"];
+        let (x0, x1) = (scenario.safety.bounds_min[ax], scenario.safety.bounds_max[ax]);
+        let (y0, y1) = (scenario.safety.bounds_min[ay], scenario.safety.bounds_max[ay]);
+        let mut chart = ChartBuilder::on(area)
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(45)
+            .caption(format!("{}–{} plane", names[ax], names[ay]), ("sans-serif", 18))
+            .build_cartesian_2d(x0..x1, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{} (m)", names[ax]))
+            .y_desc(format!("{} (m)", names[ay]))
+            .light_line_style(RGBColor(240, 240, 240))
+            .max_light_lines(2)
+            .label_style(("sans-serif", 14))
+            .draw()?;
+        // The world's obstacles, from the longest log (it saw them longest).
+        let log = logs
+            .iter()
+            .map(|(_, l)| *l)
+            .max_by_key(|l| l.obstacles.len())
+            .expect("a drone");
+        let blue = RGBColor(40, 110, 200);
+        for j in 0..world {
+            let r = log.radii[j];
+            let first = &log.obstacles[0][j];
+            let last = &log.obstacles.last().expect("the initial step")[j];
+            let moving = log
+                .obstacles
+                .iter()
+                .any(|o| (o[j][ax] - first[ax]).abs() + (o[j][ay] - first[ay]).abs() > 1e-6);
+            let colour = if moving { blue } else { RGBColor(120, 120, 120) };
+            if moving {
+                chart.draw_series(
+                    log.obstacles
+                        .iter()
+                        .step_by(3)
+                        .map(|o| Circle::new((o[j][ax], o[j][ay]), 1, blue.mix(0.5).filled())),
+                )?;
+            }
+            chart.draw_series(std::iter::once(Polygon::new(
+                circle_points(last[ax], last[ay], r),
+                colour.mix(0.5).filled(),
+            )))?;
+            chart.draw_series(std::iter::once(PathElement::new(
+                circle_points(last[ax], last[ay], r + scenario.robot.radius + scenario.safety.margin),
+                colour.mix(0.5).stroke_width(1),
+            )))?;
+        }
+        for (i, (_, l)) in logs.iter().enumerate() {
+            let c = fleet_colour(i);
+            let pts: Vec<(f64, f64)> = l.positions.iter().map(|p| (p[ax], p[ay])).collect();
+            chart.draw_series(std::iter::once(PathElement::new(pts, c.stroke_width(3))))?;
+            // After its trial ended the drone still flew (the others' obstacle):
+            // those positions are the other logs' obstacle `world + k`.
+            let after: Vec<(f64, f64)> = logs
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| *k != i)
+                .map(|(k, (_, o))| (k, o))
+                .max_by_key(|(_, o)| o.obstacles.len())
+                .map(|(k, o)| {
+                    let slot = world + if i < k { i } else { i - 1 };
+                    o.obstacles[l.obstacles.len().min(o.obstacles.len()) - 1..]
+                        .iter()
+                        .map(|s| (s[slot][ax], s[slot][ay]))
+                        .collect()
+                })
+                .unwrap_or_default();
+            chart.draw_series(std::iter::once(PathElement::new(after, c.mix(0.6).stroke_width(1))))?;
+            chart.draw_series(std::iter::once(Circle::new((l.start[ax], l.start[ay]), 6, c.filled())))?;
+            chart.draw_series(std::iter::once(
+                EmptyElement::at((l.goal[ax], l.goal[ay]))
+                    + PathElement::new(vec![(-8, 0), (8, 0)], c.stroke_width(3))
+                    + PathElement::new(vec![(0, -8), (0, 8)], c.stroke_width(3)),
+            ))?;
+            for e in &l.events {
+                match e {
+                    Event::Collision { step, .. } => {
+                        let p = &l.positions[*step];
+                        chart.draw_series(std::iter::once(Cross::new((p[ax], p[ay]), 12, RED.stroke_width(4))))?;
+                    }
+                    Event::MarginViolation { step, .. } => {
+                        let p = &l.positions[(*step).min(l.positions.len() - 1)];
+                        chart.draw_series(std::iter::once(Circle::new(
+                            (p[ax], p[ay]),
+                            4,
+                            RGBColor(255, 140, 0).filled(),
+                        )))?;
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+    root.present()
+        .with_context(|| format!("while writing {}", out.display()))?;
+    Ok(())
+}

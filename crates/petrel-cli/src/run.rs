@@ -75,6 +75,19 @@ pub struct RunArgs {
     /// file, with the scene Foxglove draws; see `petrel record`.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Fly a fleet of N simulated drones on one bus (a load test): each
+    /// its own relay, tracker, sampler and edge, all sharing the projection
+    /// replicas; each drone's estimate is an obstacle for the others'
+    /// trackers. The drones fly lanes parallel to the trial's start→goal
+    /// line, --drone-spacing apart, every second one the other way. The
+    /// report has each drone's trial (judged with the other drones as
+    /// obstacles), plans per second, the time per action (state to command)
+    /// and the missed control periods: fleet.json and fleet.png.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    drones: usize,
+    /// Between neighbouring lanes of a fleet (m).
+    #[arg(long, default_value_t = 1.0)]
+    drone_spacing: f64,
     /// Write result.json, log.json and trajectory.png here
     /// [default: out/run/<scenario>-<planner>-s<seed>t<trial>].
     #[arg(long)]
@@ -137,6 +150,9 @@ pub fn run(a: RunArgs) -> Result<()> {
         .enable_all()
         .build()
         .context("while starting the async runtime")?;
+    if a.drones != 1 {
+        return run_fleet(&a, m, &scenario, &rt);
+    }
     let flight = rt.block_on(fly_recorded(&m))?;
     let (r, recording) = (flight.result, flight.recording);
     let s = &r.summary;
@@ -179,5 +195,200 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(s) = &recording {
         crate::recording::print_summary(s);
     }
+    Ok(())
+}
+
+/// What `petrel run --drones N` measured, as fleet.json holds it.
+#[derive(serde::Serialize, serde::Deserialize, Clone, Debug)]
+pub struct FleetReport {
+    pub scenario: String,
+    pub planner: String,
+    pub seed: u64,
+    pub trial: u64,
+    pub drones: usize,
+    pub projectors: usize,
+    pub pace: String,
+    pub spacing_m: f64,
+    pub wall_s: f64,
+    pub steps: usize,
+    pub goals_reached: usize,
+    pub collisions: usize,
+    pub margin_violations: usize,
+    /// Smallest distance between two drones' bodies (m; null for one drone).
+    pub min_separation_m: Option<f64>,
+    /// Plans published by every sampler together, per second of wall time.
+    pub plans_per_s: f64,
+    /// State published to the command answering it (ms), every drone.
+    pub time_per_action_ms: petrel_core::eval::TimeStats,
+    /// Control periods flown without the command answering their state.
+    pub missed_periods: usize,
+    /// Of every drone's control periods.
+    pub periods: usize,
+    pub per_drone: Vec<serde_json::Value>,
+}
+
+/// A fleet of `a`'s settings flown: its report, and the logs for the plot.
+pub struct FleetRun {
+    pub report: FleetReport,
+    pub flight: petrel_mission::FleetFlight,
+}
+
+/// Flies fleet `f` and measures it.
+pub fn fly_fleet_measured(f: &petrel_mission::FleetMission, rt: &tokio::runtime::Runtime) -> Result<FleetRun> {
+    let m = &f.mission;
+    let flight = rt.block_on(petrel_mission::fly_fleet(f))?;
+    let r = &flight.result;
+    let all: Vec<f64> = r.latencies_ms.iter().flatten().copied().collect();
+    let t = petrel_core::eval::TimeStats::of(&all);
+    let plans: f64 = flight.plans.iter().sum();
+    let per_drone: Vec<serde_json::Value> = r
+        .drones
+        .iter()
+        .zip(&r.missed)
+        .zip(&flight.plans)
+        .map(|(((d, t), missed), plans)| {
+            serde_json::json!({"drone": d, "summary": t.summary, "missed_periods": missed, "plans": plans})
+        })
+        .collect();
+    let report = FleetReport {
+        scenario: m.scenario.name.clone(),
+        planner: m.planner.clone(),
+        seed: m.seed,
+        trial: m.trial,
+        drones: f.drones,
+        projectors: m.projectors,
+        pace: format!("{:?}", m.pace).to_lowercase(),
+        spacing_m: f.spacing,
+        wall_s: r.wall_s,
+        steps: r.steps,
+        goals_reached: r.drones.iter().filter(|(_, d)| d.summary.goal_reached).count(),
+        collisions: r.drones.iter().filter(|(_, d)| d.summary.collision).count(),
+        margin_violations: r
+            .drones
+            .iter()
+            .filter(|(_, d)| d.summary.safety_violation && !d.summary.collision)
+            .count(),
+        min_separation_m: r.min_separation.is_finite().then_some(r.min_separation),
+        plans_per_s: plans / r.wall_s.max(1e-9),
+        time_per_action_ms: t,
+        missed_periods: r.missed.iter().sum(),
+        periods: r.drones.iter().map(|(_, d)| d.summary.steps).sum(),
+        per_drone,
+    };
+    Ok(FleetRun { report, flight })
+}
+
+impl FleetRun {
+    /// Prints each drone's outcome and the fleet's load.
+    pub fn print(&self) {
+        let (r, rep) = (&self.flight.result, &self.report);
+        for ((d, tr), missed) in r.drones.iter().zip(&r.missed) {
+            let s = &tr.summary;
+            println!(
+                "  {d}: {}, {} steps, min clearance {:.3} m{}, {missed} missed periods",
+                if s.goal_reached {
+                    "goal reached"
+                } else {
+                    "goal NOT reached"
+                },
+                s.steps,
+                s.min_clearance,
+                match s.failure {
+                    Some(petrel_core::eval::Failure::None) | None => String::new(),
+                    Some(f) => format!(", {}", f.name()),
+                }
+            );
+        }
+        println!(
+            "fleet: {} of {} goals, {} collisions, {} margin violations{}",
+            rep.goals_reached,
+            rep.drones,
+            rep.collisions,
+            rep.margin_violations,
+            rep.min_separation_m
+                .map_or(String::new(), |m| format!(", drones at least {m:.3} m apart"))
+        );
+        let t = &rep.time_per_action_ms;
+        println!(
+            "load: {:.1} plans/s; state to command median {:.1} ms, p99 {:.1} ms, max {:.1} ms; {} of {} control periods missed",
+            rep.plans_per_s, t.median, t.p99, t.max, rep.missed_periods, rep.periods
+        );
+    }
+
+    /// Writes fleet.json and fleet.png into `dir`.
+    pub fn write(&self, scenario: &Scenario, dir: &std::path::Path) -> Result<()> {
+        let rep = &self.report;
+        std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
+        let path = dir.join("fleet.json");
+        std::fs::write(&path, serde_json::to_string_pretty(rep)?)
+            .with_context(|| format!("while writing {}", path.display()))?;
+        let title = format!(
+            "{} · {} · {} drones, {} replicas, {} — {} of {} goals, {} collisions{}",
+            rep.scenario,
+            rep.planner,
+            rep.drones,
+            rep.projectors,
+            rep.pace,
+            rep.goals_reached,
+            rep.drones,
+            rep.collisions,
+            rep.min_separation_m
+                .map_or(String::new(), |m| format!(", min separation {m:.2} m"))
+        );
+        let logs: Vec<(String, &petrel_core::eval::TrialLog)> = self
+            .flight
+            .result
+            .drones
+            .iter()
+            .map(|(d, t)| (d.clone(), &t.log))
+            .collect();
+        plot::plot_fleet(scenario, &logs, &title, &dir.join("fleet.png"))
+    }
+}
+
+/// Checks a fleet's settings before anything starts.
+pub fn check_fleet(scenario: &Scenario, seed: u64, trial: u64, drones: usize, spacing: f64) -> Result<()> {
+    if drones == 0 {
+        return Err(crate::InputError("--drones must be at least 1".into()).into());
+    }
+    if !(spacing > 0.0 && spacing.is_finite()) {
+        return Err(crate::InputError(format!("--drone-spacing must be positive metres, got {spacing}")).into());
+    }
+    let (world, _) = scenario.draw_trial(seed, trial);
+    petrel_core::peers::fleet_lanes(scenario, &world, drones, spacing).map_err(|e| crate::InputError(e.to_string()))?;
+    Ok(())
+}
+
+fn run_fleet(a: &RunArgs, m: MissionConfig, scenario: &Scenario, rt: &tokio::runtime::Runtime) -> Result<()> {
+    if a.vehicle != VehicleArg::Sim || !a.faults.is_empty() || a.record.is_some() {
+        return Err(crate::InputError(
+            "--drones flies the simulator's drones: fly one drone for --vehicle, --fault or --record".into(),
+        )
+        .into());
+    }
+    check_fleet(scenario, a.seed, a.trial, a.drones, a.drone_spacing)?;
+    let f = petrel_mission::FleetMission {
+        mission: m,
+        drones: a.drones,
+        spacing: a.drone_spacing,
+    };
+    println!(
+        "flying {} drones on {} ({}, {} projection replicas, {})",
+        a.drones,
+        scenario.name,
+        a.planner,
+        a.projectors,
+        format!("{:?}", f.mission.pace).to_lowercase()
+    );
+    let run = fly_fleet_measured(&f, rt)?;
+    run.print();
+    let dir = a.report.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "out/run/{}-{}-s{}t{}-x{}",
+            scenario.name, a.planner, a.seed, a.trial, a.drones
+        ))
+    });
+    run.write(scenario, &dir)?;
+    println!("report: {}", dir.display());
     Ok(())
 }

@@ -140,13 +140,17 @@ impl GlobalGuideSettings {
 
 /// The static tracks of a forecast as `(centre now, radius)`: those whose
 /// predicted centre moves less than `max_displacement` over the horizon with
-/// a step-0 std below `max_sigma`.
+/// a step-0 std below `max_sigma`; never another drone of the fleet.
 pub fn static_obstacles(forecast: &ObstacleForecast, max_displacement: f64, max_sigma: f64) -> Vec<(Vec<f64>, f64)> {
     let d = forecast.dim;
     forecast
         .obstacles
         .iter()
         .filter(|o| {
+            // Another drone hovering is not part of the structure.
+            if crate::peers::is_peer(o.id) {
+                return false;
+            }
             let steps = o.sigma.len();
             let first = &o.centers[..d];
             let still =

@@ -28,6 +28,49 @@ pub struct ObstacleForecast {
     pub obstacles: Vec<PredictedObstacle>,
 }
 
+impl ObstacleForecast {
+    /// The same forecast made `by` seconds later: each obstacle's centres
+    /// and stds at `t + by + k dt`, interpolated between the forecast's
+    /// steps and extrapolated past its end along its last step (a forecast
+    /// of an older step, when the newer one was lost, still says where the
+    /// obstacles are *now*). `by <= 0` gives it unchanged.
+    pub fn advanced(&self, by: f64) -> ObstacleForecast {
+        if by.is_nan() || by <= 0.0 || self.dt <= 0.0 || self.horizon == 0 {
+            return self.clone();
+        }
+        let (d, h) = (self.dim, self.horizon);
+        let obstacles = self
+            .obstacles
+            .iter()
+            .map(|o| {
+                let at = |k: usize| &o.centers[k * d..(k + 1) * d];
+                let mut centers = Vec::with_capacity(o.centers.len());
+                let mut sigma = Vec::with_capacity(o.sigma.len());
+                for k in 0..=h {
+                    let x = by / self.dt + k as f64;
+                    // Between steps i and i + 1 (the last pair past the end).
+                    let i = (x.floor() as usize).min(h - 1);
+                    let f = x - i as f64;
+                    centers.extend(at(i).iter().zip(at(i + 1)).map(|(a, b)| a + f * (b - a)));
+                    sigma.push(o.sigma[i] + f * (o.sigma[i + 1] - o.sigma[i]));
+                }
+                PredictedObstacle {
+                    id: o.id,
+                    radius: o.radius,
+                    centers,
+                    sigma,
+                }
+            })
+            .collect();
+        ObstacleForecast {
+            dim: d,
+            horizon: h,
+            dt: self.dt,
+            obstacles,
+        }
+    }
+}
+
 /// The interface every predictor implements (the constant-velocity Kalman
 /// tracker here; better motion models plug in behind it).
 pub trait ObstaclePredictor: Send {
@@ -264,6 +307,38 @@ impl ObstaclePredictor for KalmanTracker {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn an_advanced_forecast_starts_where_the_obstacle_is_later_and_runs_on_past_its_end() {
+        let f = ObstacleForecast {
+            dim: 2,
+            horizon: 3,
+            dt: 0.1,
+            obstacles: vec![PredictedObstacle {
+                id: 4,
+                radius: 0.5,
+                // 1 m/s along x.
+                centers: vec![0.0, 1.0, 0.1, 1.0, 0.2, 1.0, 0.3, 1.0],
+                sigma: vec![0.1, 0.2, 0.3, 0.4],
+            }],
+        };
+        assert_eq!(f.advanced(0.0), f);
+        assert_eq!(f.advanced(-1.0), f);
+        let a = f.advanced(0.15);
+        let o = &a.obstacles[0];
+        assert_eq!((o.id, o.radius, o.centers.len(), o.sigma.len()), (4, 0.5, 8, 4));
+        let xs: Vec<f64> = o.centers.iter().step_by(2).copied().collect();
+        for (x, want) in xs.iter().zip([0.15, 0.25, 0.35, 0.45]) {
+            assert!((x - want).abs() < 1e-12, "{xs:?}");
+        }
+        assert!(o.centers.iter().skip(1).step_by(2).all(|y| (y - 1.0).abs() < 1e-12));
+        assert!(
+            (o.sigma[0] - 0.25).abs() < 1e-12 && (o.sigma[3] - 0.55).abs() < 1e-12,
+            "{:?}",
+            o.sigma
+        );
+    }
+
     use super::*;
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};

@@ -469,7 +469,8 @@ pub async fn alive(session: &Session, timeout: Duration) -> Result<BTreeSet<(Str
     Ok(out)
 }
 
-/// Waits until every service of `names` has a liveliness token.
+/// Waits until every service of `names` has a liveliness token: a name is
+/// `service` (any of its ids) or `service/id` (that one).
 pub async fn wait_for_services(
     session: &Session,
     names: &[String],
@@ -479,7 +480,14 @@ pub async fn wait_for_services(
     let deadline = Instant::now() + timeout;
     loop {
         let live = alive(session, Duration::from_secs(1)).await?;
-        let missing: Vec<&String> = names.iter().filter(|n| !live.iter().any(|(s, _)| s == *n)).collect();
+        let missing: Vec<&String> = names
+            .iter()
+            .filter(|n| {
+                !live
+                    .iter()
+                    .any(|(s, id)| s == *n || n.split_once('/') == Some((s.as_str(), id.as_str())))
+            })
+            .collect();
         if missing.is_empty() {
             return Ok(());
         }

@@ -7,6 +7,7 @@
 use anyhow::{anyhow, Context, Result};
 use petrel_core::edge::EdgeSettings;
 use petrel_core::eval::TrialResult;
+use petrel_core::peers::{fleet_lanes, PeerSettings};
 use petrel_core::problem::MissionSpec;
 use petrel_core::registry::PlannerConfig;
 use petrel_core::relay::RelaySettings;
@@ -22,7 +23,7 @@ use petrel_recorder::{RecordConfig, RecordSummary, Recorder};
 use petrel_relay::RelayConfig;
 use petrel_sampler::{SamplerConfig, SamplerStatsHandle};
 use petrel_service::{open, Mode, Shutdown, ShutdownTrigger, ZenohArgs};
-use petrel_sim::{Pace, SimConfig};
+use petrel_sim::{FleetConfig, FleetDrone, FleetResult, Pace, SimConfig};
 use petrel_tracker::{TrackerConfig, TrackerKind};
 use std::time::Duration;
 use tokio::task::JoinHandle;
@@ -164,6 +165,8 @@ pub struct Services {
     router: Option<Session>,
     pub running: Vec<Running>,
     pub sampler_stats: Option<SamplerStatsHandle>,
+    /// Every drone's sampler statistics, by drone (a fleet has several).
+    pub samplers: Vec<(String, SamplerStatsHandle)>,
     /// The edge's vehicle link, when the mission flies one.
     pub mavlink: Option<MavlinkConfig>,
 }
@@ -202,6 +205,7 @@ impl Services {
             router,
             running: Vec::new(),
             sampler_stats: None,
+            samplers: Vec::new(),
             mavlink: None,
         })
     }
@@ -271,27 +275,52 @@ impl Services {
 
     /// Starts every service but the simulator for `m`.
     pub async fn start_all(&mut self, m: &MissionConfig) -> Result<()> {
-        let (d, sc) = (m.drone.clone(), &m.scenario);
-        let relay = RelayConfig {
-            drone: d.clone(),
-            dim: sc.dim,
-            id: "0".into(),
-            settings: m.relay.clone(),
-        };
-        self.spawn("relay", |s, stop| petrel_relay::run(s, relay, stop)).await?;
-        let mut tracker = TrackerConfig::new(&d, sc.dim, sc.dt, sc.sensing.position_noise);
-        tracker.kind = m.tracker;
-        self.spawn("tracker", |s, stop| petrel_tracker::run(s, tracker, stop))
-            .await?;
-        // The replicas share this machine's cores.
+        self.start_projectors(m).await?;
+        self.start_drone(m, None).await
+    }
+
+    /// Starts `m.projectors` replicas sharing this machine's cores.
+    pub async fn start_projectors(&mut self, m: &MissionConfig) -> Result<()> {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         for i in 0..m.projectors {
             self.start_projector_with(&i.to_string(), cores / m.projectors).await?;
         }
+        Ok(())
+    }
+
+    /// Starts the services of `m`'s drone: relay, tracker, edge and sampler.
+    /// Alone they are named by their service with id 0; in a fleet
+    /// (`peers`: the other drones, forecast from their estimates) they are
+    /// `<service>/<drone>` with the drone as their id.
+    pub async fn start_drone(&mut self, m: &MissionConfig, peers: Option<PeerSettings>) -> Result<()> {
+        let (d, sc) = (m.drone.clone(), &m.scenario);
+        let fleet = peers.is_some();
+        let id = if fleet { d.clone() } else { "0".to_string() };
+        let name = |service: &str| {
+            if fleet {
+                format!("{service}/{d}")
+            } else {
+                service.to_string()
+            }
+        };
+        let relay = RelayConfig {
+            drone: d.clone(),
+            dim: sc.dim,
+            id: id.clone(),
+            settings: m.relay.clone(),
+        };
+        self.spawn(&name("relay"), |s, stop| petrel_relay::run(s, relay, stop))
+            .await?;
+        let mut tracker = TrackerConfig::new(&d, sc.dim, sc.dt, sc.sensing.position_noise);
+        tracker.kind = m.tracker;
+        tracker.id = id.clone();
+        tracker.peers = peers;
+        self.spawn(&name("tracker"), |s, stop| petrel_tracker::run(s, tracker, stop))
+            .await?;
         let edge = EdgeConfig {
             drone: d.clone(),
             dim: sc.dim,
-            id: "0".into(),
+            id: id.clone(),
             rate_hz: 20.0,
             settings: m.edge.clone(),
             // Lockstep: plans age in simulated time, as in `petrel eval`.
@@ -301,22 +330,30 @@ impl Services {
             },
             vehicle: self.mavlink.clone(),
         };
-        self.spawn("edge", |s, stop| petrel_edge::run(s, edge, stop)).await?;
-        self.start_sampler(m).await
+        self.spawn(&name("edge"), |s, stop| petrel_edge::run(s, edge, stop))
+            .await?;
+        self.start_sampler_named(m, &name("sampler"), &id).await
     }
 
     /// Starts the sampler for `m` (again, after a `restart-sampler` fault):
     /// it finds the projectors by their liveliness and waits for a goal.
     pub async fn start_sampler(&mut self, m: &MissionConfig) -> Result<()> {
+        self.start_sampler_named(m, "sampler", "0").await
+    }
+
+    async fn start_sampler_named(&mut self, m: &MissionConfig, name: &str, id: &str) -> Result<()> {
         let (d, sc) = (m.drone.clone(), &m.scenario);
         let mut sampler = SamplerConfig::new(&d, MissionSpec::from(sc), &m.planner);
+        sampler.id = id.to_string();
         sampler.planner_config = m.planner_config.clone();
         sampler.seed = m.seed;
         sampler.trial = m.trial;
         sampler.remote_projection = m.projectors > 0;
         let handle = SamplerStatsHandle::default();
         self.sampler_stats = Some(handle.clone());
-        self.spawn("sampler", |s, stop| petrel_sampler::run_with(s, sampler, stop, handle))
+        self.samplers.retain(|(n, _)| n != &d);
+        self.samplers.push((d, handle.clone()));
+        self.spawn(name, |s, stop| petrel_sampler::run_with(s, sampler, stop, handle))
             .await?;
         Ok(())
     }
@@ -630,4 +667,98 @@ async fn drive_faults(
     }
     petrel_service::faults::clear();
     (result, events)
+}
+
+/// A fleet on one scenario's trial (`petrel run --drones N`): `drones`
+/// drones `d1`…`dN` on the lanes of [`fleet_lanes`], each with its own relay,
+/// tracker (the other drones forecast from their estimates), edge and
+/// sampler, all sharing `mission.projectors` replicas on one bus.
+#[derive(Clone, Debug)]
+pub struct FleetMission {
+    pub mission: MissionConfig,
+    pub drones: usize,
+    /// Between neighbouring lanes (m).
+    pub spacing: f64,
+}
+
+/// How a fleet flew, and how much its samplers planned.
+pub struct FleetFlight {
+    pub result: FleetResult,
+    /// Per drone: the plans its sampler published.
+    pub plans: Vec<f64>,
+}
+
+/// Flies a fleet with every service in this process.
+pub async fn fly_fleet(f: &FleetMission) -> Result<FleetFlight> {
+    let m = &f.mission;
+    if m.vehicle.is_some() || !m.faults.is_empty() || m.loss.is_some() || m.record.is_some() {
+        anyhow::bail!(
+            "a fleet flies the simulator's drones, with no --vehicle, --fault or --record (fly one drone for those)"
+        );
+    }
+    let (world, _) = m.scenario.draw_trial(m.seed, m.trial);
+    let lanes = fleet_lanes(&m.scenario, &world, f.drones, f.spacing)?;
+    let drones: Vec<FleetDrone> = lanes
+        .into_iter()
+        .enumerate()
+        .map(|(i, (start, goal))| FleetDrone {
+            drone: format!("d{}", i + 1),
+            start,
+            goal,
+        })
+        .collect();
+    let mut services = Services::new(m.router.clone()).await?;
+    let peers = PeerSettings {
+        radius: m.scenario.robot.radius,
+        ..PeerSettings::default()
+    };
+    let started = async {
+        services.start_projectors(m).await?;
+        for d in &drones {
+            let mut one = m.clone();
+            one.drone = d.drone.clone();
+            services.start_drone(&one, Some(peers.clone())).await?;
+        }
+        anyhow::Ok(())
+    }
+    .await;
+    if let Err(e) = started {
+        let _ = services.shutdown().await;
+        return Err(e);
+    }
+    let mut wait_for: Vec<String> = drones
+        .iter()
+        .flat_map(|d| ["relay", "tracker", "sampler", "edge"].map(|s| format!("{s}/{}", d.drone)))
+        .collect();
+    if m.projectors > 0 {
+        wait_for.push("projector".into());
+    }
+    let config = FleetConfig {
+        scenario: m.scenario.clone(),
+        seed: m.seed,
+        trial: m.trial,
+        pace: m.pace,
+        step_timeout: m.step_timeout,
+        wait_for,
+        wait_timeout: Duration::from_secs(60),
+        drones: drones.clone(),
+    };
+    let session = services.session().await?;
+    let (_trigger, shutdown) = Shutdown::new();
+    let result = petrel_sim::run_fleet(session.clone(), config, shutdown).await;
+    let plans = drones
+        .iter()
+        .map(|d| {
+            services
+                .samplers
+                .iter()
+                .find(|(n, _)| n == &d.drone)
+                .map_or(0.0, |(_, h)| h.get("plans"))
+        })
+        .collect();
+    let _ = session.close().await;
+    let stopped = services.shutdown().await;
+    let result = result?;
+    stopped?;
+    Ok(FleetFlight { result, plans })
 }

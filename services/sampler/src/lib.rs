@@ -368,6 +368,16 @@ fn plan_loop(
         if fst.seq < s.stamp.seq && arrived.elapsed() < config.forecast_wait {
             continue;
         }
+        // A forecast of an older step (its newer one lost or late) is moved
+        // on to this state's time: the obstacles have moved since.
+        let moved;
+        let f = if fst.time_s < s.stamp.time_s {
+            stats.add("forecasts_advanced", 1.0);
+            moved = f.advanced(s.stamp.time_s - fst.time_s);
+            &moved
+        } else {
+            f
+        };
         let obs = Observation {
             time: s.stamp.time_s,
             position: &s.position,

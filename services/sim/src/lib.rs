@@ -365,3 +365,265 @@ pub fn write_report(dir: &std::path::Path, scenario: &str, planner: &str, result
     }
     Ok(())
 }
+
+/// One drone of a fleet flown by [`run_fleet`]: its id, start and goal.
+#[derive(Clone, Debug)]
+pub struct FleetDrone {
+    pub drone: String,
+    pub start: Vec<f64>,
+    pub goal: Vec<f64>,
+}
+
+/// A fleet on one scenario's trial: every drone in the same obstacles.
+#[derive(Clone, Debug)]
+pub struct FleetConfig {
+    pub scenario: Scenario,
+    pub seed: u64,
+    pub trial: u64,
+    pub pace: Pace,
+    pub step_timeout: Duration,
+    /// As [`SimConfig::wait_for`] (`service` or `service/id`).
+    pub wait_for: Vec<String>,
+    pub wait_timeout: Duration,
+    pub drones: Vec<FleetDrone>,
+}
+
+/// How a fleet flew: each drone's trial, judged with the other drones as
+/// obstacles (a drone touching another is a collision, inside the margin a
+/// margin violation), and how the services kept up.
+#[derive(Clone, Debug)]
+pub struct FleetResult {
+    pub drones: Vec<(String, TrialResult)>,
+    /// Per drone: ms from each state published to the first command
+    /// answering it, late answers included.
+    pub latencies_ms: Vec<Vec<f64>>,
+    /// Per drone: control periods flown without the command answering
+    /// their state (realtime: not within the period; lockstep: not within
+    /// the step timeout), while its trial ran.
+    pub missed: Vec<usize>,
+    /// Steps of the fleet (the longest trial's).
+    pub steps: usize,
+    /// Wall time from the first step to the last (s).
+    pub wall_s: f64,
+    /// The smallest distance between two drones' bodies over every judged
+    /// sub-step (m; infinite for one drone).
+    pub min_separation: f64,
+}
+
+/// Flies a fleet: each step every drone's detections and raw state go out,
+/// then (lockstep) the simulator waits until every drone's command answering
+/// its state came or the step timeout passed, (realtime) one period; every
+/// drone steps together. A drone whose trial is over (goal, collision) stays
+/// in the air under its planner, an obstacle for the others, until every
+/// trial is over.
+pub async fn run_fleet(session: Session, config: FleetConfig, shutdown: Shutdown) -> Result<FleetResult> {
+    use petrel_core::eval::JUDGE_SUBSTEPS;
+    let stats = Stats::default();
+    stats.set_state("waiting", "for the services");
+    let sc = &config.scenario;
+    let (dim, n, r) = (sc.dim, config.drones.len(), sc.robot.radius);
+    if n == 0 {
+        bail!("a fleet needs at least one drone");
+    }
+    let names: Vec<String> = config.drones.iter().map(|d| d.drone.clone()).collect();
+    let index = |d: &str| names.iter().position(|x| x == d);
+    let cmds = session
+        .declare_subscriber("petrel/*/cmd")
+        .await
+        .zctx(|| "subscribing to the fleet's commands".into())?;
+    let plans = session
+        .declare_subscriber("petrel/*/plan")
+        .await
+        .zctx(|| "subscribing to the fleet's plans".into())?;
+    let _presence = announce(
+        &session,
+        "sim",
+        "0",
+        &names[0],
+        keys::status(&names[0], "sim"),
+        stats.clone(),
+    )
+    .await?;
+    wait_for_services(&session, &config.wait_for, config.wait_timeout, &shutdown).await?;
+    let mut sims: Vec<Simulator> = config
+        .drones
+        .iter()
+        .map(|fd| {
+            let (mut world, rng) = sc.draw_trial(config.seed, config.trial);
+            world.start = fd.start.clone();
+            world.goal = fd.goal.clone();
+            Simulator::from_world(sc, world, rng)
+        })
+        .collect();
+    let radii: Vec<f64> = sims[0]
+        .world
+        .obstacles
+        .iter()
+        .map(|o| o.radius)
+        .chain(std::iter::repeat_n(r, n - 1))
+        .collect();
+    let mut recs: Vec<TrialRecorder> = (0..n)
+        .map(|i| {
+            let mut obstacles = sims[i].obstacle_positions();
+            obstacles.extend((0..n).filter(|j| *j != i).map(|j| sims[j].drone_position().to_vec()));
+            let w = &sims[i].world;
+            TrialRecorder::new_state(
+                sc,
+                (&w.start, &w.goal),
+                sims[i].drone_position(),
+                &obstacles,
+                &radii,
+                (config.seed, config.trial),
+                false,
+            )
+        })
+        .collect();
+    for (d, s) in names.iter().zip(&sims) {
+        let goal = pb::Goal {
+            header: Some(petrel_msgs::header(d, 0, 0.0)),
+            position: s.world.goal.clone(),
+        };
+        put(&session, &keys::goal(d), &goal).await;
+        tracing::info!("{d}: from {:?} to {:?}", s.world.start, s.world.goal);
+    }
+    stats.set_state("flying", format!("{n} drones"));
+    let mut latest: Vec<(Vec<f64>, String)> = vec![(vec![0.0; dim], "none".into()); n];
+    let mut stages: Vec<HashMap<u64, StageTimes>> = vec![HashMap::new(); n];
+    let mut latencies: Vec<Vec<f64>> = vec![Vec::new(); n];
+    let mut missed = vec![0usize; n];
+    // Per drone: the state's sequence number out and when, until answered.
+    let mut waiting: Vec<HashMap<u64, Instant>> = vec![HashMap::new(); n];
+    let mut min_separation = f64::INFINITY;
+    let t0 = Instant::now();
+    let mut steps = 0usize;
+    while recs.iter().any(|rec| !rec.over()) {
+        if shutdown.is_set() {
+            bail!("stopped at step {steps}");
+        }
+        let seq = steps as u64 + 1;
+        let t = sims[0].time();
+        for i in 0..n {
+            let d = &names[i];
+            put(&session, &keys::detections(d), &detections(&mut sims[i], d, seq, t)).await;
+            let state = pb::DroneState {
+                header: Some(petrel_msgs::header(d, seq, t)),
+                position: sims[i].drone_position().to_vec(),
+                velocity: latest[i].0.clone(),
+            };
+            put(&session, &keys::state_raw(d), &state).await;
+            waiting[i].retain(|s, _| seq - s < 100);
+            waiting[i].insert(seq, Instant::now());
+        }
+        let published = Instant::now();
+        let deadline = published
+            + match config.pace {
+                Pace::Lockstep => config.step_timeout,
+                Pace::Realtime => Duration::from_secs_f64(sc.dt),
+            };
+        // Per drone: ms to the command answering this step's state.
+        let mut answered: Vec<Option<f64>> = vec![None; n];
+        loop {
+            if config.pace == Pace::Lockstep && (0..n).all(|i| answered[i].is_some() || recs[i].over()) {
+                break;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            tokio::select! {
+                _ = shutdown.wait() => break,
+                _ = tokio::time::sleep(deadline - now) => break,
+                s = cmds.recv_async() => {
+                    let Ok(s) = s else { break };
+                    let Some(i) = keys::parse_drone_key(s.key_expr().as_str()).and_then(|(_, d)| index(&d)) else { continue };
+                    if let Some((st, u, reason)) = command_of(&s, &stats, &names[i], dim) {
+                        latest[i] = (u, reason);
+                        if let Some(at) = waiting[i].remove(&st) {
+                            let ms = at.elapsed().as_secs_f64() * 1e3;
+                            latencies[i].push(ms);
+                            if st == seq {
+                                answered[i] = Some(ms);
+                            }
+                        }
+                    }
+                }
+                s = plans.recv_async() => {
+                    let Ok(s) = s else { break };
+                    let Some(i) = keys::parse_drone_key(s.key_expr().as_str()).and_then(|(_, d)| index(&d)) else { continue };
+                    if let Some((st, times)) = plan_times_of(&s, &stats, &names[i], dim) {
+                        stages[i].insert(st, times);
+                    }
+                }
+            }
+        }
+        for i in 0..n {
+            let times = stages[i].remove(&seq).unwrap_or_default();
+            stages[i].retain(|s, _| *s > seq);
+            if recs[i].over() {
+                continue;
+            }
+            let ms = match answered[i] {
+                Some(ms) => ms,
+                None => {
+                    missed[i] += 1;
+                    published.elapsed().as_secs_f64() * 1e3
+                }
+            };
+            let (u, reason) = &latest[i];
+            recs[i].command_state(u, ms, reason != "unsafe", times, None);
+        }
+        for (i, s) in sims.iter_mut().enumerate() {
+            s.step(&latest[i].0);
+        }
+        // Every drone judged along the sub-steps, the others' bodies among
+        // its obstacles.
+        for i in 0..n {
+            for sub in 0..=JUDGE_SUBSTEPS {
+                for j in i + 1..n {
+                    let d = petrel_core::geometry::dist(
+                        &sims[i].last_step_drone_path()[sub],
+                        &sims[j].last_step_drone_path()[sub],
+                    ) - 2.0 * r;
+                    min_separation = min_separation.min(d);
+                }
+            }
+            if recs[i].over() {
+                continue;
+            }
+            let path: Vec<Vec<Vec<f64>>> = (0..=JUDGE_SUBSTEPS)
+                .map(|sub| {
+                    let mut p = sims[i].last_step_obstacle_path()[sub].clone();
+                    p.extend(
+                        (0..n)
+                            .filter(|j| *j != i)
+                            .map(|j| sims[j].last_step_drone_path()[sub].clone()),
+                    );
+                    p
+                })
+                .collect();
+            recs[i].stepped_path(sims[i].last_step_drone_path(), &path);
+        }
+        steps += 1;
+        stats.set("step", steps as f64);
+        if steps.is_multiple_of(50) {
+            let done = recs.iter().filter(|r| r.over()).count();
+            tracing::info!("step {steps}: {done} of {n} trials over");
+        }
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let drones: Vec<(String, TrialResult)> = names
+        .iter()
+        .cloned()
+        .zip(recs.into_iter().map(|r| r.finish_state()))
+        .collect();
+    let reached = drones.iter().filter(|(_, r)| r.summary.goal_reached).count();
+    stats.set_state("done", format!("{reached} of {n} goals reached, {steps} steps"));
+    Ok(FleetResult {
+        drones,
+        latencies_ms: latencies,
+        missed,
+        steps,
+        wall_s,
+        min_separation,
+    })
+}

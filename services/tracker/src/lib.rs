@@ -5,8 +5,13 @@
 //! association, births and deaths of tracks, a Kalman filter per track and a
 //! circular-motion fit where it fits), or the per-id Kalman tracker of
 //! `petrel eval` when the detections' ids can be trusted (the simulator's).
+//!
+//! In a fleet ([`TrackerConfig::peers`]) it also hears every other drone's
+//! state estimate (`petrel/*/state`) and forecasts those drones as
+//! obstacles (the core's [`PeerTracks`]), merged into the same forecast.
 
 use anyhow::Result;
+use petrel_core::peers::{PeerSettings, PeerTracks};
 use petrel_core::prediction::{KalmanTracker, ObstaclePredictor, TrackerSettings};
 use petrel_core::tracker::{AssociatingTracker, AssociationSettings};
 use petrel_msgs::{keys, pb};
@@ -36,6 +41,8 @@ pub struct TrackerConfig {
     pub sensor_noise: f64,
     pub association: AssociationSettings,
     pub kalman: TrackerSettings,
+    /// Other drones of the fleet as obstacles, from their state estimates.
+    pub peers: Option<PeerSettings>,
 }
 
 impl TrackerConfig {
@@ -50,6 +57,7 @@ impl TrackerConfig {
             sensor_noise,
             association: AssociationSettings::default(),
             kalman: TrackerSettings::default(),
+            peers: None,
         }
     }
 
@@ -66,6 +74,7 @@ impl TrackerConfig {
 pub struct Tracker {
     config: TrackerConfig,
     predictor: Box<dyn ObstaclePredictor>,
+    peers: Option<PeerTracks>,
     last_time: f64,
     stats: Stats,
 }
@@ -73,11 +82,39 @@ pub struct Tracker {
 impl Tracker {
     pub fn new(config: TrackerConfig, stats: Stats) -> Self {
         let predictor = config.predictor();
+        let peers = config.peers.clone().map(|p| PeerTracks::new(p, config.dim));
         Tracker {
             config,
             predictor,
+            peers,
             last_time: f64::NEG_INFINITY,
             stats,
+        }
+    }
+
+    /// Another drone's state estimate on `key` (`petrel/<peer>/state`);
+    /// this drone's own, and any when the fleet is off, are ignored.
+    pub fn on_peer_state(&mut self, key: &str, payload: &[u8]) {
+        let Some(peers) = self.peers.as_mut() else { return };
+        let Some((petrel_msgs::keys::DroneKey::State, peer)) = keys::parse_drone_key(key) else {
+            return;
+        };
+        if peer == self.config.drone {
+            return;
+        }
+        let dim = self.config.dim;
+        let Some(s) = accept_bytes(key, payload, &self.stats, "StateEstimate", |m: pb::StateEstimate| {
+            petrel_msgs::state_estimate(&m, &peer, dim)
+        }) else {
+            return;
+        };
+        let velocity = if s.velocity.is_empty() {
+            vec![0.0; dim]
+        } else {
+            s.velocity
+        };
+        if peers.observe(&peer, s.stamp.time_s, &s.position, &velocity) {
+            self.stats.add("peer_states", 1.0);
         }
     }
 
@@ -99,7 +136,11 @@ impl Tracker {
         }
         self.last_time = stamp.time_s;
         self.predictor.observe(stamp.time_s, &measurements);
-        let f = self.predictor.forecast(stamp.time_s, c.horizon, c.dt);
+        let mut f = self.predictor.forecast(stamp.time_s, c.horizon, c.dt);
+        if let Some(peers) = &self.peers {
+            f.obstacles.extend(peers.forecast(stamp.time_s, c.horizon, c.dt));
+            stats.set("peers", peers.live(stamp.time_s) as f64);
+        }
         let mut m = pb::ObstacleForecast::from(&f);
         // An empty forecast still says the mission's dimension.
         m.dim = c.dim as u32;
@@ -130,11 +171,31 @@ pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) ->
         stats.clone(),
     )
     .await?;
+    // The fleet's estimates, when it has peers.
+    let fleet = match config.peers {
+        Some(_) => Some(
+            session
+                .declare_subscriber(keys::ALL_STATES)
+                .await
+                .zctx(|| "subscribing to the fleet's state estimates".into())?,
+        ),
+        None => None,
+    };
     let mut tracker = Tracker::new(config, stats);
     let out = keys::obstacles(&d);
     loop {
         let sample = tokio::select! {
             _ = shutdown.wait() => break,
+            s = async {
+                match &fleet {
+                    Some(f) => f.recv_async().await.ok(),
+                    None => std::future::pending().await,
+                }
+            } => {
+                let Some(s) = s else { break };
+                tracker.on_peer_state(s.key_expr().as_str(), &s.payload().to_bytes());
+                continue;
+            }
             s = sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
         };
         if let Some(m) = tracker.on_detections(sample.key_expr().as_str(), &sample.payload().to_bytes()) {
@@ -187,6 +248,48 @@ mod tests {
             assert!((end[1] - 1.0).abs() < 0.1, "{kind:?}: predicted {end:?}");
             assert_eq!(stats.get("published"), 20.0);
         }
+    }
+
+    fn estimate(d: &str, t: f64, p: [f64; 2], v: [f64; 2]) -> Vec<u8> {
+        petrel_msgs::encode(&pb::StateEstimate {
+            header: Some(petrel_msgs::header(d, 1, t)),
+            position: p.to_vec(),
+            velocity: v.to_vec(),
+            age_s: 0.0,
+        })
+    }
+
+    #[test]
+    fn in_a_fleet_the_other_drones_are_forecast_as_obstacles_and_the_own_estimate_is_not() {
+        let stats = Stats::default();
+        let mut config = TrackerConfig::new("d1", 2, 0.1, 0.0);
+        config.peers = Some(PeerSettings::default());
+        let mut t = Tracker::new(config, stats.clone());
+        t.on_peer_state(&keys::state("d1"), &estimate("d1", 0.9, [0.0, 0.0], [0.0, 0.0]));
+        t.on_peer_state(&keys::state("d2"), &estimate("d2", 0.9, [4.0, 1.0], [-1.0, 0.0]));
+        // Garbage from a peer is refused and counted; the drone's raw state is not an estimate.
+        t.on_peer_state(&keys::state("d3"), &[0xff, 0x01]);
+        t.on_peer_state(&keys::state_raw("d3"), &estimate("d3", 0.9, [1.0, 1.0], [0.0, 0.0]));
+        assert_eq!(stats.get("malformed"), 1.0);
+        let f = t
+            .on_detections(&keys::detections("d1"), &detections(1, 1.0, &[[8.0, 8.0]]))
+            .expect("a forecast");
+        assert_eq!(f.obstacles.len(), 2, "the detection and d2: {f:?}");
+        let peer = f
+            .obstacles
+            .iter()
+            .find(|o| petrel_core::peers::is_peer(o.id as usize))
+            .expect("d2 as a peer track");
+        // 0.1 s after its estimate, at -1 m/s.
+        assert!((peer.centers[0] - 3.9).abs() < 1e-9, "{:?}", peer.centers);
+        assert_eq!(stats.get("peers"), 1.0);
+        // A tracker out of a fleet hears nobody.
+        let mut alone = Tracker::new(TrackerConfig::new("d1", 2, 0.1, 0.0), Stats::default());
+        alone.on_peer_state(&keys::state("d2"), &estimate("d2", 0.9, [4.0, 1.0], [-1.0, 0.0]));
+        let f = alone
+            .on_detections(&keys::detections("d1"), &detections(1, 1.0, &[[8.0, 8.0]]))
+            .unwrap();
+        assert_eq!(f.obstacles.len(), 1);
     }
 
     #[test]
