@@ -1,7 +1,7 @@
 //! The service binaries: their help answers, and bad input is refused with a
 //! clear error before anything touches the bus.
 
-use petrel_system_tests::{bin, free_port, wait_for_port};
+use petrel_system_tests::{bin, free_port, root, wait_for_port};
 use std::path::Path;
 use std::process::Command;
 
@@ -47,6 +47,22 @@ fn bad_input_is_refused_with_a_clear_error() {
     assert!(!ok && text.contains("no/such/file.toml"), "{text}");
     let (ok, text) = run(&bin("petrel-tracker"), &["--dim", "2", "--dt=-1"]);
     assert!(!ok && text.contains("--dt"), "{text}");
+    let (ok, text) = run(&bin("petrel-tracker"), &["--dim", "2", "--peer-radius", "0.3"]);
+    assert!(!ok && text.contains("--peer-radius needs --fleet"), "{text}");
+    let (ok, text) = run(&bin("petrel-tracker"), &["--dim", "2", "--fleet", "--peer-radius=-1"]);
+    assert!(!ok && text.contains("--peer-radius"), "{text}");
+    // A fleet that does not fit, and no fleet at all, before anything starts.
+    let d1 = root().join("scenarios/dynamic-1.toml");
+    let d1 = d1.to_str().expect("a UTF-8 path");
+    let (ok, text) = run(&bin("petrel"), &["run", "-s", d1, "--drones", "12"]);
+    assert!(!ok && text.contains("outside the workspace"), "{text}");
+    let (ok, text) = run(&bin("petrel"), &["run", "-s", d1, "--drones", "0"]);
+    assert!(!ok && text.contains("at least 1"), "{text}");
+    let (ok, text) = run(
+        &bin("petrel"),
+        &["load", "-s", d1, "--drones", "1,2", "--drone-spacing", "0.1"],
+    );
+    assert!(!ok && text.contains("spacing"), "{text}");
     let (ok, text) = run(&bin("petrel-relay"), &["--dim", "2", "--cfg", "nonsense"]);
     assert!(!ok && text.contains("KEY:VALUE"), "{text}");
     let (ok, text) = run(&bin("petrel-ctl"), &["goal", "1"]);

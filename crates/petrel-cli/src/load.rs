@@ -69,7 +69,7 @@ pub fn load(a: LoadArgs) -> Result<()> {
     let mut reports: Vec<FleetReport> = Vec::new();
     for &r in &a.projectors {
         for &n in &a.drones {
-            bar.set_message(format!("{n} drones, {r} replicas"));
+            bar.set_message(format!("{n} drones, {}", crate::run::replicas(r)));
             let mut m = MissionConfig::new(scenario.clone(), &a.planner, a.seed, a.trial);
             m.planner_config = planner_config.clone();
             m.projectors = r;
@@ -81,7 +81,7 @@ pub fn load(a: LoadArgs) -> Result<()> {
             };
             let run = bar.suspend(|| fly_fleet_measured(&f, &rt))?;
             bar.suspend(|| {
-                println!("{n} drones, {r} replicas:");
+                println!("{n} drones, {}:", crate::run::replicas(r));
                 run.print();
             });
             run.write(&scenario, &a.out.join(format!("x{n}-r{r}")))?;
@@ -165,6 +165,8 @@ fn plot_load(reports: &[FleetReport], scenario: &Scenario, out: &Path) -> Result
         chart
             .configure_mesh()
             .x_desc("drones")
+            .x_labels(max_n as usize + 1)
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .light_line_style(RGBColor(240, 240, 240))
             .label_style(("sans-serif", 14))
             .draw()?;
@@ -190,11 +192,7 @@ fn plot_load(reports: &[FleetReport], scenario: &Scenario, out: &Path) -> Result
                 .map(|x| (x.drones as f64, metric(x)))
                 .collect();
             pts.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let label = match r {
-                0 => "projecting locally".to_string(),
-                1 => "1 replica".to_string(),
-                r => format!("{r} replicas"),
-            };
+            let label = crate::run::replicas(r);
             chart
                 .draw_series(LineSeries::new(pts.clone(), c.stroke_width(3)))?
                 .label(label)

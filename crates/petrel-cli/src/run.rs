@@ -323,11 +323,11 @@ impl FleetRun {
         std::fs::write(&path, serde_json::to_string_pretty(rep)?)
             .with_context(|| format!("while writing {}", path.display()))?;
         let title = format!(
-            "{} · {} · {} drones, {} replicas, {} — {} of {} goals, {} collisions{}",
+            "{} · {} · {} drones, {}, {} — {} of {} goals, {} collisions{}",
             rep.scenario,
             rep.planner,
             rep.drones,
-            rep.projectors,
+            replicas(rep.projectors),
             rep.pace,
             rep.goals_reached,
             rep.drones,
@@ -373,11 +373,11 @@ fn run_fleet(a: &RunArgs, m: MissionConfig, scenario: &Scenario, rt: &tokio::run
         spacing: a.drone_spacing,
     };
     println!(
-        "flying {} drones on {} ({}, {} projection replicas, {})",
+        "flying {} drones on {} ({}, {}, {})",
         a.drones,
         scenario.name,
         a.planner,
-        a.projectors,
+        replicas(a.projectors),
         format!("{:?}", f.mission.pace).to_lowercase()
     );
     let run = fly_fleet_measured(&f, rt)?;
@@ -391,4 +391,13 @@ fn run_fleet(a: &RunArgs, m: MissionConfig, scenario: &Scenario, rt: &tokio::run
     run.write(scenario, &dir)?;
     println!("report: {}", dir.display());
     Ok(())
+}
+
+/// "1 projection replica", "3 projection replicas", "projecting locally".
+pub fn replicas(n: usize) -> String {
+    match n {
+        0 => "projecting locally".into(),
+        1 => "1 projection replica".into(),
+        n => format!("{n} projection replicas"),
+    }
 }

@@ -180,12 +180,7 @@ pub type Lane = (Vec<f64>, Vec<f64>);
 /// and centred on the trial's, every second
 /// drone flying its lane the other way (goal to start), so neighbours meet
 /// head-on when they swerve. A fleet of one flies the trial itself.
-pub fn fleet_lanes(
-    scenario: &Scenario,
-    world: &TrialWorld,
-    n: usize,
-    spacing: f64,
-) -> Result<Vec<Lane>, FleetError> {
+pub fn fleet_lanes(scenario: &Scenario, world: &TrialWorld, n: usize, spacing: f64) -> Result<Vec<Lane>, FleetError> {
     if n == 0 {
         return Err(FleetError::NoDrones);
     }

@@ -5,7 +5,8 @@ use petrel_tracker::{run, TrackerConfig, TrackerKind};
 
 /// Petrel obstacle tracker: subscribes petrel/<d>/obstacles/detections,
 /// publishes petrel/<d>/obstacles (a forecast of every track over the planning
-/// horizon, with its uncertainty).
+/// horizon, with its uncertainty); with --fleet it also hears petrel/*/state
+/// and forecasts the other drones.
 #[derive(Parser)]
 #[command(version)]
 struct Args {
@@ -25,6 +26,15 @@ struct Args {
     /// Detection noise (m) [default: the scenario's, or 0.02].
     #[arg(long)]
     noise: Option<f64>,
+    /// In a fleet: also forecast every other drone as an obstacle, from its
+    /// state estimate (petrel/*/state), constant velocity with a growing
+    /// uncertainty. The drones share one mission clock.
+    #[arg(long)]
+    fleet: bool,
+    /// With --fleet: the other drones' body radius (m) [default: the
+    /// scenario's robot radius, or 0.2].
+    #[arg(long)]
+    peer_radius: Option<f64>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -45,5 +55,18 @@ fn main() -> anyhow::Result<()> {
     config.id = a.id;
     config.kind = a.kind;
     config.horizon = a.horizon;
+    if a.fleet {
+        let peers = petrel_core::peers::PeerSettings {
+            radius: a
+                .peer_radius
+                .or(scenario.as_ref().map(|s| s.robot.radius))
+                .unwrap_or(0.2),
+            ..Default::default()
+        };
+        peers.validate().map_err(|e| anyhow::anyhow!("--peer-radius: {e}"))?;
+        config.peers = Some(peers);
+    } else if a.peer_radius.is_some() {
+        anyhow::bail!("--peer-radius needs --fleet");
+    }
     serve(&a.zenoh, |s, stop| run(s, config, stop))
 }
