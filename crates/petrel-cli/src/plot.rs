@@ -81,26 +81,8 @@ pub fn trial_title(scenario: &str, planner: &str, s: &petrel_core::eval::TrialSu
 }
 
 pub fn plot_trial(scenario: &Scenario, log: &TrialLog, title: &str, extras: &Extras, out: &Path) -> Result<()> {
-    register_font();
-    let planes: Vec<(usize, usize)> = if scenario.dim == 3 {
-        vec![(0, 1), (0, 2)]
-    } else {
-        vec![(0, 1)]
-    };
-    let (w, h) = if scenario.dim == 3 { (1600, 860) } else { (900, 960) };
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
-    }
-    let root = BitMapBackend::new(out, (w, h)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let (header, body) = root.split_vertically(78);
-    // The title shrinks to fit the width (about 0.55 em per character).
-    let size = (22.0f64).min((w as f64 - 40.0) / (0.55 * title.chars().count().max(1) as f64));
-    header.draw(&Text::new(
-        title.to_string(),
-        (20, 10),
-        ("sans-serif", size).into_font(),
-    ))?;
+    let (planes, size) = planes_of(scenario, (900, 960), (1600, 860));
+    let (root, header, body) = figure(out, size, 78, title)?;
     let steps = log.positions.len().saturating_sub(1);
     let legend = [
         format!(
@@ -134,23 +116,7 @@ fn draw_panel(
     ax: usize,
     ay: usize,
 ) -> Result<()> {
-    let names = ["x", "y", "z"];
-    let (x0, x1) = (scenario.safety.bounds_min[ax], scenario.safety.bounds_max[ax]);
-    let (y0, y1) = (scenario.safety.bounds_min[ay], scenario.safety.bounds_max[ay]);
-    let mut chart = ChartBuilder::on(area)
-        .margin(15)
-        .x_label_area_size(40)
-        .y_label_area_size(45)
-        .caption(format!("{}–{} plane", names[ax], names[ay]), ("sans-serif", 18))
-        .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart
-        .configure_mesh()
-        .x_desc(format!("{} (m)", names[ax]))
-        .y_desc(format!("{} (m)", names[ay]))
-        .light_line_style(RGBColor(240, 240, 240))
-        .max_light_lines(2)
-        .label_style(("sans-serif", 14))
-        .draw()?;
+    let mut chart = plane_chart(area, scenario, ax, ay)?;
 
     let steps = log.positions.len().saturating_sub(1).max(1);
     let grey = RGBColor(120, 120, 120);
@@ -290,25 +256,8 @@ fn fleet_colour(i: usize) -> RGBColor {
 /// own colour from its start (dot) to its goal (plus), thin where it flew on
 /// after its trial ended, and each collision or margin violation.
 pub fn plot_fleet(scenario: &Scenario, logs: &[(String, &TrialLog)], title: &str, out: &Path) -> Result<()> {
-    register_font();
-    let planes: Vec<(usize, usize)> = if scenario.dim == 3 {
-        vec![(0, 1), (0, 2)]
-    } else {
-        vec![(0, 1)]
-    };
-    let (w, h) = if scenario.dim == 3 { (1600, 880) } else { (900, 980) };
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
-    }
-    let root = BitMapBackend::new(out, (w, h)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let (header, body) = root.split_vertically(96);
-    let size = (22.0f64).min((w as f64 - 40.0) / (0.55 * title.chars().count().max(1) as f64));
-    header.draw(&Text::new(
-        title.to_string(),
-        (20, 10),
-        ("sans-serif", size).into_font(),
-    ))?;
+    let (planes, size) = planes_of(scenario, (900, 980), (1600, 880));
+    let (root, header, body) = figure(out, size, 96, title)?;
     let grey = RGBColor(80, 80, 80);
     header.draw(&Text::new(
         "each drone its colour: ●start ✚goal, path thick until its trial ended (goal or step limit), thin after (holding); ✖collision •margin violation",
@@ -333,23 +282,7 @@ pub fn plot_fleet(scenario: &Scenario, logs: &[(String, &TrialLog)], title: &str
     let world = logs[0].1.radii.len() - (n - 1);
     let panels = body.split_evenly((1, planes.len()));
     for (area, &(ax, ay)) in panels.iter().zip(&planes) {
-        let names = ["x", "y", "z"];
-        let (x0, x1) = (scenario.safety.bounds_min[ax], scenario.safety.bounds_max[ax]);
-        let (y0, y1) = (scenario.safety.bounds_min[ay], scenario.safety.bounds_max[ay]);
-        let mut chart = ChartBuilder::on(area)
-            .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(45)
-            .caption(format!("{}–{} plane", names[ax], names[ay]), ("sans-serif", 18))
-            .build_cartesian_2d(x0..x1, y0..y1)?;
-        chart
-            .configure_mesh()
-            .x_desc(format!("{} (m)", names[ax]))
-            .y_desc(format!("{} (m)", names[ay]))
-            .light_line_style(RGBColor(240, 240, 240))
-            .max_light_lines(2)
-            .label_style(("sans-serif", 14))
-            .draw()?;
+        let mut chart = plane_chart(area, scenario, ax, ay)?;
         // The world's obstacles, from the longest log (it saw them longest).
         let log = logs
             .iter()
@@ -432,4 +365,64 @@ pub fn plot_fleet(scenario: &Scenario, logs: &[(String, &TrialLog)], title: &str
     root.present()
         .with_context(|| format!("while writing {}", out.display()))?;
     Ok(())
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+/// A white figure of `size` at `out` (its folder made) with the title on
+/// top, shrunk to fit: the root (to present), the header (`header` pixels,
+/// the title's line included) and the body.
+fn figure<'a>(out: &'a Path, size: (u32, u32), header: u32, title: &str) -> Result<(Area<'a>, Area<'a>, Area<'a>)> {
+    register_font();
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("while creating {}", dir.display()))?;
+    }
+    let root = BitMapBackend::new(out, size).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (head, body) = root.split_vertically(header);
+    // The title shrinks to fit the width (about 0.55 em per character).
+    let font = (22.0f64).min((size.0 as f64 - 40.0) / (0.55 * title.chars().count().max(1) as f64));
+    head.draw(&Text::new(
+        title.to_string(),
+        (20, 10),
+        ("sans-serif", font).into_font(),
+    ))?;
+    Ok((root, head, body))
+}
+
+/// The planes a scenario is drawn in (x–y, and x–z in 3D) and the figure's size.
+fn planes_of(scenario: &Scenario, size_2d: (u32, u32), size_3d: (u32, u32)) -> (Vec<(usize, usize)>, (u32, u32)) {
+    if scenario.dim == 3 {
+        (vec![(0, 1), (0, 2)], size_3d)
+    } else {
+        (vec![(0, 1)], size_2d)
+    }
+}
+
+type PlaneChart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The workspace's `ax`–`ay` plane on `area`, with its grid and labels.
+fn plane_chart<'a, 'b>(area: &'a Area<'b>, scenario: &Scenario, ax: usize, ay: usize) -> Result<PlaneChart<'a, 'b>> {
+    let names = ["x", "y", "z"];
+    let (x0, x1) = (scenario.safety.bounds_min[ax], scenario.safety.bounds_max[ax]);
+    let (y0, y1) = (scenario.safety.bounds_min[ay], scenario.safety.bounds_max[ay]);
+    let mut chart = ChartBuilder::on(area)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(45)
+        .caption(format!("{}–{} plane", names[ax], names[ay]), ("sans-serif", 18))
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc(format!("{} (m)", names[ax]))
+        .y_desc(format!("{} (m)", names[ay]))
+        .light_line_style(RGBColor(240, 240, 240))
+        .max_light_lines(2)
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    Ok(chart)
 }
