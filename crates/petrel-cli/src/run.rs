@@ -218,7 +218,10 @@ pub struct FleetReport {
     pub min_separation_m: Option<f64>,
     /// Plans published by every sampler together, per second of wall time.
     pub plans_per_s: f64,
-    /// State published to the command answering it (ms), every drone.
+    /// State published to the command answering it (ms), every drone,
+    /// over the states a command answered (late ones included); a state a
+    /// busy sampler skipped (it plans on the newest) is never answered and
+    /// counts only in `missed_periods`.
     pub time_per_action_ms: petrel_core::eval::TimeStats,
     /// Control periods flown without the command answering their state.
     pub missed_periods: usize,
@@ -310,7 +313,7 @@ impl FleetRun {
         );
         let t = &rep.time_per_action_ms;
         println!(
-            "load: {:.1} plans/s; state to command median {:.1} ms, p99 {:.1} ms, max {:.1} ms; {} of {} control periods missed",
+            "load: {:.1} plans/s; state to command (answered states) median {:.1} ms, p99 {:.1} ms, max {:.1} ms; {} of {} control periods missed",
             rep.plans_per_s, t.median, t.p99, t.max, rep.missed_periods, rep.periods
         );
     }

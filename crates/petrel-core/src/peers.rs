@@ -131,10 +131,12 @@ impl PeerTracks {
                 let mut centers = Vec::with_capacity((horizon + 1) * self.dim);
                 let mut sigma = Vec::with_capacity(horizon + 1);
                 for k in 0..=horizon {
-                    // Ahead of the estimate by its age and k steps.
-                    let ahead = (time - p.time).max(0.0) + k as f64 * dt;
+                    // Ahead of the estimate by its age and k steps (an
+                    // estimate newer than the forecast's time goes back).
+                    let age = time - p.time;
+                    let ahead = age + k as f64 * dt;
                     centers.extend(p.position.iter().zip(&p.velocity).map(|(x, v)| x + v * ahead));
-                    sigma.push(s.sigma0 + s.sigma_rate * ahead);
+                    sigma.push(s.sigma0 + s.sigma_rate * (age.abs() + k as f64 * dt));
                 }
                 PredictedObstacle {
                     id: PEER_ID_BASE + i,
@@ -216,6 +218,11 @@ pub fn fleet_lanes(scenario: &Scenario, world: &TrialWorld, n: usize, spacing: f
         let shift = |p: &[f64]| -> Vec<f64> { p.iter().zip(&across).map(|(x, a)| x + offset * a).collect() };
         let (a, b) = (shift(s), shift(g));
         let (start, goal) = if i % 2 == 0 { (a, b) } else { (b, a) };
+        // A fleet of one flies the trial itself, as `petrel run` would.
+        if n == 1 {
+            out.push((start, goal));
+            break;
+        }
         for (what, point) in [("start", &start), ("goal", &goal)] {
             let inside = point
                 .iter()
@@ -231,7 +238,7 @@ pub fn fleet_lanes(scenario: &Scenario, world: &TrialWorld, n: usize, spacing: f
             }
             for (j, o) in world.obstacles.iter().enumerate() {
                 let clearance = dist(point, &o.motion.reference(0.0).0) - r - o.radius;
-                if clearance < margin && n > 1 {
+                if clearance < margin {
                     return Err(FleetError::OnObstacle {
                         drone: i,
                         what,
@@ -341,6 +348,11 @@ radius = 0.5
         assert!((o.centers[9] - 2.0).abs() < 1e-12);
         assert!((o.sigma[0] - (0.02 + 0.1 * 0.1)).abs() < 1e-12);
         assert!(o.sigma.windows(2).all(|w| w[1] > w[0]), "{:?}", o.sigma);
+        // An estimate newer than the forecast's time is taken back to it.
+        assert!(t.observe("d2", 1.2, &[1.1, 2.0], &[0.5, 0.0]));
+        let f = t.forecast(1.1, 4, 0.1);
+        assert!((f[0].centers[0] - 1.05).abs() < 1e-12, "{:?}", f[0].centers);
+        assert!((f[0].sigma[0] - (0.02 + 0.1 * 0.1)).abs() < 1e-12);
     }
 
     #[test]

@@ -743,9 +743,19 @@ pub async fn fly_fleet(f: &FleetMission) -> Result<FleetFlight> {
         wait_timeout: Duration::from_secs(60),
         drones: drones.clone(),
     };
-    let session = services.session().await?;
+    let session = match services.session().await {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = services.shutdown().await;
+            return Err(e);
+        }
+    };
     let (_trigger, shutdown) = Shutdown::new();
-    let result = petrel_sim::run_fleet(session.clone(), config, shutdown).await;
+    // On its own task, so that a panic in it still stops the services.
+    let result = tokio::spawn(petrel_sim::run_fleet(session.clone(), config, shutdown))
+        .await
+        .map_err(|e| anyhow!("the fleet's simulator panicked: {e}"))
+        .and_then(|r| r);
     let plans = drones
         .iter()
         .map(|d| {

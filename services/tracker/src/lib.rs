@@ -162,15 +162,6 @@ pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) ->
         .declare_subscriber(keys::detections(&d))
         .await
         .zctx(|| "subscribing to the detections".into())?;
-    let _presence = announce(
-        &session,
-        "tracker",
-        &config.id,
-        &d,
-        keys::status(&d, "tracker"),
-        stats.clone(),
-    )
-    .await?;
     // The fleet's estimates, when it has peers.
     let fleet = match config.peers {
         Some(_) => Some(
@@ -181,6 +172,15 @@ pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) ->
         ),
         None => None,
     };
+    let _presence = announce(
+        &session,
+        "tracker",
+        &config.id,
+        &d,
+        keys::status(&d, "tracker"),
+        stats.clone(),
+    )
+    .await?;
     let mut tracker = Tracker::new(config, stats);
     let out = keys::obstacles(&d);
     loop {
