@@ -81,7 +81,7 @@ async fn counted(session: &Session, service: &str, key: &str, n: f64) {
 
 /// Waits until the sampler has made `n` plans.
 async fn plans_made(services: &Services, n: f64) {
-    let stats = services.sampler_stats.clone().unwrap();
+    let stats = services.sampler_stats().unwrap();
     within(60, "the first plans", async {
         while stats.get("plans") < n {
             tokio::time::sleep(Duration::from_millis(20)).await;
@@ -102,7 +102,7 @@ async fn a_projection_replica_killed_mid_mission_does_not_stop_it() {
     let (_t, shutdown) = Shutdown::new();
     let flight = tokio::spawn(sim::run(session.clone(), sim_config(&m), shutdown));
     plans_made(&services, 10.0).await;
-    let stats = services.sampler_stats.clone().unwrap();
+    let stats = services.sampler_stats().unwrap();
     let remote_before = stats.get("remote_shards");
     assert!(remote_before > 0.0, "the replicas took no shard before the kill");
     services.take("projector-0").unwrap().kill().await;

@@ -42,7 +42,7 @@ async fn the_python_tool_lists_reads_status_and_sets_a_goal_on_a_live_mission() 
     let session = services.session().await.unwrap();
     let (stop_sim, shutdown) = Shutdown::new();
     let flight = tokio::spawn(sim::run(session.clone(), sim_config(&m), shutdown));
-    let stats = services.sampler_stats.clone().unwrap();
+    let stats = services.sampler_stats().unwrap();
     within(60, "the first plans", async {
         while stats.get("plans") < 3.0 {
             tokio::time::sleep(Duration::from_millis(20)).await;

@@ -164,7 +164,6 @@ pub struct Services {
     pub endpoint: String,
     router: Option<Session>,
     pub running: Vec<Running>,
-    pub sampler_stats: Option<SamplerStatsHandle>,
     /// Every drone's sampler statistics, by drone (a fleet has several).
     pub samplers: Vec<(String, SamplerStatsHandle)>,
     /// The edge's vehicle link, when the mission flies one.
@@ -204,7 +203,6 @@ impl Services {
             endpoint,
             router,
             running: Vec::new(),
-            sampler_stats: None,
             samplers: Vec::new(),
             mavlink: None,
         })
@@ -225,6 +223,11 @@ impl Services {
             .context("while restarting the in-process router")?;
         self.router = Some(router);
         Ok(())
+    }
+
+    /// The statistics of the sampler started last (a single drone's).
+    pub fn sampler_stats(&self) -> Option<SamplerStatsHandle> {
+        self.samplers.last().map(|(_, h)| h.clone())
     }
 
     /// A new client session on the router.
@@ -350,7 +353,6 @@ impl Services {
         sampler.trial = m.trial;
         sampler.remote_projection = m.projectors > 0;
         let handle = SamplerStatsHandle::default();
-        self.sampler_stats = Some(handle.clone());
         self.samplers.retain(|(n, _)| n != &d);
         self.samplers.push((d, handle.clone()));
         self.spawn(name, |s, stop| petrel_sampler::run_with(s, sampler, stop, handle))
@@ -579,7 +581,7 @@ async fn drive_faults(
     let mut brakes = faults::BrakeWatch::default();
     // After a fault: the plan count then, to note when plans resume.
     let mut awaiting_plans: Option<(f64, f64)> = None;
-    let plans = |s: &Services| s.sampler_stats.as_ref().map_or(0.0, |h| h.get("plans"));
+    let plans = |s: &Services| s.sampler_stats().map_or(0.0, |h| h.get("plans"));
     let result = loop {
         tokio::select! {
             r = &mut sim => break r,
