@@ -301,6 +301,8 @@ async fn the_edge_moves_a_hovering_drone_out_of_an_orbiting_obstacles_way() {
     let session = services.session().await.unwrap();
     let mut config = sim_config(&m);
     config.wait_for.retain(|s| s != "sampler");
+    // No sampler to take a goal.
+    config.publish_goal = false;
     let (_t, shutdown) = Shutdown::new();
     let r = within(60, "the flight", sim::run(session.clone(), config, shutdown))
         .await

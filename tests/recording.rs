@@ -333,7 +333,7 @@ async fn petrel_run_record_writes_a_mission_that_python_reads_back() {
     }
     assert_eq!(topics.len(), recording.messages.len());
     let steps = r.summary.steps as u64;
-    let n = |t: &str| topics[t]["count"].as_u64().unwrap_or(0);
+    let n = |t: &str| topics.get(t).and_then(|t| t["count"].as_u64()).unwrap_or(0);
     // Lockstep: a raw state per step, and a command answering each.
     assert!(
         n("petrel/d1/state/raw") >= steps,
@@ -354,7 +354,9 @@ async fn petrel_run_record_writes_a_mission_that_python_reads_back() {
         "petrel/d1/state",
         "petrel/d1/obstacles",
         "petrel/d1/obstacles/detections",
-        "petrel/d1/goal",
+        // The simulator sets the goal by the sampler's query (not a
+        // publication), and the sampler publishes the goal it took.
+        "petrel/d1/goal/active",
         "/foxglove/d1/obstacles",
         "/foxglove/d1/plan",
         "/foxglove/d1/drone",

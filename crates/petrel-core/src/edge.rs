@@ -85,6 +85,15 @@ impl Default for EdgeSettings {
     }
 }
 
+/// The velocity `u` braked toward a hover over `dt` at `deceleration`
+/// (m/s^2), each axis on its own, stopping at zero.
+pub fn braked(u: &[f64], deceleration: f64, dt: f64) -> Vec<f64> {
+    let step = deceleration * dt;
+    u.iter()
+        .map(|v| if v.abs() <= step { 0.0 } else { v - step * v.signum() })
+        .collect()
+}
+
 /// Why the command is what it is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -155,14 +164,8 @@ impl EdgeController {
         };
         let u = match desired {
             Some(u) => u,
-            None => {
-                // Brake toward a hover at the bounded deceleration.
-                let step = s.brake * s.dt;
-                self.last_command
-                    .iter()
-                    .map(|v| if v.abs() <= step { 0.0 } else { v - step * v.signum() })
-                    .collect()
-            }
+            // Brake toward a hover at the bounded deceleration.
+            None => braked(&self.last_command, s.brake, s.dt),
         };
         let filtered = match forecast {
             Some(f) => self.safety_filter(position, &u, f),

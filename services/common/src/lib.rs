@@ -100,6 +100,14 @@ impl ZenohArgs {
         }
         if !self.connect.is_empty() {
             set("connect/endpoints", serde_json::to_string(&self.connect)?)?;
+            // A lost router is tried again every 0.2 s at first, never
+            // less often than every 0.5 s (zenoh's default: 1 s doubling
+            // to 4 s, which left plans stopped up to 2 s after a router
+            // that was down for 1 s came back).
+            set(
+                "connect/retry",
+                "{period_init_ms: 200, period_max_ms: 500, period_increase_factor: 1.5}".into(),
+            )?;
         }
         if !self.listen.is_empty() {
             set("listen/endpoints", serde_json::to_string(&self.listen)?)?;

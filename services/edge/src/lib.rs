@@ -24,6 +24,7 @@ use petrel_core::edge::{CommandReason, EdgeController, EdgeSettings};
 use petrel_core::prediction::ObstacleForecast;
 use petrel_msgs::{keys, pb};
 use petrel_service::{accept, accept_bytes, announce, put, Shutdown, Stats, ZContext};
+use std::borrow::Cow;
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, oneshot, watch};
 use zenoh::Session;
@@ -70,7 +71,10 @@ struct Edge {
     /// The latest time stamp seen (the mission clock).
     stamp_time: f64,
     position: Option<Vec<f64>>,
-    forecast: Option<ObstacleForecast>,
+    /// The state estimate's time stamp (mission time).
+    position_time: f64,
+    /// The newest forecast and its time stamp (mission time).
+    forecast: Option<(f64, ObstacleForecast)>,
     plan_seq: u64,
     plan_time_s: f64,
     /// The steps of the newest state estimate and forecast received.
@@ -97,8 +101,8 @@ impl Edge {
     fn command(&mut self, drone: &str, stats: &Stats) -> pb::VelocityCommand {
         let now = self.now();
         let position = self.position.clone().unwrap_or_default();
-        let forecast = self.forecast.as_ref().filter(|_| !position.is_empty());
-        let (u, reason) = self.controller.command(now, &position, forecast);
+        let forecast = forecast_at(self.forecast.as_ref(), self.position_time).filter(|_| !position.is_empty());
+        let (u, reason) = self.controller.command(now, &position, forecast.as_deref());
         let hover = matches!(reason, CommandReason::NoPlan | CommandReason::Stale);
         if self.last_reason != Some(reason) {
             match reason {
@@ -134,6 +138,23 @@ impl Edge {
             reason: reason_name(reason).into(),
         }
     }
+}
+
+/// The forecast the safety filter judges a position stamped `time` by: one
+/// of an older step (the newer one lost or late on the bus) moved on to the
+/// position's time, as the sampler plans — on a lossy link the newest
+/// forecast is often a step or two old, and the obstacles have moved since
+/// (a metre a second is 0.1 m a step). One newer than the position is kept
+/// as it is: the drone is in the present, not where its last estimate was
+/// (with the state frozen, taking the obstacles back to the estimate's time
+/// let an orbiting obstacle hit the hovering drone).
+fn forecast_at(forecast: Option<&(f64, ObstacleForecast)>, time: f64) -> Option<Cow<'_, ObstacleForecast>> {
+    let (t, f) = forecast?;
+    Some(if time > *t {
+        Cow::Owned(f.advanced(time - t))
+    } else {
+        Cow::Borrowed(f)
+    })
 }
 
 /// A task that ends with its owner: the vehicle link must not outlive the
@@ -199,6 +220,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         started: Instant::now(),
         stamp_time: f64::NEG_INFINITY,
         position: None,
+        position_time: f64::NAN,
         forecast: None,
         plan_seq: 0,
         plan_time_s: 0.0,
@@ -348,15 +370,24 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                 let Ok(s) = s else { break };
                 if let Some(st) = accept(&s, &stats, "StateEstimate", |m: pb::StateEstimate| petrel_msgs::state_estimate(&m, d, config.dim)) {
                     edge.saw(st.stamp.time_s);
-                    edge.state_seq = edge.state_seq.max(st.stamp.seq);
+                    if st.stamp.seq < edge.state_seq {
+                        stats.add("out_of_order", 1.0);
+                        continue;
+                    }
+                    edge.state_seq = st.stamp.seq;
                     edge.position = Some(st.position);
+                    edge.position_time = st.stamp.time_s;
                 }
             }
             s = obstacles.recv_async() => {
                 let Ok(s) = s else { break };
                 if let Some((st, f)) = accept(&s, &stats, "ObstacleForecast", |m: pb::ObstacleForecast| petrel_msgs::forecast(&m, d, config.dim)) {
-                    edge.forecast_seq = edge.forecast_seq.max(st.seq);
-                    edge.forecast = Some(f);
+                    if st.seq < edge.forecast_seq {
+                        stats.add("out_of_order", 1.0);
+                        continue;
+                    }
+                    edge.forecast_seq = st.seq;
+                    edge.forecast = Some((st.time_s, f));
                 }
             }
         }
@@ -376,4 +407,45 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use petrel_core::prediction::PredictedObstacle;
+
+    #[test]
+    fn the_filter_judges_a_position_by_the_forecast_moved_to_its_time() {
+        // An obstacle at x = 0 moving +x at 1 m/s, forecast at t = 1.0.
+        let f = ObstacleForecast {
+            dim: 2,
+            horizon: 2,
+            dt: 0.1,
+            obstacles: vec![PredictedObstacle {
+                id: 0,
+                radius: 0.3,
+                centers: vec![0.0, 0.0, 0.1, 0.0, 0.2, 0.0],
+                sigma: vec![0.0; 3],
+            }],
+        };
+        let held = (1.0, f.clone());
+        assert!(matches!(forecast_at(Some(&held), 1.0), Some(Cow::Borrowed(_))));
+        assert!(forecast_at(None, 1.0).is_none());
+        // A position older than the forecast (the state frozen): the newest
+        // forecast as it is, never taken back; no position yet: the same.
+        assert!(matches!(forecast_at(Some(&held), 0.5), Some(Cow::Borrowed(_))));
+        assert!(matches!(forecast_at(Some(&held), f64::NAN), Some(Cow::Borrowed(_))));
+        // Two steps later (both newer forecasts lost): 0.2 m on.
+        let later = forecast_at(Some(&held), 1.2).unwrap();
+        assert!((later.obstacles[0].centers[0] - 0.2).abs() < 1e-12);
+        // The filter stops a command that holds the drone in the obstacle's
+        // way there, which the stale forecast would have let through: the
+        // drone 0.75 m ahead of the forecast's centre, 0.55 m of the moved
+        // one (radius 0.3 + robot 0.2 + margin 0.1 + moving 0.02 = 0.62).
+        let edge = EdgeController::new(EdgeSettings::default(), 2);
+        let p = [0.75, 0.0];
+        let stale = edge.safety_filter(&p, &[0.0, 0.0], &f);
+        let moved = edge.safety_filter(&p, &[0.0, 0.0], &later);
+        assert!(stale[0] < 1.0 && moved[0] > stale[0] + 0.2, "{stale:?} {moved:?}");
+    }
 }

@@ -147,8 +147,9 @@ fn decoded(
         DroneKey::State => as_type!(pb::StateEstimate),
         DroneKey::Detections => as_type!(pb::Detections),
         DroneKey::Obstacles => as_type!(pb::ObstacleForecast, obstacles),
-        DroneKey::Goal => as_type!(pb::Goal, goal),
-        DroneKey::GoalActive => as_type!(pb::Goal),
+        // The goal drawn is the one the sampler took (an operator's put or
+        // query) as well as one put on the bus.
+        DroneKey::Goal | DroneKey::GoalActive => as_type!(pb::Goal, goal),
         DroneKey::Plan => as_type!(pb::Plan, plan),
         DroneKey::Cmd => as_type!(pb::VelocityCommand),
         DroneKey::GoalSet | DroneKey::EdgeResume | DroneKey::Status => Ok((None, Vec::new())),

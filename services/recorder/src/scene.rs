@@ -10,9 +10,10 @@
 //!   drone's centre must stay out of it) and its forecast track as a line;
 //!   obstacles the tracker dropped are deleted;
 //! - `/foxglove/<d>/plan` (SceneUpdate, from `petrel/<d>/plan` and
-//!   `petrel/<d>/goal`): the chosen trajectory as a thick line (green when
-//!   the plan is safe, red when not), the candidates it was chosen from as
-//!   thin grey lines, the goal as a green sphere;
+//!   `petrel/<d>/goal`, or the goal the sampler took,
+//!   `petrel/<d>/goal/active`): the chosen trajectory as a thick line
+//!   (green when the plan is safe, red when not), the candidates it was
+//!   chosen from as thin grey lines, the goal as a green sphere;
 //! - `/foxglove/<d>/drone` (SceneUpdate, from `petrel/<d>/state/raw`): the
 //!   drone as a blue sphere of its radius;
 //! - `/foxglove/<d>/path` (PosesInFrame, from `petrel/<d>/state/raw`): the

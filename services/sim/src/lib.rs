@@ -92,7 +92,52 @@ fn detections(sim: &mut Simulator, d: &str, seq: u64, t: f64) -> pb::Detections 
 }
 
 /// Subscribes to the commands and the plans, announces the simulator, waits
-/// for the services and publishes the goal: a mission's common start.
+/// for the services and sets the goal: a mission's common start.
+/// Sets drone `d`'s goal as an operator does, by the sampler's
+/// `petrel/<d>/goal/set` query, asking again until the sampler answers (a
+/// lossy link can lose the query or its answer; a goal that was only put
+/// on the bus once and lost left the drone waiting for the whole mission).
+/// A refusal, or no answer within `limit`, is an error naming why.
+async fn set_goal(session: &Session, d: &str, goal: &[f64], limit: Duration, shutdown: &Shutdown) -> Result<()> {
+    let m = pb::Goal {
+        header: Some(petrel_msgs::header(d, 0, 0.0)),
+        position: goal.to_vec(),
+    };
+    let key = keys::goal_set(d);
+    let started = Instant::now();
+    let mut asked = 0;
+    while started.elapsed() < limit && !shutdown.is_set() {
+        asked += 1;
+        let replies = session
+            .get(&key)
+            .payload(petrel_msgs::encode(&m))
+            .timeout(GOAL_ANSWER_WAIT)
+            .await
+            .zctx(|| format!("querying {key}"))?;
+        if let Ok(Ok(r)) =
+            tokio::time::timeout(GOAL_ANSWER_WAIT + Duration::from_millis(100), replies.recv_async()).await
+        {
+            return match r.result() {
+                Ok(_) => {
+                    if asked > 1 {
+                        tracing::warn!("{d}: the sampler took the goal at asking {asked}");
+                    }
+                    Ok(())
+                }
+                Err(e) => bail!(
+                    "the sampler of {d} refused the goal {goal:?}: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                ),
+            };
+        }
+        tracing::warn!("{d}: no answer to the goal within {GOAL_ANSWER_WAIT:?}, asking again");
+    }
+    bail!("the sampler of {d} did not answer the goal {goal:?} in {asked} askings over {limit:?} ({key})")
+}
+
+/// How long one asking of the goal waits for the sampler's answer.
+const GOAL_ANSWER_WAIT: Duration = Duration::from_millis(500);
+
 async fn start(
     session: &Session,
     config: &SimConfig,
@@ -113,11 +158,7 @@ async fn start(
     let sim = Simulator::new(&config.scenario, config.seed, config.trial);
     let rec = TrialRecorder::new(&config.scenario, &sim, config.seed, config.trial, false);
     if config.publish_goal {
-        let goal = pb::Goal {
-            header: Some(petrel_msgs::header(d, 0, 0.0)),
-            position: sim.world.goal.clone(),
-        };
-        put(session, &keys::goal(d), &goal).await;
+        set_goal(session, d, &sim.world.goal, config.wait_timeout, shutdown).await?;
     }
     tracing::info!(
         "flying {} seed {} trial {}: start {:?}, goal {:?}",
@@ -479,11 +520,7 @@ pub async fn run_fleet(session: Session, config: FleetConfig, shutdown: Shutdown
         })
         .collect();
     for (d, s) in names.iter().zip(&sims) {
-        let goal = pb::Goal {
-            header: Some(petrel_msgs::header(d, 0, 0.0)),
-            position: s.world.goal.clone(),
-        };
-        put(&session, &keys::goal(d), &goal).await;
+        set_goal(&session, d, &s.world.goal, config.wait_timeout, &shutdown).await?;
         tracing::info!("{d}: from {:?} to {:?}", s.world.start, s.world.goal);
     }
     stats.set_state("flying", format!("{n} drones"));
