@@ -1,5 +1,6 @@
 //! `petrel`: evaluate planners on scenarios, plot trials, check scenario files.
 
+mod compare;
 mod load;
 mod plot;
 mod recording;
@@ -34,6 +35,10 @@ struct Cli {
 enum Command {
     /// Run a planner on seeds 0..N-1 x trials 0..M-1 of a scenario and write the result JSON.
     Eval(EvalArgs),
+    /// Fly two or more planners on the same trials, interleaved trial by
+    /// trial in one process, and compare their outcomes and times per action
+    /// (ratios to the first planner, per trial and pooled; stage times).
+    Compare(compare::CompareArgs),
     /// Draw one trial of a planner on a scenario as a PNG.
     Plot(PlotArgs),
     /// Validate scenario files and print what they contain.
@@ -249,6 +254,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(a) => eval(a),
+        Command::Compare(a) => compare::run(a),
         Command::Plot(a) => plot_cmd(a),
         Command::Check(a) => check(a),
         Command::Collect(a) => collect_cmd(a),

@@ -133,6 +133,14 @@ pub struct TrialSummary {
     pub deadline_plans: Option<usize>,
     #[serde(default)]
     pub evasive_plans: Option<usize>,
+    /// Planner calls that (re)built the global guide's cost-to-go (counted
+    /// by `petrel eval`; null from the services and in older results).
+    #[serde(default)]
+    pub guide_builds: Option<usize>,
+    /// The median wall time of each stage over the planner's calls, ms
+    /// (`petrel eval`; null from the services and in older results).
+    #[serde(default)]
+    pub stage_ms: Option<StageTimes>,
 }
 
 /// Everything that happened in a trial, for plots.
@@ -316,8 +324,9 @@ pub struct TrialRecorder {
     times: Vec<f64>,
     unsafe_plans: usize,
     record_plans: bool,
-    /// Deadline and evasive plans, when the planner's flags are known.
-    flags: Option<(usize, usize)>,
+    /// Deadline, evasive and guide-building calls, when the planner's
+    /// flags are known.
+    flags: Option<(usize, usize, usize)>,
 }
 
 impl TrialRecorder {
@@ -448,11 +457,13 @@ impl TrialRecorder {
         }
     }
 
-    /// The last planner call's flags: stopped at its deadline, evasive.
-    pub fn flags(&mut self, at_deadline: bool, evasive: bool) {
-        let f = self.flags.get_or_insert((0, 0));
-        f.0 += at_deadline as usize;
-        f.1 += evasive as usize;
+    /// The last planner call's flags: stopped at its deadline, evasive,
+    /// (re)built the global guide.
+    pub fn flags(&mut self, plan: &Plan) {
+        let f = self.flags.get_or_insert((0, 0, 0));
+        f.0 += plan.at_deadline as usize;
+        f.1 += plan.evasive as usize;
+        f.2 += plan.guide_built as usize;
     }
 
     /// The commands executed over the next period, in order (two when one
@@ -567,6 +578,8 @@ impl TrialRecorder {
                 smoothness,
                 deadline_plans: self.flags.map(|f| f.0),
                 evasive_plans: self.flags.map(|f| f.1),
+                guide_builds: self.flags.map(|f| f.2),
+                stage_ms: self.flags.map(|_| StageTimes::medians(&self.log.stage_times)),
             },
             log: self.log,
         }
@@ -621,7 +634,7 @@ pub fn run_trial(
                 Latency::Measured => ms / 1e3,
                 Latency::Fixed(s) => s,
             };
-            rec.flags(plan.at_deadline, plan.evasive);
+            rec.flags(&plan);
             rec.planned(
                 ms,
                 plan.safe,
@@ -913,6 +926,8 @@ mod tests {
             smoothness: Some(0.1),
             deadline_plans: None,
             evasive_plans: None,
+            guide_builds: None,
+            stage_ms: None,
         }
     }
 

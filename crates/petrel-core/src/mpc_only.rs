@@ -96,6 +96,7 @@ impl Planner for MpcOnly {
         let forecast = truncate_forecast(obs.forecast, h);
         let mut problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &self.settings.margins);
         let mut times = StageTimes::default();
+        let builds = self.geodesic.builds;
         let cost_to_go = if self.settings.guide.is_geodesic() {
             times.time(Stage::Guidance, || {
                 self.geodesic.update(&self.settings.guide, mission, obs)
@@ -149,6 +150,7 @@ impl Planner for MpcOnly {
             times,
             at_deadline: settings.past_deadline(),
             evasive,
+            guide_built: self.geodesic.builds != builds,
         })
     }
 }

@@ -29,6 +29,27 @@ pub struct StageTimes {
     pub selection: f64,
 }
 
+impl StageTimes {
+    /// The median of each stage over `calls` (zero for none).
+    pub fn medians(calls: &[StageTimes]) -> StageTimes {
+        let median = |f: fn(&StageTimes) -> f64| {
+            let mut v: Vec<f64> = calls.iter().map(f).collect();
+            v.sort_by(f64::total_cmp);
+            match v.len() {
+                0 => 0.0,
+                n if n % 2 == 1 => v[n / 2],
+                n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+            }
+        };
+        StageTimes {
+            denoise: median(|t| t.denoise),
+            guidance: median(|t| t.guidance),
+            projection: median(|t| t.projection),
+            selection: median(|t| t.selection),
+        }
+    }
+}
+
 /// A stage of a planning call (the fields of [`StageTimes`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Stage {
@@ -68,6 +89,8 @@ pub struct Plan {
     pub at_deadline: bool,
     /// No candidate was feasible: this is the evasive fallback's plan.
     pub evasive: bool,
+    /// The global guide's cost-to-go was (re)built for this call.
+    pub guide_built: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -155,4 +178,26 @@ pub fn truncate_forecast(f: &ObstacleForecast, horizon: usize) -> ObstacleForeca
         o.sigma.truncate(horizon + 1);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stage_medians_are_taken_stage_by_stage() {
+        let t = |d, g, p, s| StageTimes {
+            denoise: d,
+            guidance: g,
+            projection: p,
+            selection: s,
+        };
+        assert_eq!(StageTimes::medians(&[]), StageTimes::default());
+        // Odd count: the middle one of each stage, whichever call it was.
+        let m = StageTimes::medians(&[t(1.0, 9.0, 5.0, 0.0), t(3.0, 1.0, 4.0, 0.0), t(2.0, 2.0, 6.0, 1.0)]);
+        assert_eq!(m, t(2.0, 2.0, 5.0, 0.0));
+        // Even count: the mean of the middle two.
+        let m = StageTimes::medians(&[t(1.0, 0.0, 0.0, 0.0), t(4.0, 0.0, 0.0, 0.0)]);
+        assert_eq!(m.denoise, 2.5);
+    }
 }

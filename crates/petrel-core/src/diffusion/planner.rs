@@ -435,6 +435,7 @@ impl Planner for DiffusionPlanner {
         // subgoal where the geodesic path leaves the horizon's reach (the
         // CLF and the selection then follow the geodesic distance).
         let mut times = StageTimes::default();
+        let builds = self.geodesic.builds;
         // The (cached) cost-to-go counts as guidance time; none (the
         // straight line) with the euclidean guide, or for a while when the
         // static tracks enclose the goal.
@@ -535,6 +536,7 @@ impl Planner for DiffusionPlanner {
             times,
             at_deadline,
             evasive,
+            guide_built: self.geodesic.builds != builds,
         })
     }
 }
