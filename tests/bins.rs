@@ -63,6 +63,18 @@ fn bad_input_is_refused_with_a_clear_error() {
         &["load", "-s", d1, "--drones", "1,2", "--drone-spacing", "0.1"],
     );
     assert!(!ok && text.contains("spacing"), "{text}");
+    // A comparison needs two different planners, and --replot a comparison.
+    let out = std::env::temp_dir().join(format!("petrel-compare-{}", std::process::id()));
+    let out = out.to_str().expect("a UTF-8 path");
+    let (ok, text) = run(&bin("petrel"), &["compare", "-s", d1, "-p", "dsafempc", "-o", out]);
+    assert!(!ok && text.contains("at least two planners"), "{text}");
+    let (ok, text) = run(&bin("petrel"), &["compare", "-s", d1, "-p", "petrel,petrel", "-o", out]);
+    assert!(!ok && text.contains("named twice"), "{text}");
+    let (ok, text) = run(
+        &bin("petrel"),
+        &["compare", "-s", d1, "-p", "dsafempc,petrel", "-o", out, "--replot"],
+    );
+    assert!(!ok && text.contains("dynamic-1--compare.json"), "{text}");
     let (ok, text) = run(&bin("petrel-relay"), &["--dim", "2", "--cfg", "nonsense"]);
     assert!(!ok && text.contains("KEY:VALUE"), "{text}");
     let (ok, text) = run(&bin("petrel-ctl"), &["goal", "1"]);

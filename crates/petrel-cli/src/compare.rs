@@ -3,15 +3,16 @@
 //! compare within one run whatever else the machine does (a slower minute
 //! slows both). The first planner is the reference of every ratio.
 
-use crate::{failures_text, load_config, progress_bar, write_json, FlightArgs};
+use crate::{failures_text, load_config, plot, progress_bar, write_json, FlightArgs};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use petrel_core::eval::{run_trial, EvalResult, TimeStats, TrialSummary};
 use petrel_core::planner::StageTimes;
 use petrel_core::registry::{self, planner_names};
 use petrel_core::scenario::Scenario;
-use serde::Serialize;
-use std::path::PathBuf;
+use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct CompareArgs {
@@ -33,7 +34,9 @@ pub struct CompareArgs {
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
     trials: u64,
     /// Output directory: <scenario>--<planner>.json for each pair (as
-    /// `petrel eval` writes them) and <scenario>--compare.json.
+    /// `petrel eval` writes them), <scenario>--compare.json and
+    /// <scenario>--compare.png (each trial's medians against the first
+    /// planner's).
     #[arg(long, short)]
     out: PathBuf,
     #[command(flatten)]
@@ -41,11 +44,50 @@ pub struct CompareArgs {
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
+    /// Fly nothing: draw <scenario>--compare.png again from the
+    /// <scenario>--compare.json already in the output directory.
+    #[arg(long)]
+    replot: bool,
+}
+
+/// What `--replot` reads back of a comparison.
+#[derive(Deserialize)]
+struct Written {
+    reference: String,
+    seeds: u64,
+    trials_per_seed: u64,
+    planners: Vec<NameOnly>,
+    trials: Vec<PairedTrial>,
+}
+
+#[derive(Deserialize)]
+struct NameOnly {
+    planner: String,
+}
+
+fn replot(a: &CompareArgs, scenarios: &[Scenario]) -> Result<()> {
+    for sc in scenarios {
+        let path = a.out.join(format!("{}--compare.json", sc.name));
+        let text = std::fs::read_to_string(&path).with_context(|| format!("while reading {}", path.display()))?;
+        let w: Written = serde_json::from_str(&text).with_context(|| format!("while parsing {}", path.display()))?;
+        let names: Vec<String> = w.planners.into_iter().map(|p| p.planner).collect();
+        if names.first() != Some(&w.reference) {
+            bail!(
+                "{}: its first planner is not its reference {}",
+                path.display(),
+                w.reference
+            );
+        }
+        let png = a.out.join(format!("{}--compare.png", sc.name));
+        ratio_plot(&png, &sc.name, &names, &w.trials, w.seeds, w.trials_per_seed)?;
+        eprintln!("wrote {}", png.display());
+    }
+    Ok(())
 }
 
 /// One trial flown by every planner: each one's median time per action and
 /// its ratio to the reference's.
-#[derive(Serialize)]
+#[derive(Serialize, Deserialize)]
 struct PairedTrial {
     seed: u64,
     trial: u64,
@@ -111,6 +153,9 @@ pub fn run(a: CompareArgs) -> Result<()> {
     }
     let config = load_config(a.config.as_deref())?;
     let scenarios: Vec<Scenario> = a.scenario.iter().map(Scenario::load).collect::<Result<_, _>>()?;
+    if a.replot {
+        return replot(&a, &scenarios);
+    }
     // Build every planner up front: a bad setting fails before any work.
     let mut planners = names
         .iter()
@@ -215,6 +260,8 @@ pub fn run(a: CompareArgs) -> Result<()> {
             );
             bar.suspend(|| eprintln!("{line}"));
         }
+        let png = a.out.join(format!("{}--compare.png", scenario.name));
+        ratio_plot(&png, &scenario.name, &names, &paired, a.seeds, a.trials)?;
         let path = a.out.join(format!("{}--compare.json", scenario.name));
         write_json(
             &path,
@@ -230,5 +277,78 @@ pub fn run(a: CompareArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     eprintln!("results in {}", a.out.display());
+    Ok(())
+}
+
+/// Each trial's median time per action of every other planner (y) against
+/// the first planner's (x), with the lines of equal time and of 1.2 times.
+fn ratio_plot(
+    path: &Path,
+    scenario: &str,
+    names: &[String],
+    trials: &[PairedTrial],
+    seeds: u64,
+    per_seed: u64,
+) -> Result<()> {
+    plot::register_font();
+    let top = trials
+        .iter()
+        .flat_map(|t| t.median_ms.iter().copied())
+        .filter(|x| x.is_finite())
+        .fold(1.0, f64::max)
+        * 1.1;
+    let root = BitMapBackend::new(path, (800, 760)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .margin(20)
+        .caption(
+            format!("{scenario}: median ms per action of each trial ({seeds} x {per_seed}, interleaved)"),
+            ("sans-serif", 20),
+        )
+        .x_label_area_size(50)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0f64..top, 0f64..top)?;
+    chart
+        .configure_mesh()
+        .x_desc(format!("{} (ms)", names[0]))
+        .y_desc("the other planner (ms)")
+        .label_style(("sans-serif", 15))
+        .draw()?;
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(0.0, 0.0), (top, top)],
+            BLACK.stroke_width(1),
+        )))?
+        .label("equal time")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+    let limit = RGBColor(200, 40, 40);
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(0.0, 0.0), (top / 1.2, top)],
+            limit.stroke_width(1),
+        )))?
+        .label("1.2 times")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], limit));
+    let colours = [RGBColor(70, 120, 190), RGBColor(60, 160, 90), RGBColor(150, 90, 180)];
+    for (i, name) in names.iter().enumerate().skip(1) {
+        let c = colours[(i - 1) % colours.len()];
+        chart
+            .draw_series(
+                trials
+                    .iter()
+                    .map(|t| Circle::new((t.median_ms[0], t.median_ms[i]), 4, c.filled())),
+            )?
+            .label(name.as_str())
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()?;
+    root.present()
+        .with_context(|| format!("while writing {}", path.display()))?;
     Ok(())
 }
