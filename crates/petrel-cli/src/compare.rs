@@ -3,7 +3,7 @@
 //! compare within one run whatever else the machine does (a slower minute
 //! slows both). The first planner is the reference of every ratio.
 
-use crate::{failures_text, load_config, plot, progress_bar, write_json, FlightArgs};
+use crate::{failures_text, load_config, plot, progress_bar, write_json, FlightArgs, TrialRange};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use petrel_core::eval::{run_trial, EvalResult, TimeStats, TrialSummary};
@@ -27,12 +27,8 @@ pub struct CompareArgs {
     /// Planner settings (TOML, one table per planner).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Number of seeds (0..N-1).
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
-    seeds: u64,
-    /// Trials per seed (0..M-1).
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
-    trials: u64,
+    #[command(flatten)]
+    range: TrialRange,
     /// Output directory: <scenario>--<planner>.json for each pair (as
     /// `petrel eval` writes them), <scenario>--compare.json and
     /// <scenario>--compare.png (each trial's medians against the first
@@ -141,6 +137,10 @@ fn percentile(v: &[f64], q: f64) -> f64 {
 }
 
 pub fn run(a: CompareArgs) -> Result<()> {
+    let TrialRange {
+        seeds,
+        trials: per_seed,
+    } = a.range;
     let mut names: Vec<String> = Vec::new();
     for p in &a.planners {
         if names.contains(p) {
@@ -162,7 +162,7 @@ pub fn run(a: CompareArgs) -> Result<()> {
         .map(|n| registry::build(n, &config).with_context(|| format!("while building {n}")))
         .collect::<Result<Vec<_>>>()?;
     let options = a.flight.options();
-    let per_scenario = a.seeds * a.trials * names.len() as u64;
+    let per_scenario = seeds * per_seed * names.len() as u64;
     let bar = progress_bar(
         per_scenario * scenarios.len() as u64,
         format!("{} on {} scenario(s)", names.join(" vs "), scenarios.len()),
@@ -173,8 +173,8 @@ pub fn run(a: CompareArgs) -> Result<()> {
         let mut results: Vec<Vec<TrialSummary>> = vec![Vec::new(); names.len()];
         let mut paired = Vec::new();
         let mut j = 0usize;
-        for seed in 0..a.seeds {
-            for trial in 0..a.trials {
+        for seed in 0..seeds {
+            for trial in 0..per_seed {
                 // Rotate who flies first, so neither always has the warmer
                 // caches or the quieter second.
                 let order: Vec<usize> = (0..names.len()).map(|i| (i + j) % names.len()).collect();
@@ -206,9 +206,7 @@ pub fn run(a: CompareArgs) -> Result<()> {
         let evals: Vec<EvalResult> = names
             .iter()
             .zip(results)
-            .map(|(n, trials)| {
-                EvalResult::aggregate(&scenario.name, n, a.seeds, a.trials, trials).with_options(&options)
-            })
+            .map(|(n, trials)| EvalResult::aggregate(&scenario.name, n, seeds, per_seed, trials).with_options(&options))
             .collect();
         for e in &evals {
             write_json(&a.out.join(format!("{}--{}.json", scenario.name, e.planner)), e)?;
@@ -261,15 +259,15 @@ pub fn run(a: CompareArgs) -> Result<()> {
             bar.suspend(|| eprintln!("{line}"));
         }
         let png = a.out.join(format!("{}--compare.png", scenario.name));
-        ratio_plot(&png, &scenario.name, &names, &paired, a.seeds, a.trials)?;
+        ratio_plot(&png, &scenario.name, &names, &paired, seeds, per_seed)?;
         let path = a.out.join(format!("{}--compare.json", scenario.name));
         write_json(
             &path,
             &Comparison {
                 scenario: scenario.name.clone(),
                 reference: names[0].clone(),
-                seeds: a.seeds,
-                trials_per_seed: a.trials,
+                seeds,
+                trials_per_seed: per_seed,
                 planners,
                 trials: paired,
             },

@@ -129,16 +129,23 @@ struct PlannerArgs {
     config: Option<PathBuf>,
 }
 
+/// Which trials are flown: seeds 0..N-1, trials 0..M-1 of each.
+#[derive(Args, Clone, Copy)]
+pub(crate) struct TrialRange {
+    /// Number of seeds (0..N-1).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    pub seeds: u64,
+    /// Trials per seed (0..M-1).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
+    pub trials: u64,
+}
+
 #[derive(Args)]
 struct EvalArgs {
     #[command(flatten)]
     planner: PlannerArgs,
-    /// Number of seeds (0..N-1).
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
-    seeds: u64,
-    /// Trials per seed (0..M-1).
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
-    trials: u64,
+    #[command(flatten)]
+    range: TrialRange,
     /// Where to write the result JSON.
     #[arg(long, short)]
     out: PathBuf,
@@ -347,7 +354,7 @@ fn eval(a: EvalArgs) -> Result<()> {
     // Build once up front so that a bad name or setting fails before any work.
     registry::build(&a.planner.planner, &config)?;
     let bar = progress_bar(
-        a.seeds * a.trials,
+        a.range.seeds * a.range.trials,
         format!("{} on {}", a.planner.planner, scenario.name),
         a.quiet,
     );
@@ -356,8 +363,8 @@ fn eval(a: EvalArgs) -> Result<()> {
         &scenario,
         &a.planner.planner,
         &config,
-        a.seeds,
-        a.trials,
+        a.range.seeds,
+        a.range.trials,
         &options,
         &bar,
     )?;
