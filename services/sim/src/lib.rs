@@ -91,8 +91,6 @@ fn detections(sim: &mut Simulator, d: &str, seq: u64, t: f64) -> pb::Detections 
     }
 }
 
-/// Subscribes to the commands and the plans, announces the simulator, waits
-/// for the services and sets the goal: a mission's common start.
 /// Sets drone `d`'s goal as an operator does, by the sampler's
 /// `petrel/<d>/goal/set` query, asking again until the sampler answers (a
 /// lossy link can lose the query or its answer; a goal that was only put
@@ -108,6 +106,7 @@ async fn set_goal(session: &Session, d: &str, goal: &[f64], limit: Duration, shu
     let mut asked = 0;
     while started.elapsed() < limit && !shutdown.is_set() {
         asked += 1;
+        let asking = Instant::now();
         let replies = session
             .get(&key)
             .payload(petrel_msgs::encode(&m))
@@ -131,6 +130,17 @@ async fn set_goal(session: &Session, d: &str, goal: &[f64], limit: Duration, shu
             };
         }
         tracing::warn!("{d}: no answer to the goal within {GOAL_ANSWER_WAIT:?}, asking again");
+        // No sampler matched (zenoh ends the query at once) or the answer
+        // was lost: wait out the asking's time before the next, so that a
+        // missing sampler is not asked in a busy loop.
+        let rest = GOAL_ANSWER_WAIT.saturating_sub(asking.elapsed());
+        tokio::select! {
+            _ = shutdown.wait() => {}
+            _ = tokio::time::sleep(rest) => {}
+        }
+    }
+    if shutdown.is_set() {
+        bail!("stopped while setting the goal of {d}");
     }
     bail!("the sampler of {d} did not answer the goal {goal:?} in {asked} askings over {limit:?} ({key})")
 }
@@ -138,6 +148,8 @@ async fn set_goal(session: &Session, d: &str, goal: &[f64], limit: Duration, shu
 /// How long one asking of the goal waits for the sampler's answer.
 const GOAL_ANSWER_WAIT: Duration = Duration::from_millis(500);
 
+/// Subscribes to the commands and the plans, announces the simulator, waits
+/// for the services and sets the goal: a mission's common start.
 async fn start(
     session: &Session,
     config: &SimConfig,
