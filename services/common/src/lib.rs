@@ -301,6 +301,36 @@ where
     )
 }
 
+/// What one query got back first.
+#[derive(Debug)]
+pub enum Answer {
+    /// A reply's payload.
+    Replied(Vec<u8>),
+    /// An error reply: the queryable's reason.
+    Refused(String),
+    /// No reply within the wait (no queryable matched, or it was lost).
+    Nothing,
+}
+
+/// Asks `key` once (with `payload`) and waits up to `wait` for the first
+/// reply: the operator's commands (`petrel-ctl`) and the simulator's goal.
+pub async fn ask_once(session: &Session, key: &str, payload: Option<Vec<u8>>, wait: Duration) -> Result<Answer> {
+    let mut get = session.get(key).timeout(wait);
+    if let Some(p) = payload {
+        get = get.payload(p);
+    }
+    let replies = get.await.zctx(|| format!("querying {key}"))?;
+    Ok(
+        match tokio::time::timeout(wait + Duration::from_millis(500), replies.recv_async()).await {
+            Ok(Ok(r)) => match r.result() {
+                Ok(s) => Answer::Replied(s.payload().to_bytes().into_owned()),
+                Err(e) => Answer::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).to_string()),
+            },
+            _ => Answer::Nothing,
+        },
+    )
+}
+
 /// [`accept`] on a payload's bytes (the services' logic is tested this way,
 /// with no network).
 pub fn accept_bytes<M, T>(

@@ -6,7 +6,7 @@ pub mod certs;
 
 use anyhow::{bail, Context, Result};
 use petrel_msgs::{keys, pb};
-use petrel_service::ZContext;
+use petrel_service::{ask_once, Answer, ZContext};
 use std::time::Duration;
 use zenoh::Session;
 
@@ -61,20 +61,10 @@ pub async fn set_goal(session: &Session, drone: &str, position: &[f64], timeout:
 /// reply) as an error with its reason; none within `timeout` as an error
 /// naming `who` did not answer.
 async fn ask(session: &Session, key: &str, payload: Option<Vec<u8>>, timeout: Duration, who: &str) -> Result<String> {
-    let mut get = session.get(key).timeout(timeout);
-    if let Some(p) = payload {
-        get = get.payload(p);
-    }
-    let replies = get.await.zctx(|| format!("querying {key}"))?;
-    match tokio::time::timeout(timeout + Duration::from_millis(500), replies.recv_async()).await {
-        Ok(Ok(r)) => match r.result() {
-            Ok(s) => Ok(String::from_utf8_lossy(&s.payload().to_bytes()).to_string()),
-            Err(e) => bail!(
-                "the {who} refused: {}",
-                String::from_utf8_lossy(&e.payload().to_bytes())
-            ),
-        },
-        _ => bail!("no {who} answered {key} within {:.1} s", timeout.as_secs_f64()),
+    match ask_once(session, key, payload, timeout).await? {
+        Answer::Replied(bytes) => Ok(String::from_utf8_lossy(&bytes).to_string()),
+        Answer::Refused(why) => bail!("the {who} refused: {why}"),
+        Answer::Nothing => bail!("no {who} answered {key} within {:.1} s", timeout.as_secs_f64()),
     }
 }
 

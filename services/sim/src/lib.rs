@@ -25,7 +25,7 @@ use petrel_core::planner::StageTimes;
 use petrel_core::scenario::Scenario;
 use petrel_core::sim::Simulator;
 use petrel_msgs::{keys, pb};
-use petrel_service::{accept, announce, put, wait_for_services, Shutdown, Stats, ZContext};
+use petrel_service::{accept, announce, ask_once, put, wait_for_services, Answer, Shutdown, Stats, ZContext};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 use zenoh::Session;
@@ -107,27 +107,15 @@ async fn set_goal(session: &Session, d: &str, goal: &[f64], limit: Duration, shu
     while started.elapsed() < limit && !shutdown.is_set() {
         asked += 1;
         let asking = Instant::now();
-        let replies = session
-            .get(&key)
-            .payload(petrel_msgs::encode(&m))
-            .timeout(GOAL_ANSWER_WAIT)
-            .await
-            .zctx(|| format!("querying {key}"))?;
-        if let Ok(Ok(r)) =
-            tokio::time::timeout(GOAL_ANSWER_WAIT + Duration::from_millis(100), replies.recv_async()).await
-        {
-            return match r.result() {
-                Ok(_) => {
-                    if asked > 1 {
-                        tracing::warn!("{d}: the sampler took the goal at asking {asked}");
-                    }
-                    Ok(())
+        match ask_once(session, &key, Some(petrel_msgs::encode(&m)), GOAL_ANSWER_WAIT).await? {
+            Answer::Replied(_) => {
+                if asked > 1 {
+                    tracing::warn!("{d}: the sampler took the goal at asking {asked}");
                 }
-                Err(e) => bail!(
-                    "the sampler of {d} refused the goal {goal:?}: {}",
-                    String::from_utf8_lossy(&e.payload().to_bytes())
-                ),
-            };
+                return Ok(());
+            }
+            Answer::Refused(why) => bail!("the sampler of {d} refused the goal {goal:?}: {why}"),
+            Answer::Nothing => {}
         }
         tracing::warn!("{d}: no answer to the goal within {GOAL_ANSWER_WAIT:?}, asking again");
         // No sampler matched (zenoh ends the query at once) or the answer
