@@ -38,6 +38,13 @@ pub struct EdgeSettings {
     /// above 0.05 m/s), for the motion between control steps the linearised
     /// condition does not see (as the planners' `margins.extra`).
     pub moving_extra: f64,
+    /// The forecast's position uncertainty enters the clearance as
+    /// `min(uncertainty_cap, uncertainty_sigmas * sigma)`, as in the
+    /// planners' margins ([`crate::problem::MarginSettings`]): the filter
+    /// keeps what the plan keeps, and a forecast moved on past lost ones
+    /// (its sigma grown) is trusted less.
+    pub uncertainty_sigmas: f64,
+    pub uncertainty_cap: f64,
     pub gamma: f64,
     /// Deceleration used to brake to a hover (m/s^2).
     pub brake: f64,
@@ -52,6 +59,8 @@ impl EdgeSettings {
         non_negative("robot_radius", self.robot_radius)?;
         non_negative("filter_margin", self.filter_margin)?;
         non_negative("moving_extra", self.moving_extra)?;
+        non_negative("uncertainty_sigmas", self.uncertainty_sigmas)?;
+        non_negative("uncertainty_cap", self.uncertainty_cap)?;
         check(self.gamma > 0.0 && self.gamma <= 1.0, "gamma", self.gamma, "in (0, 1]")?;
         positive("brake", self.brake)
     }
@@ -79,6 +88,8 @@ impl Default for EdgeSettings {
             robot_radius: 0.2,
             filter_margin: 0.1,
             moving_extra: 0.02,
+            uncertainty_sigmas: 2.0,
+            uncertainty_cap: 0.25,
             gamma: 0.5,
             brake: 3.0,
         }
@@ -204,7 +215,9 @@ impl EdgeController {
                 let n: Vec<f64> = p.iter().zip(c0).map(|(a, b)| (a - b) / r).collect();
                 let vo: Vec<f64> = c1.iter().zip(c0).map(|(a, b)| (a - b) / f.dt).collect();
                 let extra = if norm(&vo) > 0.05 { s.moving_extra } else { 0.0 };
-                let d = r - (s.robot_radius + o.radius + s.filter_margin + extra);
+                let sigma = o.sigma.first().copied().filter(|x| x.is_finite()).unwrap_or(0.0);
+                let unc = (s.uncertainty_sigmas * sigma).min(s.uncertainty_cap);
+                let d = r - (s.robot_radius + o.radius + s.filter_margin + extra + unc);
                 // d(p + dt v) ~ d + dt n.(v - vo) >= (1 - gamma) d
                 let b = dot(&n, &vo) - s.gamma * d / s.dt;
                 (d < 2.0).then_some((n, b))
@@ -291,5 +304,24 @@ mod tests {
         // Moving away is untouched.
         let away = e.safety_filter(&[0.0, 0.0], &[-1.0, 0.3], &f);
         assert_eq!(away, vec![-1.0, 0.3]);
+    }
+
+    #[test]
+    fn an_uncertain_forecast_widens_the_clearance_the_filter_keeps() {
+        let e = EdgeController::new(EdgeSettings::default(), 2);
+        // 1.0 m from the centre, static: clearance 0.2 beyond the 0.8 kept;
+        // 1 m/s toward it closes 0.1 per step, within gamma d = 0.1.
+        let mut f = forecast(vec![1.0, 0.0]);
+        assert_eq!(e.safety_filter(&[0.0, 0.0], &[1.0, 0.0], &f), vec![1.0, 0.0]);
+        // sigma 0.05 m: 2 sigma more kept (d = 0.1), so the same command
+        // is cut to gamma d / dt = 0.5 m/s.
+        f.obstacles[0].sigma = vec![0.05; 2];
+        let u = e.safety_filter(&[0.0, 0.0], &[1.0, 0.0], &f);
+        assert!((u[0] - 0.5).abs() < 1e-9, "{u:?}");
+        // A sigma past the cap counts as the cap (0.25): the drone inside
+        // it is backed away.
+        f.obstacles[0].sigma = vec![1.0; 2];
+        let u = e.safety_filter(&[0.0, 0.0], &[0.0, 0.0], &f);
+        assert!((u[0] + 0.25).abs() < 1e-9, "{u:?}");
     }
 }

@@ -73,6 +73,9 @@ struct Edge {
     position: Option<Vec<f64>>,
     /// The state estimate's time stamp (mission time).
     position_time: f64,
+    /// On the wall clock, the drone's motion since the estimate, dead-reckoned
+    /// from the edge's own commands (see [`Edge::present`]).
+    reckoning: Reckoning,
     /// The newest forecast and its time stamp (mission time).
     forecast: Option<(f64, ObstacleForecast)>,
     plan_seq: u64,
@@ -98,11 +101,33 @@ impl Edge {
         self.stamp_time = self.stamp_time.max(t);
     }
 
+    /// Where the drone is now, and the mission time of that: the latest
+    /// state estimate moved on by the commands flown since it arrived. On a
+    /// lossy link an estimate is often a step or two old, and the safety
+    /// filter's condition bounds the approach over *one* step from where the
+    /// drone is: judged from where it was, a drone closing on an obstacle at
+    /// the filter's limit eats the whole margin in two steps. On the mission
+    /// clock (lockstep: every command answers its own step's estimate) the
+    /// estimate as it is.
+    fn present(&mut self) -> (Vec<f64>, f64) {
+        let Some(p) = &self.position else {
+            return (Vec::new(), self.position_time);
+        };
+        if self.clock == EdgeClock::Mission {
+            return (p.clone(), self.position_time);
+        }
+        let r = &mut self.reckoning;
+        r.advance(Instant::now());
+        let p = p.iter().zip(&r.offset).map(|(a, b)| a + b).collect();
+        (p, self.position_time + r.seconds)
+    }
+
     fn command(&mut self, drone: &str, stats: &Stats) -> pb::VelocityCommand {
         let now = self.now();
-        let position = self.position.clone().unwrap_or_default();
-        let forecast = forecast_at(self.forecast.as_ref(), self.position_time).filter(|_| !position.is_empty());
+        let (position, position_time) = self.present();
+        let forecast = forecast_at(self.forecast.as_ref(), position_time).filter(|_| !position.is_empty());
         let (u, reason) = self.controller.command(now, &position, forecast.as_deref());
+        self.reckoning.velocity.clone_from(&u);
         let hover = matches!(reason, CommandReason::NoPlan | CommandReason::Stale);
         if self.last_reason != Some(reason) {
             match reason {
@@ -140,6 +165,53 @@ impl Edge {
     }
 }
 
+/// The drone's displacement since its latest state estimate, integrated
+/// from the edge's own commands (each held until the next), for at most
+/// [`Reckoning::MAX_SECONDS`]: past that the estimate is too old to move on
+/// (the plan has long gone stale and the edge brakes to a hover anyway).
+#[derive(Clone, Debug)]
+struct Reckoning {
+    offset: Vec<f64>,
+    seconds: f64,
+    /// Integrated up to this instant.
+    until: Instant,
+    /// The command in effect since `until`.
+    velocity: Vec<f64>,
+}
+
+impl Reckoning {
+    const MAX_SECONDS: f64 = 1.0;
+
+    fn new(dim: usize, now: Instant) -> Self {
+        Reckoning {
+            offset: vec![0.0; dim],
+            seconds: 0.0,
+            until: now,
+            velocity: vec![0.0; dim],
+        }
+    }
+
+    /// A new estimate arrived at `now`: nothing reckoned since.
+    fn restart(&mut self, now: Instant) {
+        self.offset.iter_mut().for_each(|x| *x = 0.0);
+        self.seconds = 0.0;
+        self.until = now;
+    }
+
+    fn advance(&mut self, now: Instant) {
+        let dt = now
+            .saturating_duration_since(self.until)
+            .as_secs_f64()
+            .min(Self::MAX_SECONDS - self.seconds)
+            .max(0.0);
+        for (o, v) in self.offset.iter_mut().zip(&self.velocity) {
+            *o += v * dt;
+        }
+        self.seconds += dt;
+        self.until = self.until.max(now);
+    }
+}
+
 /// The forecast the safety filter judges a position stamped `time` by: one
 /// of an older step (the newer one lost or late on the bus) moved on to the
 /// position's time, as the sampler plans — on a lossy link the newest
@@ -147,11 +219,14 @@ impl Edge {
 /// (a metre a second is 0.1 m a step). One newer than the position is kept
 /// as it is: the drone is in the present, not where its last estimate was
 /// (with the state frozen, taking the obstacles back to the estimate's time
-/// let an orbiting obstacle hit the hovering drone).
+/// let an orbiting obstacle hit the hovering drone). Moved on by at most the
+/// forecast's own span (`horizon * dt`): with the tracker silent for longer,
+/// its obstacles stay where it last predicted them, not carried off along
+/// their last velocity out of the filter's sight.
 fn forecast_at(forecast: Option<&(f64, ObstacleForecast)>, time: f64) -> Option<Cow<'_, ObstacleForecast>> {
     let (t, f) = forecast?;
     Some(if time > *t {
-        Cow::Owned(f.advanced(time - t))
+        Cow::Owned(f.advanced((time - t).min(f.horizon as f64 * f.dt)))
     } else {
         Cow::Borrowed(f)
     })
@@ -221,6 +296,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         stamp_time: f64::NEG_INFINITY,
         position: None,
         position_time: f64::NAN,
+        reckoning: Reckoning::new(config.dim, Instant::now()),
         forecast: None,
         plan_seq: 0,
         plan_time_s: 0.0,
@@ -377,6 +453,14 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                     edge.state_seq = st.stamp.seq;
                     edge.position = Some(st.position);
                     edge.position_time = st.stamp.time_s;
+                    edge.reckoning.restart(Instant::now());
+                    if edge.clock == EdgeClock::Wall {
+                        // A command from the new estimate at once (it is
+                        // the freshest view of the drone), whether or not
+                        // a plan answers it: its plan may be lost.
+                        let m = edge.command(d, &stats);
+                        emit(&m).await;
+                    }
                 }
             }
             s = obstacles.recv_async() => {
@@ -415,6 +499,35 @@ mod tests {
     use petrel_core::prediction::PredictedObstacle;
 
     #[test]
+    fn the_drone_is_dead_reckoned_from_its_commands_for_at_most_a_second() {
+        let t0 = Instant::now();
+        let at = |s: f64| t0 + Duration::from_secs_f64(s);
+        let mut r = Reckoning::new(2, t0);
+        r.velocity = vec![1.0, -0.5];
+        r.advance(at(0.1));
+        r.velocity = vec![0.0, 1.0];
+        r.advance(at(0.3));
+        assert!(
+            (r.offset[0] - 0.1).abs() < 1e-9 && (r.offset[1] - 0.15).abs() < 1e-9,
+            "{r:?}"
+        );
+        assert!((r.seconds - 0.3).abs() < 1e-9);
+        // Held for 5 s more: counted for 0.7 s only (1 s in all).
+        r.advance(at(5.3));
+        assert!(
+            (r.seconds - 1.0).abs() < 1e-9 && (r.offset[1] - 0.85).abs() < 1e-9,
+            "{r:?}"
+        );
+        // A new estimate: nothing reckoned, the command still in effect.
+        r.restart(at(5.3));
+        r.advance(at(5.4));
+        assert!(r.offset[0].abs() < 1e-12 && (r.offset[1] - 0.1).abs() < 1e-9, "{r:?}");
+        // A clock that goes back counts nothing.
+        r.advance(at(5.35));
+        assert!((r.offset[1] - 0.1).abs() < 1e-9, "{r:?}");
+    }
+
+    #[test]
     fn the_filter_judges_a_position_by_the_forecast_moved_to_its_time() {
         // An obstacle at x = 0 moving +x at 1 m/s, forecast at t = 1.0.
         let f = ObstacleForecast {
@@ -438,6 +551,9 @@ mod tests {
         // Two steps later (both newer forecasts lost): 0.2 m on.
         let later = forecast_at(Some(&held), 1.2).unwrap();
         assert!((later.obstacles[0].centers[0] - 0.2).abs() < 1e-12);
+        // Ten seconds later: moved on by the forecast's span only (0.2 s).
+        let silent = forecast_at(Some(&held), 11.0).unwrap();
+        assert!((silent.obstacles[0].centers[0] - 0.2).abs() < 1e-12, "{silent:?}");
         // The filter stops a command that holds the drone in the obstacle's
         // way there, which the stale forecast would have let through: the
         // drone 0.75 m ahead of the forecast's centre, 0.55 m of the moved

@@ -28,7 +28,7 @@ struct Args {
     /// A plan older than this (s) is stale [default: 0.3, or --settings'].
     #[arg(long)]
     stale_after: Option<f64>,
-    /// Edge settings (TOML: stale_after, dt, u_max, robot_radius, filter_margin, moving_extra, gamma, brake).
+    /// Edge settings (TOML: stale_after, dt, u_max, robot_radius, filter_margin, moving_extra, uncertainty_sigmas, uncertainty_cap, gamma, brake).
     #[arg(long)]
     settings: Option<std::path::PathBuf>,
     /// wall: a plan's age in wall time (a vehicle); mission: in the messages'
