@@ -265,7 +265,7 @@ impl GiProblem<'_> {
         // G^-1 n_j of each active row, and the Cholesky factor of
         // M = N' G^-1 N, kept up to date as rows join (recomputed when one leaves).
         let mut gn: Vec<Vec<f64>> = Vec::new();
-        let mut chol = IncrementalCholesky::default();
+        let mut chol = IncrementalCholesky::with_capacity(n.min(self.rows.len()));
         let mut slacks = Vec::with_capacity(self.rows.len());
         let mut hn = vec![0.0; n];
         let mut z = vec![0.0; n];
@@ -388,31 +388,74 @@ fn dual_step(mult: &[f64], r: &[f64]) -> (f64, usize) {
     (t1, drop)
 }
 
-/// A lower Cholesky factor that grows by one row at a time.
+/// A lower Cholesky factor that grows by one row at a time, its rows in
+/// one buffer at a fixed stride (row `i` holds `i + 1` entries from
+/// `i * stride`): every sweep of the solves and updates reads a row
+/// contiguously (rows kept as separate vectors made the back substitution,
+/// which walks a column, chase a pointer per entry: a quarter of the
+/// projection's time).
 #[derive(Default)]
 struct IncrementalCholesky {
-    /// Row-major rows of increasing length.
-    rows: Vec<Vec<f64>>,
+    stride: usize,
+    q: usize,
+    l: Vec<f64>,
+    /// Scratch for the new row.
+    new_row: Vec<f64>,
 }
 
 impl IncrementalCholesky {
+    /// Room for factors of up to `capacity` rows.
+    fn with_capacity(capacity: usize) -> Self {
+        IncrementalCholesky {
+            stride: capacity.max(1),
+            q: 0,
+            l: Vec::with_capacity(capacity.max(1) * 8),
+            new_row: Vec::with_capacity(capacity.max(1)),
+        }
+    }
+
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        self.q
+    }
+
+    fn row(&self, i: usize) -> &[f64] {
+        &self.l[i * self.stride..i * self.stride + i + 1]
+    }
+
     /// Adds the row/column `[col; diag]` of M; false when M stops being positive definite.
     fn push(&mut self, col: &[f64], diag: f64) -> bool {
-        let q = self.rows.len();
-        let mut l = vec![0.0; q + 1];
-        for i in 0..q {
-            let mut s = col[i];
-            for k in 0..i {
-                s -= self.rows[i][k] * l[k];
+        let q = self.q;
+        if q + 1 > self.stride {
+            // More rows than planned: re-lay the buffer at a wider stride.
+            let wider = (2 * self.stride).max(q + 1);
+            let mut l = vec![0.0; wider * (q + 1)];
+            for i in 0..q {
+                l[i * wider..i * wider + i + 1].copy_from_slice(self.row(i));
             }
-            l[i] = s / self.rows[i][i];
+            self.l = l;
+            self.stride = wider;
         }
-        let d = diag - l[..q].iter().map(|x| x * x).sum::<f64>();
+        let mut new_row = std::mem::take(&mut self.new_row);
+        new_row.clear();
+        for i in 0..q {
+            let r = self.row(i);
+            let s = col[i] - r[..i].iter().zip(&new_row).map(|(a, b)| a * b).sum::<f64>();
+            new_row.push(s / r[i]);
+        }
+        let d = diag - new_row.iter().map(|x| x * x).sum::<f64>();
         if d <= 1e-13 * diag.abs().max(1e-300) {
+            self.new_row = new_row;
             return false;
         }
-        l[q] = d.sqrt();
-        self.rows.push(l);
+        new_row.push(d.sqrt());
+        let start = q * self.stride;
+        if self.l.len() < start + self.stride {
+            self.l.resize(start + self.stride, 0.0);
+        }
+        self.l[start..start + q + 1].copy_from_slice(&new_row);
+        self.new_row = new_row;
+        self.q += 1;
         true
     }
 
@@ -421,22 +464,26 @@ impl IncrementalCholesky {
     /// (O(q^2), where refactoring would be O(q^3)); false when a pivot
     /// vanishes.
     fn remove(&mut self, k: usize) -> bool {
-        self.rows.remove(k);
-        let q = self.rows.len();
-        // Rows i >= k now have one entry too many, at column i + 1.
+        let s = self.stride;
+        // Rows after k move up one, keeping their entries: row i >= k then
+        // has one entry too many, at column i + 1.
+        for i in k + 1..self.q {
+            self.l.copy_within(i * s..i * s + i + 1, (i - 1) * s);
+        }
+        self.q -= 1;
+        let q = self.q;
         for c in k..q {
-            let (a, b) = (self.rows[c][c], self.rows[c][c + 1]);
+            let (a, b) = (self.l[c * s + c], self.l[c * s + c + 1]);
             let rr = a.hypot(b);
             if rr.is_nan() || rr <= 1e-150 {
                 return false;
             }
             let (cs, sn) = (a / rr, b / rr);
-            for row in self.rows[c..].iter_mut() {
-                let (x, y) = (row[c], row[c + 1]);
-                row[c] = cs * x + sn * y;
-                row[c + 1] = -sn * x + cs * y;
+            for r in c..q {
+                let (x, y) = (self.l[r * s + c], self.l[r * s + c + 1]);
+                self.l[r * s + c] = cs * x + sn * y;
+                self.l[r * s + c + 1] = -sn * x + cs * y;
             }
-            self.rows[c].truncate(c + 1);
         }
         true
     }
@@ -444,7 +491,7 @@ impl IncrementalCholesky {
     /// Refactors M of size q from its lower entries `m(a, b)`, b <= a.
     #[cfg(test)]
     fn rebuild(&mut self, q: usize, m: impl Fn(usize, usize) -> f64) -> bool {
-        self.rows.clear();
+        self.q = 0;
         for a in 0..q {
             let col: Vec<f64> = (0..a).map(|b| m(a, b)).collect();
             if !self.push(&col, m(a, a)) {
@@ -454,22 +501,22 @@ impl IncrementalCholesky {
         true
     }
 
-    /// Solves `M x = b` in place.
+    /// Solves `M x = b` in place: `L y = b` by rows, then `L' x = y` by
+    /// rows of `L` too (each solved entry taken out of the ones above it).
     fn solve(&self, b: &mut [f64]) {
-        let q = self.rows.len();
+        let q = self.q;
         for i in 0..q {
-            let mut s = b[i];
-            for k in 0..i {
-                s -= self.rows[i][k] * b[k];
-            }
-            b[i] = s / self.rows[i][i];
+            let r = self.row(i);
+            let s = b[i] - r[..i].iter().zip(&b[..i]).map(|(x, y)| x * y).sum::<f64>();
+            b[i] = s / r[i];
         }
         for i in (0..q).rev() {
-            let mut s = b[i];
-            for k in i + 1..q {
-                s -= self.rows[k][i] * b[k];
+            let r = self.row(i);
+            let x = b[i] / r[i];
+            b[i] = x;
+            for (bk, lk) in b[..i].iter_mut().zip(&r[..i]) {
+                *bk -= lk * x;
             }
-            b[i] = s / self.rows[i][i];
         }
     }
 }
@@ -551,14 +598,14 @@ mod tests {
             (0..q).map(|k| a[i * q + k] * a[j * q + k]).sum::<f64>() + if i == j { 1.0 } else { 0.0 }
         };
         for k in 0..q {
-            let mut down = IncrementalCholesky::default();
+            let mut down = IncrementalCholesky::with_capacity(3);
             assert!(down.rebuild(q, m));
             assert!(down.remove(k));
             let keep: Vec<usize> = (0..q).filter(|&i| i != k).collect();
             let mut fresh = IncrementalCholesky::default();
             assert!(fresh.rebuild(q - 1, |x, y| m(keep[x], keep[y])));
-            for (r1, r2) in down.rows.iter().zip(&fresh.rows) {
-                assert_eq!(r1.len(), r2.len());
+            assert_eq!(down.len(), fresh.len());
+            for (r1, r2) in (0..down.len()).map(|i| (down.row(i), fresh.row(i))) {
                 for (x, y) in r1.iter().zip(r2) {
                     assert!((x - y).abs() < 1e-12, "drop {k}: {r1:?} vs {r2:?}");
                 }
