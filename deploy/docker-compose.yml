@@ -1,7 +1,11 @@
 # Petrel as one container per service on a zenoh router: the simulator plays
 # $SCENARIO (default dynamic-1) and writes its report to ./out.
 #   deploy/build-image.sh
-#   SCENARIO=dynamic-2 docker-compose -f deploy/docker-compose.yml up --abort-on-container-exit --exit-code-from sim
+#   SCENARIO=dynamic-2 docker-compose -f deploy/docker-compose.yml up --exit-code-from sim
+# (`--exit-code-from` stops everything when any container stops, the router
+# included; deploy/test-compose.sh starts them detached and waits for the
+# simulator instead, so a service that dies and is started again is survived
+# and reported.)
 # The projection service runs 3 replicas (`scale`; change it with
 # `--scale projector=N`). Docker networks carry no multicast: every service
 # connects to the router by name. The router (deploy/router.json5) admits only
@@ -14,6 +18,10 @@ x-petrel: &petrel
   image: petrel:latest
   depends_on: [router]
   init: true
+  # A service that dies is started again, as a deployment should (every
+  # session reconnects by itself; `tests/faults.rs`); the simulator, which
+  # ends with its mission, is not.
+  restart: on-failure
   stop_grace_period: 5s
   # Where every service connects (docker-compose.tls.yml: tls/router:7447).
   environment:
@@ -23,6 +31,10 @@ services:
   router:
     image: petrel:latest
     init: true
+    restart: on-failure
+    # Where it was, should it ever abort.
+    environment:
+      RUST_BACKTRACE: "1"
     command: ["petrel-router", "-c", "deploy/router.json5"]
   relay:
     <<: *petrel
@@ -48,6 +60,7 @@ services:
   sim:
     <<: *petrel
     depends_on: [router, relay, tracker, projector, sampler, edge]
+    restart: "no"
     command: ["petrel-sim", "--scenario", "scenarios/${SCENARIO:-dynamic-1}.toml", "--planner", "${PLANNER:-dsafempc}",
               "--wait-for", "relay,tracker,projector,sampler,edge", "--report", "/out/${SCENARIO:-dynamic-1}",
               "--cfg", "transport/auth/usrpwd/user:\"sim\"", "--cfg", "transport/auth/usrpwd/password:\"sim-secret\"",

@@ -24,10 +24,24 @@ fly() {
   local files=()
   for f in "$@"; do files+=(-f "$out/$f"); done
   rm -rf "$out/out"; mkdir -p "$out/out"
-  timeout 600 docker-compose -p "$project" "${files[@]}" up --abort-on-container-exit --exit-code-from sim \
-    2>&1 | grep -E 'sim_1|vehicle_1|ERROR|error' || true
+  # Detached, waiting for the simulator: the services restart on failure
+  # (the compose file), so one that dies is started again and the mission
+  # goes on, as deployed; `up --exit-code-from sim` would end it all.
+  docker-compose -p "$project" "${files[@]}" up -d >/dev/null 2>&1
+  timeout 600 docker wait "${project}_sim_1" >/dev/null 2>&1 || true
+  docker-compose -p "$project" "${files[@]}" logs --no-color 2>&1 | grep -E 'sim_1|vehicle_1|ERROR|error' || true
+  # Say which service died on the way, and how.
+  local c
+  for c in $(docker-compose -p "$project" "${files[@]}" ps -q 2>/dev/null); do
+    read -r restarts name < <(docker inspect -f '{{.RestartCount}} {{.Name}}' "$c")
+    if [ "${restarts:-0}" != "0" ]; then
+      echo "${name#/} died and was started again ${restarts} time(s); its log before:" >&2
+      docker logs --tail 30 "$c" 2>&1 | sed 's/^/    /' >&2 || true
+    fi
+  done
   local status
-  status=$(docker inspect -f '{{.State.ExitCode}}' "${project}_sim_1" 2>/dev/null || echo missing)
+  status=$(docker inspect -f '{{.State.Status}}:{{.State.ExitCode}}' "${project}_sim_1" 2>/dev/null || echo missing)
+  status="${status/exited:/}"
   local result="$out/out/$scenario/result.json"
   if [ "$status" != "0" ] || ! [ -f "$result" ]; then
     docker-compose -p "$project" "${files[@]}" logs --no-color --tail 40 sim router edge sampler >&2 || true
