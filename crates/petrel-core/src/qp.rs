@@ -392,8 +392,8 @@ fn dual_step(mult: &[f64], r: &[f64]) -> (f64, usize) {
 /// one buffer at a fixed stride (row `i` holds `i + 1` entries from
 /// `i * stride`): every sweep of the solves and updates reads a row
 /// contiguously (rows kept as separate vectors made the back substitution,
-/// which walks a column, chase a pointer per entry: a quarter of the
-/// projection's time).
+/// which walks a column, chase a pointer per entry; measured, the change
+/// bought no projection time, but it allocates no row per push).
 #[derive(Default)]
 struct IncrementalCholesky {
     stride: usize,
@@ -409,7 +409,7 @@ impl IncrementalCholesky {
         IncrementalCholesky {
             stride: capacity.max(1),
             q: 0,
-            l: Vec::with_capacity(capacity.max(1) * 8),
+            l: Vec::new(),
             new_row: Vec::with_capacity(capacity.max(1)),
         }
     }
