@@ -25,6 +25,7 @@ fn common<'a>(a: &'a [f64], b: &'a [f64]) -> (DVectorView<'a, f64>, DVectorView<
 }
 
 /// Euclidean norm.
+#[inline]
 pub fn norm(v: &[f64]) -> f64 {
     match v.len() {
         2 => Vector2::from_column_slice(v).norm(),
@@ -34,6 +35,7 @@ pub fn norm(v: &[f64]) -> f64 {
 }
 
 /// `|a - b|`.
+#[inline]
 pub fn dist(a: &[f64], b: &[f64]) -> f64 {
     match (a.len(), b.len()) {
         (2, 2) => Vector2::from_column_slice(a).metric_distance(&Vector2::from_column_slice(b)),
@@ -45,7 +47,15 @@ pub fn dist(a: &[f64], b: &[f64]) -> f64 {
     }
 }
 
+/// `|a - b|^2`, without the square root (for comparisons against a squared
+/// radius).
+#[inline]
+pub fn dist2(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
 /// Dot product.
+#[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     match (a.len(), b.len()) {
         (2, 2) => Vector2::from_column_slice(a).dot(&Vector2::from_column_slice(b)),

@@ -189,10 +189,9 @@ impl PlanningProblem {
     }
 
     /// `d_j(p, k)` for every keep-out.
-    pub fn clearances(&self, p: &[f64], k: usize) -> impl Iterator<Item = f64> + '_ {
-        let p = p.to_vec();
+    pub fn clearances<'a>(&'a self, p: &'a [f64], k: usize) -> impl Iterator<Item = f64> + 'a {
         self.keepouts
             .iter()
-            .map(move |o| crate::geometry::dist(&p, o.center(k)) - o.required[k])
+            .map(move |o| crate::geometry::dist(p, o.center(k)) - o.required[k])
     }
 }

@@ -17,7 +17,7 @@
 //! flagged unsafe. `safe` is only set when the returned trajectory satisfies
 //! the true nonlinear constraints.
 
-use crate::geometry::{dist, dot, norm, perpendicular};
+use crate::geometry::{dist, dist2, dot, norm, perpendicular};
 use crate::problem::PlanningProblem;
 use crate::settings::{check, non_negative, positive, SettingsError};
 use crate::trajectory::Trajectory;
@@ -157,7 +157,7 @@ pub enum ProjectionError {
 /// remote one over the bus (services).
 pub trait Projector: Send {
     /// Projects `target` (tau~); `warm` is the linearisation point (defaults
-    /// to the target).
+    /// to the rollout of the target's controls from `p_0`).
     fn project(
         &mut self,
         problem: &PlanningProblem,
@@ -325,11 +325,22 @@ fn u_index(dim: usize, horizon: usize, k: usize, a: usize) -> usize {
 fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Trajectory) -> Vec<Row> {
     let (dim, horizon) = (problem.dim, problem.horizon);
     let mut rows = Vec::new();
+    let mut d = Vec::with_capacity(horizon + 1);
     for (j, o) in problem.keepouts.iter().enumerate() {
+        // The clearances first: an obstacle beyond the neighbourhood at
+        // every knot (most of a large structure) costs no allocation.
+        let near = (1..=horizon).any(|k| {
+            let reach = o.required[k] + settings.neighbourhood;
+            dist2(lin.position(k), o.center(k)) < reach * reach
+        });
+        if !near {
+            continue;
+        }
+        d.clear();
+        d.extend((0..=horizon).map(|k| dist(lin.position(k), o.center(k)) - o.required[k]));
         let offsets: Vec<Vec<f64>> = (0..=horizon)
             .map(|k| lin.position(k).iter().zip(o.center(k)).map(|(p, c)| p - c).collect())
             .collect();
-        let d: Vec<f64> = (0..=horizon).map(|k| norm(&offsets[k]) - o.required[k]).collect();
         let mut k = 1;
         while k <= horizon {
             if d[k] >= 0.0 {
@@ -584,7 +595,10 @@ pub fn true_violation(problem: &PlanningProblem, t: &Trajectory, with_dynamics: 
                 .max(p[a] - problem.bounds_max[a]);
         }
         for o in &problem.keepouts {
-            worst = worst.max(o.required[k] - dist(p, o.center(k)));
+            // Only a point inside a keep-out can raise `worst` above 0.
+            if dist2(p, o.center(k)) < o.required[k] * o.required[k] {
+                worst = worst.max(o.required[k] - dist(p, o.center(k)));
+            }
         }
     }
     worst.max(0.0)
@@ -788,14 +802,22 @@ fn project_with<B: QpBackend>(
     } else {
         target
     };
-    let mut run = scp(
-        backend,
-        problem,
-        settings,
-        target,
-        warm.unwrap_or(target).clone(),
-        false,
-    );
+    // A cold start (no previous projection to linearise at) is linearised at
+    // the rollout of the target's controls from `p_0`, not at the target's
+    // positions: a sample ties its positions to its controls only loosely,
+    // and half-spaces taken at knots no control sequence can reach rarely
+    // admit one that can (measured on `static`: the target's linearisation
+    // had no solution in 800 of 816 cold starts, each paying a
+    // least-violation QP; the rollout's in 28). Where the rollout's QP has no
+    // solution either, the least-violation QP still comes first, as before:
+    // restarting from the hover instead was faster still but, in front of a
+    // wide obstacle, left the plan stuck behind the hover's half-spaces
+    // (tests/projection.rs `line_through_a_static_obstacle_goes_around_it`).
+    let lin = match warm {
+        Some(w) => w.clone(),
+        None => Trajectory::from_controls(&problem.p0, target.controls.clone(), problem.dt),
+    };
+    let mut run = scp(backend, problem, settings, target, lin, false);
     if run.violation > tol && !settings.past_deadline() {
         // Linearised where the iterate cuts through several obstacles, the
         // half-spaces can contradict each other. Restart at the hover

@@ -14,27 +14,45 @@ pub fn clearance(p: &[f64], center: &[f64], required: f64) -> f64 {
     dist(p, center) - required
 }
 
+/// Keep-outs whose clearance exceeds the smallest by more than this many
+/// `1/kappa` weigh `exp(-40) < 2^-57` of the nearest one in the log-sum-exp:
+/// below the resolution of a sum that already holds a 1, so they are left
+/// out of `h` and its gradient (with 100 obstacles, most of them are).
+const NEGLIGIBLE_EXPONENT: f64 = 40.0;
+
+/// `h(p, k)`, its gradient with respect to `p` written into `grad`, without
+/// allocating. With no obstacles `h` is `+inf` and the gradient zero.
+fn safety_into(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64, grad: &mut [f64]) -> f64 {
+    grad.iter_mut().for_each(|g| *g = 0.0);
+    let m = problem.clearances(p, k).fold(f64::INFINITY, f64::min);
+    if problem.keepouts.is_empty() {
+        return f64::INFINITY;
+    }
+    // Stable log-sum-exp around the smallest clearance.
+    let mut total = 0.0;
+    for o in &problem.keepouts {
+        let c = o.center(k);
+        let r = dist(p, c);
+        let x = kappa * (r - o.required[k] - m);
+        if x > NEGLIGIBLE_EXPONENT {
+            continue;
+        }
+        let w = (-x).exp();
+        total += w;
+        let r = r.max(1e-12);
+        for a in 0..grad.len() {
+            grad[a] += w * (p[a] - c[a]) / r;
+        }
+    }
+    grad.iter_mut().for_each(|g| *g /= total);
+    m - total.ln() / kappa
+}
+
 /// `h(p, k)` and its gradient with respect to `p`. With no obstacles `h` is
 /// `+inf` and the gradient zero.
 pub fn safety_function_with_gradient(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64) -> (f64, Vec<f64>) {
-    let dim = p.len();
-    let mut grad = vec![0.0; dim];
-    if problem.keepouts.is_empty() {
-        return (f64::INFINITY, grad);
-    }
-    let ds: Vec<f64> = problem.clearances(p, k).collect();
-    // Stable log-sum-exp around the smallest clearance.
-    let m = ds.iter().cloned().fold(f64::INFINITY, f64::min);
-    let weights: Vec<f64> = ds.iter().map(|d| (-kappa * (d - m)).exp()).collect();
-    let total: f64 = weights.iter().sum();
-    let h = m - total.ln() / kappa;
-    for (o, w) in problem.keepouts.iter().zip(&weights) {
-        let c = o.center(k);
-        let r = dist(p, c).max(1e-12);
-        for a in 0..dim {
-            grad[a] += (w / total) * (p[a] - c[a]) / r;
-        }
-    }
+    let mut grad = vec![0.0; p.len()];
+    let h = safety_into(problem, p, k, kappa, &mut grad);
     (h, grad)
 }
 
@@ -49,16 +67,29 @@ fn rollout(problem: &PlanningProblem, controls: &[f64]) -> Trajectory {
     Trajectory::from_controls(&problem.p0, controls.to_vec(), problem.dt)
 }
 
+/// `h` at every knot of `t` (`H+1`) and its position gradients
+/// (`(H+1) x dim`), in one pass over the obstacles per knot.
+fn safety_along(problem: &PlanningProblem, t: &Trajectory, kappa: f64) -> (Vec<f64>, Vec<f64>) {
+    let dim = t.dim;
+    let mut grads = vec![0.0; (t.horizon + 1) * dim];
+    let h = (0..=t.horizon)
+        .map(|k| safety_into(problem, t.position(k), k, kappa, &mut grads[k * dim..(k + 1) * dim]))
+        .collect();
+    (h, grads)
+}
+
+/// `psi_h(k) = h(k+1) - (1 - gamma) h(k)` from `h` at every knot.
+fn cbf_from(h: &[f64], gamma: f64) -> Vec<f64> {
+    h.windows(2).map(|w| w[1] - (1.0 - gamma) * w[0]).collect()
+}
+
 /// `psi_h(k)` for `k = 0..H-1`; all zero when there is no obstacle.
 pub fn cbf_condition(problem: &PlanningProblem, controls: &[f64], gamma: f64, kappa: f64) -> Vec<f64> {
     let t = rollout(problem, controls);
     if problem.keepouts.is_empty() {
         return vec![0.0; t.horizon];
     }
-    let h: Vec<f64> = (0..=t.horizon)
-        .map(|k| safety_function(problem, t.position(k), k, kappa))
-        .collect();
-    (0..t.horizon).map(|k| h[k + 1] - (1.0 - gamma) * h[k]).collect()
+    cbf_from(&safety_along(problem, &t, kappa).0, gamma)
 }
 
 /// The CLF `V(p)`: `|p - g|^2`, or `T(p)^2` with `T` the geodesic distance
@@ -111,26 +142,28 @@ fn positions_to_controls(gpos: &[f64], dim: usize, horizon: usize, dt: f64) -> V
 
 /// `d/du sum_k w_k psi_h(k)`.
 pub fn cbf_gradient(problem: &PlanningProblem, controls: &[f64], gamma: f64, kappa: f64, weights: &[f64]) -> Vec<f64> {
-    let dim = problem.dim;
     let t = rollout(problem, controls);
-    let mut gpos = vec![0.0; (t.horizon + 1) * dim];
     if problem.keepouts.is_empty() {
-        return vec![0.0; t.horizon * dim];
+        return vec![0.0; t.horizon * problem.dim];
     }
-    let grads: Vec<Vec<f64>> = (0..=t.horizon)
-        .map(|k| safety_function_with_gradient(problem, t.position(k), k, kappa).1)
-        .collect();
-    for k in 0..t.horizon {
+    cbf_gradient_from(problem, &safety_along(problem, &t, kappa).1, gamma, weights)
+}
+
+/// [`cbf_gradient`] from the position gradients of `h` at every knot.
+fn cbf_gradient_from(problem: &PlanningProblem, grads: &[f64], gamma: f64, weights: &[f64]) -> Vec<f64> {
+    let (dim, horizon) = (problem.dim, weights.len());
+    let mut gpos = vec![0.0; (horizon + 1) * dim];
+    for k in 0..horizon {
         let w = weights[k];
         if w == 0.0 {
             continue;
         }
         for a in 0..dim {
-            gpos[(k + 1) * dim + a] += w * grads[k + 1][a];
-            gpos[k * dim + a] -= w * (1.0 - gamma) * grads[k][a];
+            gpos[(k + 1) * dim + a] += w * grads[(k + 1) * dim + a];
+            gpos[k * dim + a] -= w * (1.0 - gamma) * grads[k * dim + a];
         }
     }
-    positions_to_controls(&gpos, dim, t.horizon, problem.dt)
+    positions_to_controls(&gpos, dim, horizon, problem.dt)
 }
 
 /// `d/du sum_k w_k Phi_V(k)`.
@@ -173,14 +206,24 @@ pub fn guidance_terms(
     alpha: f64,
     kappa: f64,
 ) -> GuidanceTerms {
-    let psi = cbf_condition(problem, controls, gamma, kappa);
+    // `h` and its gradients once per knot, for both the condition and its
+    // gradient.
+    let t = rollout(problem, controls);
+    let (psi, cbf_grad) = if problem.keepouts.is_empty() {
+        (vec![0.0; t.horizon], vec![0.0; t.horizon * problem.dim])
+    } else {
+        let (h, grads) = safety_along(problem, &t, kappa);
+        let psi = cbf_from(&h, gamma);
+        let wc: Vec<f64> = psi.iter().map(|p| if *p < 0.0 { 1.0 } else { 0.0 }).collect();
+        let grad = cbf_gradient_from(problem, &grads, gamma, &wc);
+        (psi, grad)
+    };
     let phi = clf_condition(problem, controls, alpha);
-    let wc: Vec<f64> = psi.iter().map(|p| if *p < 0.0 { 1.0 } else { 0.0 }).collect();
     let wl: Vec<f64> = phi.iter().map(|p| if *p > 0.0 { 1.0 } else { 0.0 }).collect();
     GuidanceTerms {
         cbf_violation: psi.iter().map(|p| p.min(0.0)).sum(),
         clf_violation: phi.iter().map(|p| p.max(0.0)).sum(),
-        cbf_grad: cbf_gradient(problem, controls, gamma, kappa, &wc),
+        cbf_grad,
         clf_grad: clf_gradient(problem, controls, alpha, &wl),
     }
 }

@@ -336,8 +336,8 @@ impl ReverseProcess<'_> {
 
     /// Project: the projection (eq. 2) of every candidate. Each candidate is
     /// linearised at its previous projection (feasible, so its first QP is
-    /// too); the first time at the guided trajectory itself, which is also
-    /// the QP's target.
+    /// too); the first time at the rollout of the guided trajectory's
+    /// controls (the guided trajectory is the QP's target).
     fn project(&mut self, i: usize, tau: &mut [Trajectory]) -> Result<(), PlannerError> {
         let (s, problem, projector, record, deadline) = (
             self.s,
