@@ -75,6 +75,10 @@ pub enum Direction {
 pub struct Robot {
     pub radius: f64,
     pub u_max: f64,
+    /// Time constant (s) of the drone's first-order velocity response: it
+    /// reaches a commanded velocity `u` as `v' = (u - v) / tau`. 0: at once
+    /// (the single integrator the planners assume).
+    pub tau: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -96,6 +100,23 @@ pub struct Safety {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Sensing {
     pub position_noise: f64,
+}
+
+/// Wind that carries the drone: a mean (m/s, per axis) plus a gust, an
+/// Ornstein–Uhlenbeck process per axis with stationary standard deviation
+/// `gust` (m/s) and correlation time `gust_time` (s). All zero by default.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Disturbance {
+    pub wind_mean: Vec<f64>,
+    pub gust: f64,
+    pub gust_time: f64,
+}
+
+impl Disturbance {
+    /// No wind at all.
+    pub fn is_calm(&self) -> bool {
+        self.gust == 0.0 && self.wind_mean.iter().all(|w| *w == 0.0)
+    }
 }
 
 /// An orbiting sphere: a double integrator tracking its orbit with a PD law.
@@ -137,6 +158,7 @@ pub struct Scenario {
     pub task: Task,
     pub safety: Safety,
     pub sensing: Sensing,
+    pub disturbance: Disturbance,
     pub obstacles: Vec<ObstacleSpec>,
 }
 
@@ -156,6 +178,8 @@ struct RawScenario {
     safety: RawSafety,
     #[serde(default)]
     sensing: Option<RawSensing>,
+    #[serde(default)]
+    disturbance: Option<RawDisturbance>,
     #[serde(default, rename = "obstacle")]
     obstacles: Vec<toml::Table>,
 }
@@ -165,6 +189,8 @@ struct RawScenario {
 struct RawRobot {
     radius: f64,
     u_max: f64,
+    #[serde(default)]
+    tau: f64,
 }
 
 #[derive(Deserialize)]
@@ -192,6 +218,22 @@ struct RawSafety {
 struct RawSensing {
     #[serde(default)]
     position_noise: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDisturbance {
+    #[serde(default)]
+    wind_mean: Option<Vec<f64>>,
+    #[serde(default)]
+    gust: f64,
+    #[serde(default = "default_gust_time")]
+    gust_time: f64,
+}
+
+/// The gust's correlation time when a scenario does not give one (s).
+fn default_gust_time() -> f64 {
+    2.0
 }
 
 const STATIC_FIELDS: &[&str] = &["kind", "center", "radius"];
@@ -453,6 +495,7 @@ impl Scenario {
         let robot = Robot {
             radius: positive("robot.radius", raw.robot.radius)?,
             u_max: positive("robot.u_max", raw.robot.u_max)?,
+            tau: non_negative("robot.tau", raw.robot.tau)?,
         };
         let task = Task {
             start: vector("task.start", raw.task.start)?,
@@ -483,6 +526,21 @@ impl Scenario {
                 raw.sensing.map(|s| s.position_noise).unwrap_or(0.0),
             )?,
         };
+        let disturbance = match raw.disturbance {
+            None => Disturbance {
+                wind_mean: vec![0.0; dim],
+                gust: 0.0,
+                gust_time: default_gust_time(),
+            },
+            Some(d) => Disturbance {
+                wind_mean: match d.wind_mean {
+                    Some(w) => vector("disturbance.wind_mean", w)?,
+                    None => vec![0.0; dim],
+                },
+                gust: non_negative("disturbance.gust", d.gust)?,
+                gust_time: positive("disturbance.gust_time", d.gust_time)?,
+            },
+        };
         let obstacles = raw
             .obstacles
             .iter()
@@ -507,6 +565,7 @@ impl Scenario {
             task,
             safety,
             sensing,
+            disturbance,
             obstacles,
         };
         scenario.check_room(file)?;

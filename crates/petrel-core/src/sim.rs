@@ -1,5 +1,7 @@
 //! The simulator: the drone integrates the commanded velocity as sent (a
 //! command beyond `u_max` is recorded by the outcome checks, never clipped),
+//! or, in a realistic scenario, reaches it with the first-order response of
+//! `[robot] tau` while the wind of `[disturbance]` carries it;
 //! orbit obstacles are double integrators tracking their reference with the PD
 //! law, and obstacle measurements carry the scenario's noise. Every draw comes
 //! from the trial's one generator.
@@ -47,6 +49,12 @@ pub struct Simulator {
     drone_path: Vec<Vec<f64>>,
     rng: ChaCha8Rng,
     noise: Option<Normal<f64>>,
+    /// The drone's velocity (with `tau > 0` it lags the command).
+    velocity: Vec<f64>,
+    tau: f64,
+    disturbance: crate::scenario::Disturbance,
+    /// The gust's current value per axis (m/s).
+    gust: Vec<f64>,
 }
 
 impl Simulator {
@@ -71,6 +79,16 @@ impl Simulator {
         let drone_path = vec![world.start.clone()];
         let noise = (scenario.sensing.position_noise > 0.0)
             .then(|| Normal::new(0.0, scenario.sensing.position_noise).expect("validated noise"));
+        let mut rng = rng;
+        let disturbance = scenario.disturbance.clone();
+        // The gust starts from its stationary distribution (no draw when
+        // there is no gust: a calm scenario's draws are as before).
+        let gust = if disturbance.gust > 0.0 {
+            let n = Normal::new(0.0, disturbance.gust).expect("validated gust");
+            (0..scenario.dim).map(|_| n.sample(&mut rng)).collect()
+        } else {
+            vec![0.0; scenario.dim]
+        };
         Simulator {
             drone: world.start.clone(),
             world,
@@ -83,7 +101,21 @@ impl Simulator {
             drone_path,
             rng,
             noise,
+            velocity: vec![0.0; scenario.dim],
+            tau: scenario.robot.tau,
+            disturbance,
+            gust,
         }
+    }
+
+    /// Whether the drone flies exactly the commands (no lag, no wind).
+    fn ideal(&self) -> bool {
+        self.tau == 0.0 && self.disturbance.is_calm()
+    }
+
+    /// The drone's velocity now (the command it last flew when ideal).
+    pub fn drone_velocity(&self) -> &[f64] {
+        &self.velocity
     }
 
     pub fn time(&self) -> f64 {
@@ -149,6 +181,12 @@ impl Simulator {
         assert_eq!(first.len(), self.dim, "command has the wrong dimension");
         assert_eq!(second.len(), self.dim, "command has the wrong dimension");
         let switch = switch.clamp(0.0, self.dt);
+        if !self.ideal() {
+            self.fly_realistic(first, second, switch);
+            self.advance_obstacles();
+            return;
+        }
+        self.velocity.copy_from_slice(second);
         let from = self.drone.clone();
         // Position at time `tau` into the period.
         let at = |tau: f64| -> Vec<f64> {
@@ -176,6 +214,41 @@ impl Simulator {
         };
         self.drone_path[OBSTACLE_SUBSTEPS] = self.drone.clone();
         self.advance_obstacles();
+    }
+
+    /// One control period of realistic flight, sub-step by sub-step: the
+    /// command of each sub-step (`first` before `switch`, `second` after) is
+    /// reached with the first-order response (exactly integrated over the
+    /// sub-step), the wind's mean and gust are added to the velocity, and
+    /// the gust moves on as an exact Ornstein–Uhlenbeck step.
+    fn fly_realistic(&mut self, first: &[f64], second: &[f64], switch: f64) {
+        let h = self.dt / OBSTACLE_SUBSTEPS as f64;
+        let lag = (self.tau > 0.0).then(|| (-h / self.tau).exp());
+        let (sigma, corr) = (self.disturbance.gust, self.disturbance.gust_time);
+        let decay = (-h / corr).exp();
+        let kick = Normal::new(0.0, sigma * (1.0 - decay * decay).sqrt()).ok();
+        let mut p = self.drone.clone();
+        self.drone_path.clear();
+        self.drone_path.push(p.clone());
+        for s in 0..OBSTACLE_SUBSTEPS {
+            let u = if (s as f64 + 0.5) * h < switch { first } else { second };
+            for a in 0..self.dim {
+                let v = self.velocity[a];
+                let (moved, v_next) = match lag {
+                    Some(e) => (u[a] * h + (v - u[a]) * self.tau * (1.0 - e), u[a] + (v - u[a]) * e),
+                    None => (u[a] * h, u[a]),
+                };
+                p[a] += moved + h * (self.disturbance.wind_mean[a] + self.gust[a]);
+                self.velocity[a] = v_next;
+            }
+            if let (true, Some(n)) = (sigma > 0.0, &kick) {
+                for a in 0..self.dim {
+                    self.gust[a] = decay * self.gust[a] + n.sample(&mut self.rng);
+                }
+            }
+            self.drone_path.push(p.clone());
+        }
+        self.drone = p;
     }
 
     /// One control period in which the drone went to `to` by a path the
@@ -333,5 +406,78 @@ mod tests {
         sim.step(&[3.0, -2.0]); // beyond u_max: not clipped
         let p = sim.drone_position();
         assert!((p[0] - p0[0] - 0.3).abs() < 1e-12 && (p[1] - p0[1] + 0.2).abs() < 1e-12);
+    }
+
+    /// `static` with extra lines under `[robot]` and at the end.
+    fn realistic(robot: &str, tail: &str) -> Scenario {
+        let t = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/static.toml")).unwrap();
+        let t = t.replace("u_max = 1.0", &format!("u_max = 1.0\n{robot}")) + tail;
+        Scenario::parse(&t, "realistic.toml").unwrap()
+    }
+
+    #[test]
+    fn a_lagging_drone_reaches_the_command_with_its_time_constant() {
+        let tau = 0.15;
+        let s = realistic(&format!("tau = {tau}"), "");
+        let mut sim = Simulator::new(&s, 0, 0);
+        let start = sim.drone_position().to_vec();
+        sim.step(&[1.0, 0.0]);
+        // From a hover: x(t) = u (t - tau (1 - exp(-t / tau))).
+        let dt = s.dt;
+        let expect = dt - tau * (1.0 - (-dt / tau).exp());
+        assert!((sim.drone_position()[0] - start[0] - expect).abs() < 1e-12);
+        assert!((sim.drone_velocity()[0] - (1.0 - (-dt / tau).exp())).abs() < 1e-12);
+        assert!(expect < 0.6 * dt, "the lag is felt: {expect} m against {dt} m");
+        for _ in 0..20 {
+            sim.step(&[1.0, 0.0]);
+        }
+        assert!((sim.drone_velocity()[0] - 1.0).abs() < 1e-5);
+        // The judge's path within a period is the flown one, not a line.
+        let path = sim.last_step_drone_path();
+        assert_eq!(path.len(), OBSTACLE_SUBSTEPS + 1);
+        assert_eq!(path[OBSTACLE_SUBSTEPS], sim.drone_position());
+    }
+
+    #[test]
+    fn the_wind_carries_a_hovering_drone_and_its_gust_has_the_set_spread() {
+        let s = realistic("", "\n[disturbance]\nwind_mean = [0.2, 0.0]\n");
+        let mut sim = Simulator::new(&s, 0, 0);
+        let start = sim.drone_position().to_vec();
+        for _ in 0..10 {
+            sim.step(&[0.0, 0.0]);
+        }
+        // 1 s at 0.2 m/s along x, nothing across.
+        assert!((sim.drone_position()[0] - start[0] - 0.2).abs() < 1e-9);
+        assert!((sim.drone_position()[1] - start[1]).abs() < 1e-12);
+
+        let s = realistic("", "\n[disturbance]\ngust = 0.2\ngust_time = 1.0\n");
+        let fly = |seed| {
+            let mut sim = Simulator::new(&s, seed, 0);
+            let mut gusts = Vec::new();
+            for _ in 0..4000 {
+                sim.step(&[0.0, 0.0]);
+                gusts.push(sim.gust[0]);
+            }
+            (sim.drone_position().to_vec(), gusts)
+        };
+        let (end, gusts) = fly(3);
+        assert_eq!(fly(3).0, end, "a trial's gusts are its seed's");
+        assert_ne!(fly(4).0, end);
+        let mean = gusts.iter().sum::<f64>() / gusts.len() as f64;
+        let sd = (gusts.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / gusts.len() as f64).sqrt();
+        // 400 s of a 1 s correlation time: about 200 independent draws.
+        assert!((sd - 0.2).abs() < 0.04, "gust spread {sd} m/s, set 0.2");
+        assert!(mean.abs() < 0.06, "gust mean {mean} m/s");
+    }
+
+    #[test]
+    fn a_calm_scenario_flies_the_commands_exactly() {
+        let s = scenario();
+        assert!(s.disturbance.is_calm() && s.robot.tau == 0.0);
+        let mut sim = Simulator::new(&s, 0, 0);
+        let start = sim.drone_position().to_vec();
+        sim.step(&[0.5, -0.25]);
+        assert_eq!(sim.drone_position(), &[start[0] + 0.1 * 0.5, start[1] + 0.1 * -0.25][..]);
+        assert_eq!(sim.drone_velocity(), &[0.5, -0.25][..]);
     }
 }

@@ -253,3 +253,57 @@ fn io_and_syntax_errors_name_the_file() {
     let e = Scenario::parse("dim = \n", "broken.toml").unwrap_err();
     assert!(e.to_string().starts_with("broken.toml"));
 }
+
+#[test]
+fn realistic_flight_options_are_validated() {
+    // Defaults: no lag, no wind.
+    let s = Scenario::load(dir().join("static.toml")).unwrap();
+    assert_eq!(s.robot.tau, 0.0);
+    assert!(s.disturbance.is_calm());
+    let windy = |t: String| t + "\n[disturbance]\nwind_mean = [0.2, -0.1]\ngust = 0.2\n";
+    let s = Scenario::parse(&windy(text("static.toml")), "windy.toml").unwrap();
+    assert_eq!(s.disturbance.wind_mean, vec![0.2, -0.1]);
+    assert_eq!((s.disturbance.gust, s.disturbance.gust_time), (0.2, 2.0));
+    refused(
+        "static.toml",
+        |t| t.replace("u_max = 1.0", "u_max = 1.0\ntau = -0.1"),
+        None,
+        "robot.tau",
+    );
+    refused(
+        "static.toml",
+        |t| t + "\n[disturbance]\nwind_mean = [0.2, 0.1, 0.0]\n",
+        None,
+        "disturbance.wind_mean",
+    );
+    refused(
+        "static.toml",
+        |t| t + "\n[disturbance]\ngust = -0.2\n",
+        None,
+        "disturbance.gust",
+    );
+    refused(
+        "static.toml",
+        |t| t + "\n[disturbance]\ngust = 0.2\ngust_time = 0\n",
+        None,
+        "disturbance.gust_time",
+    );
+    refused(
+        "static.toml",
+        |t| t + "\n[disturbance]\nwind_mean = [nan, 0.0]\n",
+        None,
+        "disturbance.wind_mean",
+    );
+}
+
+#[test]
+fn realistic_variants_are_the_public_worlds_in_wind_with_lag_and_noise() {
+    for f in ["static", "dynamic-1", "dynamic-2", "dynamic-3", "turbine-3d"] {
+        let base = Scenario::load(dir().join(format!("{f}.toml"))).unwrap();
+        let s = Scenario::load(dir().join(format!("realistic/{f}.toml"))).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s.name, format!("realistic-{f}"));
+        assert_eq!((&s.obstacles, &s.task, &s.safety), (&base.obstacles, &base.task, &base.safety), "{f}");
+        assert_eq!((s.robot.tau, s.sensing.position_noise), (0.15, 0.03), "{f}");
+        assert_eq!((s.disturbance.gust, s.disturbance.wind_mean[1]), (0.2, 0.2), "{f}");
+    }
+}
