@@ -477,7 +477,10 @@ mod tests {
         let mut sim = Simulator::new(&s, 0, 0);
         let start = sim.drone_position().to_vec();
         sim.step(&[0.5, -0.25]);
-        assert_eq!(sim.drone_position(), &[start[0] + 0.1 * 0.5, start[1] + 0.1 * -0.25][..]);
+        assert_eq!(
+            sim.drone_position(),
+            &[start[0] + 0.1 * 0.5, start[1] + 0.1 * -0.25][..]
+        );
         assert_eq!(sim.drone_velocity(), &[0.5, -0.25][..]);
     }
 }

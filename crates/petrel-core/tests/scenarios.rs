@@ -302,7 +302,11 @@ fn realistic_variants_are_the_public_worlds_in_wind_with_lag_and_noise() {
         let base = Scenario::load(dir().join(format!("{f}.toml"))).unwrap();
         let s = Scenario::load(dir().join(format!("realistic/{f}.toml"))).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(s.name, format!("realistic-{f}"));
-        assert_eq!((&s.obstacles, &s.task, &s.safety), (&base.obstacles, &base.task, &base.safety), "{f}");
+        assert_eq!(
+            (&s.obstacles, &s.task, &s.safety),
+            (&base.obstacles, &base.task, &base.safety),
+            "{f}"
+        );
         assert_eq!((s.robot.tau, s.sensing.position_noise), (0.15, 0.03), "{f}");
         assert_eq!((s.disturbance.gust, s.disturbance.wind_mean[1]), (0.2, 0.2), "{f}");
     }
