@@ -52,7 +52,8 @@ impl Default for MpcOnlySettings {
 
 /// `mpc-only`: the projection alone, no diffusion. The reference is the
 /// straight line toward the goal; the linearisation point is the previous plan
-/// shifted by one step (which keeps the side of each obstacle), or the line.
+/// shifted by one step (which keeps the side of each obstacle), or the
+/// rollout of the line's controls (the projection's cold start).
 pub struct MpcOnly {
     settings: MpcOnlySettings,
     projector: Box<dyn Projector>,

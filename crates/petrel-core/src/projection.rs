@@ -343,7 +343,9 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
             .collect();
         let mut k = 1;
         while k <= horizon {
-            if d[k] >= 0.0 {
+            // A non-finite knot counts as outside (and gets no row), so
+            // that the scan always moves on; the true check judges it.
+            if d[k] >= 0.0 || d[k].is_nan() {
                 if d[k] < settings.neighbourhood {
                     let n: Vec<f64> = offsets[k].iter().map(|x| x / (d[k] + o.required[k])).collect();
                     rows.push(row(j, k, n, o.center(k), o.required[k], settings.row_backoff));
@@ -711,7 +713,8 @@ fn scp<B: QpBackend>(
     };
     if settings.past_deadline() {
         // Past the deadline before any QP: the linearisation point itself
-        // (the candidate's previous projection, or the target), judged.
+        // (the candidate's previous projection, or the rollout of the
+        // target's controls), judged.
         run.violation = true_violation(problem, &lin, settings.with_dynamics);
         if run.violation <= tol && lin.is_finite() {
             run.status = ProjectionStatus::Solved;
@@ -788,6 +791,20 @@ fn project_with<B: QpBackend>(
     warm: Option<&Trajectory>,
 ) -> ProjectionReport {
     let tol = settings.feasibility_tolerance;
+    if !target.is_finite() {
+        // Nothing to project toward: the hover, judged, and never safe.
+        let hover = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
+        return ProjectionReport {
+            max_violation: true_violation(problem, &hover, settings.with_dynamics),
+            trajectory: hover,
+            status: ProjectionStatus::NumericalError,
+            safe: false,
+            scp_iterations: 0,
+            solver_iterations: 0,
+            distance: f64::INFINITY,
+            used_fallback: false,
+        };
+    }
     let original = target;
     // The target's controls are first clipped to the bound: the box
     // projection the QP would otherwise reach one active row at a time.

@@ -152,6 +152,7 @@ pub fn cbf_gradient(problem: &PlanningProblem, controls: &[f64], gamma: f64, kap
 /// [`cbf_gradient`] from the position gradients of `h` at every knot.
 fn cbf_gradient_from(problem: &PlanningProblem, grads: &[f64], gamma: f64, weights: &[f64]) -> Vec<f64> {
     let (dim, horizon) = (problem.dim, weights.len());
+    assert_eq!(grads.len(), (horizon + 1) * dim, "one weight per step of the horizon");
     let mut gpos = vec![0.0; (horizon + 1) * dim];
     for k in 0..horizon {
         let w = weights[k];

@@ -113,7 +113,9 @@ impl Simulator {
         self.tau == 0.0 && self.disturbance.is_calm()
     }
 
-    /// The drone's velocity now (the command it last flew when ideal).
+    /// The drone's velocity now (the command it last flew when ideal; not
+    /// kept by [`Simulator::step_to`], where a vehicle flies and neither the
+    /// lag nor the wind is simulated).
     pub fn drone_velocity(&self) -> &[f64] {
         &self.velocity
     }
@@ -217,16 +219,19 @@ impl Simulator {
     }
 
     /// One control period of realistic flight, sub-step by sub-step: the
-    /// command of each sub-step (`first` before `switch`, `second` after) is
-    /// reached with the first-order response (exactly integrated over the
-    /// sub-step), the wind's mean and gust are added to the velocity, and
-    /// the gust moves on as an exact Ornstein–Uhlenbeck step.
+    /// command of each sub-step (`first` where the sub-step's midpoint is
+    /// before `switch`, `second` after: a latency rounded to the sub-step)
+    /// is reached with the first-order response (exactly integrated over the
+    /// sub-step), the wind's mean and gust are added to the velocity (the
+    /// gust held over the sub-step), and the gust moves on as an exact
+    /// Ornstein–Uhlenbeck step.
     fn fly_realistic(&mut self, first: &[f64], second: &[f64], switch: f64) {
         let h = self.dt / OBSTACLE_SUBSTEPS as f64;
-        let lag = (self.tau > 0.0).then(|| (-h / self.tau).exp());
+        // `1 - e` and `1 - decay^2` by `exp_m1`, exact for a long `tau`.
+        let lag = (self.tau > 0.0).then(|| ((-h / self.tau).exp(), -(-h / self.tau).exp_m1()));
         let (sigma, corr) = (self.disturbance.gust, self.disturbance.gust_time);
         let decay = (-h / corr).exp();
-        let kick = Normal::new(0.0, sigma * (1.0 - decay * decay).sqrt()).ok();
+        let kick = Normal::new(0.0, sigma * (-(-2.0 * h / corr).exp_m1()).sqrt()).ok();
         let mut p = self.drone.clone();
         self.drone_path.clear();
         self.drone_path.push(p.clone());
@@ -235,7 +240,7 @@ impl Simulator {
             for a in 0..self.dim {
                 let v = self.velocity[a];
                 let (moved, v_next) = match lag {
-                    Some(e) => (u[a] * h + (v - u[a]) * self.tau * (1.0 - e), u[a] + (v - u[a]) * e),
+                    Some((e, one_minus_e)) => (u[a] * h + (v - u[a]) * self.tau * one_minus_e, u[a] + (v - u[a]) * e),
                     None => (u[a] * h, u[a]),
                 };
                 p[a] += moved + h * (self.disturbance.wind_mean[a] + self.gust[a]);

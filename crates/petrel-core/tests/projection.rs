@@ -161,6 +161,27 @@ macro_rules! suite {
             }
 
             #[test]
+            fn a_non_finite_target_is_answered_unsafe_at_once() {
+                // A NaN control makes every later knot of the cold start's
+                // rollout NaN; it must neither hang nor pass as safe.
+                let h = 16;
+                let p = problem(
+                    vec![1.0, 5.0],
+                    vec![9.0, 5.0],
+                    vec![static_keepout(&[3.0, 5.0], 1.2, h)],
+                    h,
+                    1.0,
+                );
+                for bad in [f64::NAN, f64::INFINITY] {
+                    let mut target = Trajectory::straight_line(&p.p0, &p.goal, h, p.dt, p.u_max);
+                    target.controls[6] = bad;
+                    let r = $new.project(&p, &ProjectionSettings::default(), &target, None);
+                    assert!(!r.safe && r.status == ProjectionStatus::NumericalError, "{r:?}");
+                    assert!(r.trajectory.is_finite());
+                }
+            }
+
+            #[test]
             fn infeasible_twin_is_flagged_and_never_safe() {
                 // The drone starts inside the keep-out and the velocity bound is too small
                 // to leave it in time: no trajectory satisfies the constraints.
