@@ -48,6 +48,16 @@ pub struct EdgeSettings {
     pub gamma: f64,
     /// Deceleration used to brake to a hover (m/s^2).
     pub brake: f64,
+    /// The wind observer (0: off, as for a calm mission): each measured
+    /// position is compared with where the commands flown since the last
+    /// one put the drone (through the velocity response of time constant
+    /// `tau`), the difference over the period is the wind, smoothed with
+    /// this gain in (0, 1], and subtracted from every command (the ground
+    /// velocity then is the plan's). [`EdgeSettings::for_mission`] turns it
+    /// on at 0.5 when the mission declares wind.
+    pub wind_gain: f64,
+    /// The vehicle's velocity time constant the observer models (s).
+    pub tau: f64,
 }
 
 impl EdgeSettings {
@@ -62,7 +72,14 @@ impl EdgeSettings {
         non_negative("uncertainty_sigmas", self.uncertainty_sigmas)?;
         non_negative("uncertainty_cap", self.uncertainty_cap)?;
         check(self.gamma > 0.0 && self.gamma <= 1.0, "gamma", self.gamma, "in (0, 1]")?;
-        positive("brake", self.brake)
+        positive("brake", self.brake)?;
+        check(
+            (0.0..=1.0).contains(&self.wind_gain),
+            "wind_gain",
+            self.wind_gain,
+            "in [0, 1]",
+        )?;
+        non_negative("tau", self.tau)
     }
 }
 
@@ -74,6 +91,8 @@ impl EdgeSettings {
             u_max: m.u_max,
             robot_radius: m.robot_radius,
             filter_margin: m.safety_margin,
+            wind_gain: if m.wind > 0.0 || m.gust > 0.0 { 0.5 } else { 0.0 },
+            tau: m.tau,
             ..EdgeSettings::default()
         }
     }
@@ -92,6 +111,8 @@ impl Default for EdgeSettings {
             uncertainty_cap: 0.25,
             gamma: 0.5,
             brake: 3.0,
+            wind_gain: 0.0,
+            tau: 0.0,
         }
     }
 }
@@ -126,10 +147,23 @@ struct Held {
     safe: bool,
 }
 
+/// The wind observer's state: the last measured position and when, the
+/// command in effect then and those sent since (time, command), the
+/// modelled velocity response, and the wind estimate.
+#[derive(Clone, Debug)]
+struct WindObserver {
+    measured: Option<(f64, Vec<f64>)>,
+    active: Vec<f64>,
+    sent: Vec<(f64, Vec<f64>)>,
+    velocity: Vec<f64>,
+    wind: Vec<f64>,
+}
+
 pub struct EdgeController {
     pub settings: EdgeSettings,
     held: Option<Held>,
     last_command: Vec<f64>,
+    observer: WindObserver,
 }
 
 impl EdgeController {
@@ -138,7 +172,69 @@ impl EdgeController {
             settings,
             held: None,
             last_command: vec![0.0; dim],
+            observer: WindObserver {
+                measured: None,
+                active: vec![0.0; dim],
+                sent: Vec::new(),
+                velocity: vec![0.0; dim],
+                wind: vec![0.0; dim],
+            },
         }
+    }
+
+    /// The wind the observer estimates (m/s; zeros when it is off).
+    pub fn wind(&self) -> &[f64] {
+        &self.observer.wind
+    }
+
+    /// A measured position at `now`, for the wind observer (once per
+    /// control period, before that period's commands; ignored when the
+    /// observer is off or the position is not finite).
+    pub fn measured(&mut self, now: f64, position: &[f64]) {
+        let (gain, tau) = (self.settings.wind_gain, self.settings.tau);
+        let o = &mut self.observer;
+        if gain == 0.0 || !now.is_finite() || position.len() != o.wind.len() || !position.iter().all(|x| x.is_finite())
+        {
+            return;
+        }
+        if let Some((t0, p0)) = &o.measured {
+            let span = now - t0;
+            if span > 1e-9 {
+                // Where the commands flown since put the drone: each piece
+                // through the first-order response, exactly.
+                let mut moved = vec![0.0; p0.len()];
+                let mut from = *t0;
+                let mut u = o.active.clone();
+                let pieces = o.sent.iter().map(|(t, c)| (t.clamp(*t0, now), c.clone()));
+                for (until, next) in pieces.chain(std::iter::once((now, Vec::new()))) {
+                    let h = until - from;
+                    if h > 0.0 {
+                        for a in 0..moved.len() {
+                            let v = o.velocity[a];
+                            if tau > 0.0 {
+                                let one_minus_e = -(-h / tau).exp_m1();
+                                moved[a] += u[a] * h + (v - u[a]) * tau * one_minus_e;
+                                o.velocity[a] = u[a] + (v - u[a]) * (1.0 - one_minus_e);
+                            } else {
+                                moved[a] += u[a] * h;
+                                o.velocity[a] = u[a];
+                            }
+                        }
+                        from = until;
+                    }
+                    if !next.is_empty() {
+                        u = next;
+                    }
+                }
+                o.active = u;
+                for a in 0..moved.len() {
+                    let seen = (position[a] - p0[a] - moved[a]) / span;
+                    o.wind[a] += gain * (seen - o.wind[a]);
+                }
+            }
+        }
+        o.sent.clear();
+        o.measured = Some((now, position.to_vec()));
     }
 
     /// A new plan received at `now`.
@@ -189,6 +285,18 @@ impl EdgeController {
             reason
         };
         self.last_command = filtered.clone();
+        if self.settings.wind_gain > 0.0 {
+            // The wind observed, taken off: the ground velocity is the
+            // (filtered) plan's, within the bound.
+            let u_max = self.settings.u_max;
+            let sent: Vec<f64> = filtered
+                .iter()
+                .zip(&self.observer.wind)
+                .map(|(u, w)| (u - w).clamp(-u_max, u_max))
+                .collect();
+            self.observer.sent.push((now, sent.clone()));
+            return (sent, reason);
+        }
         (filtered, reason)
     }
 
@@ -323,5 +431,129 @@ mod tests {
         f.obstacles[0].sigma = vec![1.0; 2];
         let u = e.safety_filter(&[0.0, 0.0], &[0.0, 0.0], &f);
         assert!((u[0] + 0.25).abs() < 1e-9, "{u:?}");
+    }
+
+    /// `static` with lag and wind: a drone told to fly 1 m/s along x for
+    /// 3 s, through the edge with its wind observer on or off; the drift
+    /// across the track at the end, and the edge.
+    fn fly_in_wind(gain: f64, gust: f64) -> (Vec<f64>, EdgeController) {
+        use crate::problem::MissionSpec;
+        use crate::scenario::Scenario;
+        use crate::sim::Simulator;
+        let t = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/static.toml")).unwrap();
+        let t = t.replace("u_max = 1.0", "u_max = 1.0\ntau = 0.15")
+            + &format!("\n[disturbance]\nwind_mean = [0.0, 0.3]\ngust = {gust}\n");
+        let sc = Scenario::parse(&t, "windy.toml").unwrap();
+        let mission = MissionSpec::from(&sc);
+        let mut settings = EdgeSettings::for_mission(&mission);
+        assert_eq!((settings.wind_gain, settings.tau), (0.5, 0.15));
+        settings.wind_gain = gain;
+        let mut edge = EdgeController::new(settings, 2);
+        let mut sim = Simulator::new(&sc, 0, 0);
+        let y0 = sim.drone_position()[1];
+        let mut drift = Vec::new();
+        edge.set_plan(
+            Trajectory::from_controls(sim.drone_position(), [1.0, 0.0].repeat(40), 0.1),
+            true,
+            0.0,
+        );
+        for _ in 0..30 {
+            let (t, p) = (sim.time(), sim.drone_position().to_vec());
+            edge.measured(t, &p);
+            let (u, _) = edge.command(t, &p, None);
+            assert!(u.iter().all(|x| x.abs() <= 1.0), "{u:?}");
+            sim.step(&u);
+            drift.push(sim.drone_position()[1] - y0);
+        }
+        (drift, edge)
+    }
+
+    #[test]
+    fn the_wind_observer_takes_off_the_wind_it_measures() {
+        // Off: 3 s of 0.3 m/s carries the drone 0.9 m across its track.
+        let (off, _) = fly_in_wind(0.0, 0.0);
+        assert!((off[29] - 0.9).abs() < 1e-9, "{off:?}");
+        // On: the wind is measured after the first period (through the
+        // lag's model, exactly here) and flown against. While the estimate
+        // converges (gain 0.5: dt w / 0.5 = 0.06 m) and the correction
+        // comes through the 0.15 s lag (~tau w = 0.045 m) the drone drifts
+        // about 0.1 m; then it holds its track.
+        let (on, edge) = fly_in_wind(0.5, 0.0);
+        assert!(on[29].abs() < 0.12, "{on:?}");
+        assert!((on[29] - on[19]).abs() < 1e-3, "still drifting: {on:?}");
+        assert!(
+            (edge.wind()[1] - 0.3).abs() < 1e-6 && edge.wind()[0].abs() < 1e-6,
+            "{:?}",
+            edge.wind()
+        );
+        // With 0.2 m/s gusts (2 s correlation) the estimate follows them:
+        // the last second drifts by a few centimetres, where off it is
+        // 0.3 m +- the gusts.
+        let (gusty, _) = fly_in_wind(0.5, 0.2);
+        let (gusty_off, _) = fly_in_wind(0.0, 0.2);
+        let last = |d: &[f64]| (d[29] - d[19]).abs();
+        assert!(
+            last(&gusty) < 0.06 && last(&gusty) < 0.25 * last(&gusty_off),
+            "{gusty:?} {gusty_off:?}"
+        );
+        assert!(gusty[29].abs() < 0.2, "{gusty:?}");
+        // A calm mission leaves it off.
+        let calm = crate::scenario::Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/static.toml"))
+            .unwrap();
+        let s = EdgeSettings::for_mission(&crate::problem::MissionSpec::from(&calm));
+        assert_eq!(s.wind_gain, 0.0);
+    }
+
+    #[test]
+    fn with_the_observer_a_period_of_realistic_wind_stays_within_the_planners_allowance() {
+        // Realistic wind (0.2 m/s mean across the track, 0.2 m/s gusts of
+        // 2 s, the 0.15 s lag): 20 flights of 30 s along a plan at 0.3 m/s;
+        // the drone's deviation across its plan over each period against
+        // the share of `dt (wind + 2 gust)` the planners' margins keep
+        // (`MarginSettings::wind_share`). Measured here at gain 0.5: max
+        // 0.030 m, p99 0.022 m; without the observer max 0.085, p99 0.063
+        // (the whole 0.06 m would not do).
+        use crate::problem::{MarginSettings, MissionSpec};
+        use crate::scenario::Scenario;
+        use crate::sim::Simulator;
+        let t = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/static.toml")).unwrap();
+        let t = t
+            .replace("u_max = 1.0", "u_max = 1.0\ntau = 0.15")
+            .replace("max_steps = 250", "max_steps = 5000")
+            + "\n[disturbance]\nwind_mean = [0.0, 0.2]\ngust = 0.2\n";
+        let sc = Scenario::parse(&t, "windy.toml").unwrap();
+        let mission = MissionSpec::from(&sc);
+        let m = MarginSettings::default();
+        let allowance = m.wind_share * mission.dt * (mission.wind + m.gust_sigmas * mission.gust);
+        let worst = |gain: f64| {
+            let mut settings = EdgeSettings::for_mission(&mission);
+            settings.wind_gain = gain;
+            let mut worst = 0.0f64;
+            for seed in 0..20 {
+                let mut edge = EdgeController::new(settings.clone(), 2);
+                let mut sim = Simulator::new(&sc, seed, 0);
+                edge.set_plan(
+                    Trajectory::from_controls(sim.drone_position(), [0.3, 0.0].repeat(400), 0.1),
+                    true,
+                    0.0,
+                );
+                for k in 0..300 {
+                    let (t, p) = (sim.time(), sim.drone_position().to_vec());
+                    edge.measured(t, &p);
+                    let (u, _) = edge.command(t, &p, None);
+                    sim.step(&u);
+                    if k > 20 {
+                        worst = worst.max((sim.drone_position()[1] - p[1]).abs());
+                    }
+                }
+            }
+            worst
+        };
+        let (on, off) = (worst(0.5), worst(0.0));
+        assert!(on <= allowance, "{on} against {allowance}");
+        assert!(
+            off > allowance,
+            "without the observer {off}: the share would not be needed"
+        );
     }
 }

@@ -619,6 +619,7 @@ pub fn run_trial(
         tracker.observe(t, &measurements);
         let forecast = tracker.forecast(t, horizon, dt);
         let position = sim.drone_position().to_vec();
+        edge.measured(t, &position);
         if pending.is_none() {
             let obs = Observation {
                 time: t,

@@ -173,6 +173,11 @@ pub struct GeodesicGuide {
     /// has lasted.
     pub fallbacks: usize,
     enclosed_since: Option<f64>,
+    /// Added to the obstacles' inflation: the planner's allowance for what
+    /// the mission declares it cannot plan ([`crate::problem::MarginSettings::drift`]),
+    /// so that the guide routes where the keep-outs leave room. The planner
+    /// sets it before each update.
+    pub drift: f64,
 }
 
 impl GeodesicGuide {
@@ -223,7 +228,7 @@ impl GeodesicGuide {
         obs: &Observation,
     ) -> Result<Arc<CostToGo>, GuideError> {
         let obstacles = static_obstacles(obs.forecast, settings.static_displacement, settings.static_sigma);
-        let inflation = mission.robot_radius + mission.safety_margin;
+        let inflation = mission.robot_radius + mission.safety_margin + self.drift;
         let fresh = self
             .cache
             .as_ref()

@@ -99,6 +99,7 @@ impl Planner for MpcOnly {
         let mut times = StageTimes::default();
         let builds = self.geodesic.builds;
         let cost_to_go = if self.settings.guide.is_geodesic() {
+            self.geodesic.drift = self.settings.margins.drift(mission);
             times.time(Stage::Guidance, || {
                 self.geodesic.update(&self.settings.guide, mission, obs)
             })?

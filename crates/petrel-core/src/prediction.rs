@@ -93,10 +93,25 @@ pub struct TrackerSettings {
     pub measurement_noise: f64,
     /// Initial velocity standard deviation of a new track (m/s).
     pub initial_velocity_std: f64,
-    /// A track slower than this (m/s, and m/s^2 of acceleration) after
-    /// `settle_updates` measurements is predicted as stationary.
+    /// With `evidence` off: a track slower than this (m/s, and m/s^2 of
+    /// acceleration) after `settle_updates` measurements is predicted as
+    /// stationary.
     pub stationary_speed: f64,
+    /// Detections before a track may be called stationary (with `evidence`,
+    /// at least 3 since it last moved).
     pub settle_updates: usize,
+    /// Judge stillness on the evidence (see [`KalmanTracker`]): a track
+    /// whose detections since its last move show no significant drift is
+    /// stationary, forecast on their line fit and as uncertain as the fit;
+    /// off, a track is stationary when the
+    /// constant-velocity filter's speed and acceleration are below
+    /// `stationary_speed`, with the filter's position uncertainty (before
+    /// issue 12).
+    pub evidence: bool,
+    /// The evidence's gate: a detection farther than this many standard
+    /// deviations from the still mean, twice in a row, or a fitted drift
+    /// this many standard deviations from zero, ends the stillness.
+    pub evidence_gate: f64,
 }
 
 impl TrackerSettings {
@@ -106,7 +121,13 @@ impl TrackerSettings {
         non_negative("measurement_noise", self.measurement_noise)?;
         non_negative("initial_velocity_std", self.initial_velocity_std)?;
         non_negative("stationary_speed", self.stationary_speed)?;
-        check(self.settle_updates >= 1, "settle_updates", self.settle_updates, ">= 1")
+        check(self.settle_updates >= 1, "settle_updates", self.settle_updates, ">= 1")?;
+        check(
+            self.evidence_gate.is_finite() && self.evidence_gate > 0.0,
+            "evidence_gate",
+            self.evidence_gate,
+            "a finite number > 0",
+        )
     }
 }
 
@@ -118,6 +139,8 @@ impl Default for TrackerSettings {
             initial_velocity_std: 1.0,
             stationary_speed: 0.05,
             settle_updates: 10,
+            evidence: true,
+            evidence_gate: 4.0,
         }
     }
 }
@@ -173,6 +196,87 @@ impl AxisFilter {
     }
 }
 
+/// The evidence that a track stands still: the detections since it last
+/// moved, as running sums of a straight-line fit per axis, `z = m + s (t - t̄)`
+/// (times from `t0`, for rounding).
+#[derive(Clone, Debug)]
+struct Stillness {
+    t0: f64,
+    n: f64,
+    st: f64,
+    stt: f64,
+    sz: Vec<f64>,
+    stz: Vec<f64>,
+    /// Consecutive detections outside the gate.
+    outside: usize,
+}
+
+impl Stillness {
+    fn start(time: f64, z: &[f64]) -> Self {
+        Stillness {
+            t0: time,
+            n: 1.0,
+            st: 0.0,
+            stt: 0.0,
+            sz: z.to_vec(),
+            stz: vec![0.0; z.len()],
+            outside: 0,
+        }
+    }
+
+    fn add(&mut self, time: f64, z: &[f64]) {
+        let t = time - self.t0;
+        self.n += 1.0;
+        self.st += t;
+        self.stt += t * t;
+        for (a, z) in z.iter().enumerate() {
+            self.sz[a] += z;
+            self.stz[a] += t * z;
+        }
+    }
+
+    fn mean(&self, a: usize) -> f64 {
+        self.sz[a] / self.n
+    }
+
+    /// `n (var of t)`: the fit's `S_tt`.
+    fn spread(&self) -> f64 {
+        (self.stt - self.st * self.st / self.n).max(0.0)
+    }
+
+    /// The fitted drift of axis `a` (m/s).
+    fn slope(&self, a: usize) -> f64 {
+        let stt = self.spread();
+        if stt <= 0.0 {
+            return 0.0;
+        }
+        (self.stz[a] - self.st * self.sz[a] / self.n) / stt
+    }
+
+    /// The fit's position of axis `a` at `time`: the detections' mean moved
+    /// by the fitted drift from their mean time.
+    fn at(&self, a: usize, time: f64) -> f64 {
+        self.mean(a) + self.slope(a) * (time - self.t0 - self.st / self.n)
+    }
+
+    /// Variance of the stationary forecast at `time` with measurement
+    /// variance `r`: the mean's (`r / n`) and that of a drift the detections
+    /// cannot tell from zero (`r / S_tt`) carried from the detections' mean
+    /// time to `time`.
+    fn variance(&self, r: f64, time: f64) -> f64 {
+        let stt = self.spread();
+        let lever = time - self.t0 - self.st / self.n;
+        r / self.n + if stt > 0.0 { r / stt * lever * lever } else { 0.0 }
+    }
+
+    /// Whether the detections so far fit a fixed point: no axis's drift
+    /// `gate` standard deviations (`sqrt(r / S_tt)`) from zero.
+    fn still(&self, r: f64, gate: f64) -> bool {
+        let stt = self.spread();
+        stt > 0.0 && (0..self.sz.len()).all(|a| self.slope(a).abs() <= gate * (r / stt).sqrt())
+    }
+}
+
 #[derive(Clone, Debug)]
 struct Track {
     id: usize,
@@ -184,9 +288,24 @@ struct Track {
     accel: Vec<f64>,
     /// Updates so far.
     updates: usize,
+    /// The evidence of standing still (`settings.evidence`).
+    stillness: Stillness,
 }
 
 /// The constant-velocity Kalman tracker (one filter per obstacle id).
+///
+/// Beside each track's filter runs the evidence of standing still
+/// (`settings.evidence`): a straight-line fit, per axis, of the detections
+/// since the track last moved. While the fitted drift is within
+/// `evidence_gate` standard deviations of zero, the track is forecast on
+/// that fit, nearly in place, with its predictive variance `r / n + (r /
+/// S_tt) (t - t̄)^2`: the mean's, shrinking as `1 / n`, and the drift's,
+/// carried from the detections' mean time `t̄` to the forecast's (an
+/// obstacle still for seconds of detections is known to millimetres, and a
+/// gap between two such closes by that much only). A
+/// detection outside the gate twice in a row, or a drift that becomes
+/// significant, restarts the evidence: the track is then forecast by its
+/// filter, uncertainty and velocity included, until it is still again.
 #[derive(Clone, Debug)]
 pub struct KalmanTracker {
     settings: TrackerSettings,
@@ -236,6 +355,25 @@ impl ObstaclePredictor for KalmanTracker {
                     track.time = time;
                     track.radius = m.radius;
                     track.updates += 1;
+                    if self.settings.evidence {
+                        let st = &mut track.stillness;
+                        let gate = self.settings.evidence_gate * (self.r * (1.0 + 1.0 / st.n)).sqrt();
+                        let off = m
+                            .position
+                            .iter()
+                            .enumerate()
+                            .any(|(a, z)| (z - st.mean(a)).abs() > gate);
+                        st.outside = if off { st.outside + 1 } else { 0 };
+                        if st.outside >= 2 {
+                            // Moved: the evidence starts again here.
+                            *st = Stillness::start(time, &m.position);
+                        } else {
+                            st.add(time, &m.position);
+                            if !st.still(self.r, self.settings.evidence_gate) && st.n >= 3.0 {
+                                *st = Stillness::start(time, &m.position);
+                            }
+                        }
+                    }
                 }
                 None => {
                     let v0 = self.settings.initial_velocity_std.powi(2);
@@ -245,6 +383,7 @@ impl ObstaclePredictor for KalmanTracker {
                         time,
                         accel: vec![0.0; m.position.len()],
                         updates: 0,
+                        stillness: Stillness::start(time, &m.position),
                         axes: m.position.iter().map(|z| AxisFilter::new(*z, self.r, v0)).collect(),
                     });
                 }
@@ -265,7 +404,28 @@ impl ObstaclePredictor for KalmanTracker {
                 // A track that has settled without speed or acceleration is
                 // stationary: predicted in place, with only its position
                 // uncertainty (the velocity term would close every narrow gap).
-                let stationary = t.updates >= self.settings.settle_updates
+                let st = &t.stillness;
+                if self.settings.evidence
+                    && st.n >= self.settings.settle_updates.max(3) as f64
+                    && st.still(self.r, self.settings.evidence_gate)
+                {
+                    // Still on the evidence: on the detections' line fit
+                    // (its drift not significant), as uncertain as the
+                    // fit's mean and drift.
+                    for k in 0..=horizon {
+                        let at = time + k as f64 * dt;
+                        centers.extend((0..t.axes.len()).map(|a| st.at(a, at)));
+                        sigma.push(st.variance(self.r, at).sqrt());
+                    }
+                    return PredictedObstacle {
+                        id: t.id,
+                        radius: t.radius,
+                        centers,
+                        sigma,
+                    };
+                }
+                let stationary = !self.settings.evidence
+                    && t.updates >= self.settings.settle_updates
                     && speed < self.settings.stationary_speed
                     && accel < self.settings.stationary_speed;
                 for k in 0..=horizon {
@@ -342,6 +502,133 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
+
+    /// Feeds one obstacle's noisy detections at 10 Hz from `from` to `to`
+    /// (s), its true centre `truth(t)`.
+    fn feed(
+        kf: &mut KalmanTracker,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        from: usize,
+        to: usize,
+        truth: impl Fn(f64) -> [f64; 2],
+    ) {
+        let noise = Normal::new(0.0, 0.05).unwrap();
+        for i in from..to {
+            let t = i as f64 * 0.1;
+            let p = truth(t);
+            kf.observe(
+                t,
+                &[Measurement {
+                    id: 0,
+                    position: vec![p[0] + noise.sample(rng), p[1] + noise.sample(rng)],
+                    radius: 0.5,
+                }],
+            );
+        }
+    }
+
+    #[test]
+    fn a_still_obstacle_is_known_better_with_every_detection() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut kf = KalmanTracker::new(TrackerSettings::default(), 0.05);
+        let mut off = KalmanTracker::new(
+            TrackerSettings {
+                evidence: false,
+                ..TrackerSettings::default()
+            },
+            0.05,
+        );
+        let still = |_t: f64| [4.0, 2.0];
+        let mut rng2 = rng.clone();
+        feed(&mut kf, &mut rng, 0, 20, still);
+        feed(&mut off, &mut rng2, 0, 20, still);
+        let early = kf.forecast(1.9, 10, 0.1);
+        feed(&mut kf, &mut rng, 20, 200, still);
+        feed(&mut off, &mut rng2, 20, 200, still);
+        let late = kf.forecast(19.9, 10, 0.1);
+        let (e, l) = (&early.obstacles[0], &late.obstacles[0]);
+        // In place, and sigma shrinking with the evidence: at 200 detections
+        // of 0.05 m noise, near 0.05 / sqrt(200) = 0.0035 m.
+        assert!(
+            l.centers
+                .chunks(2)
+                .all(|c| (c[0] - l.centers[0]).abs() < 0.005 && (c[1] - l.centers[1]).abs() < 0.005),
+            "{:?}",
+            l.centers
+        );
+        assert!((l.centers[0] - 4.0).abs() < 0.015 && (l.centers[1] - 2.0).abs() < 0.015);
+        assert!(
+            l.sigma[0] < 0.01 && l.sigma[0] < 0.5 * e.sigma[0],
+            "{} then {}",
+            e.sigma[0],
+            l.sigma[0]
+        );
+        assert!(l.sigma[10] >= l.sigma[0] && l.sigma[10] < 0.015, "{:?}", l.sigma);
+        // Without the evidence the filter's steady uncertainty stays (or the
+        // noisy speed keeps it moving): several times larger.
+        let o = &off.forecast(19.9, 10, 0.1).obstacles[0];
+        assert!(
+            o.sigma[0] > 3.0 * l.sigma[0],
+            "without evidence {} with {}",
+            o.sigma[0],
+            l.sigma[0]
+        );
+    }
+
+    #[test]
+    fn an_obstacle_that_starts_moving_is_uncertain_again_within_a_second() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut kf = KalmanTracker::new(TrackerSettings::default(), 0.05);
+        let truth = |t: f64| {
+            if t < 10.0 {
+                [4.0, 2.0]
+            } else {
+                [4.0 + 0.3 * (t - 10.0), 2.0]
+            }
+        };
+        feed(&mut kf, &mut rng, 0, 100, truth);
+        let still = kf.forecast(9.9, 30, 0.1).obstacles[0].clone();
+        feed(&mut kf, &mut rng, 100, 110, truth);
+        let f = kf.forecast(10.9, 30, 0.1);
+        let o = &f.obstacles[0];
+        // No longer in place: it moves on in the forecast, and its
+        // uncertainty is the filter's again.
+        assert!(o.centers[60] - o.centers[0] > 0.3, "{:?}", o.centers);
+        assert!(
+            o.sigma[0] > 2.0 * still.sigma[0],
+            "{} then {}",
+            still.sigma[0],
+            o.sigma[0]
+        );
+    }
+
+    #[test]
+    fn a_slow_drift_stays_inside_its_forecast_uncertainty() {
+        // 0.03 m/s under 0.05 m noise: too slow to see at first, seen later;
+        // either way the truth along the horizon stays within 4 sigma (the
+        // fit's predictive std; 4 so that 240 draws of it do not flake).
+        for seed in 0..20 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut kf = KalmanTracker::new(TrackerSettings::default(), 0.05);
+            let truth = |t: f64| [4.0 + 0.03 * t, 2.0];
+            let mut from = 0;
+            for end in [30, 60, 100, 200] {
+                feed(&mut kf, &mut rng, from, end, truth);
+                from = end;
+                let now = (end - 1) as f64 * 0.1;
+                let o = &kf.forecast(now, 30, 0.1).obstacles[0];
+                for k in [0, 10, 30] {
+                    let want = truth(now + k as f64 * 0.1);
+                    let err = (o.centers[2 * k] - want[0]).hypot(o.centers[2 * k + 1] - want[1]);
+                    assert!(
+                        err <= 4.0 * o.sigma[k] + 0.005,
+                        "seed {seed} at {now} s step {k}: error {err} sigma {}",
+                        o.sigma[k]
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn filter_recovers_constant_velocity_from_noise() {

@@ -19,6 +19,16 @@ pub struct MissionSpec {
     pub bounds_min: Vec<f64>,
     pub bounds_max: Vec<f64>,
     pub goal_tolerance: f64,
+    /// What the planner is told of the flight it cannot plan (0 each: the
+    /// single integrator, flown exactly): the mean wind's speed (m/s), the
+    /// gust's standard deviation per axis (m/s) and the vehicle's velocity
+    /// time constant (s). The margins take them ([`MarginSettings::drift`]).
+    #[serde(default)]
+    pub wind: f64,
+    #[serde(default)]
+    pub gust: f64,
+    #[serde(default)]
+    pub tau: f64,
 }
 
 impl From<&Scenario> for MissionSpec {
@@ -32,6 +42,9 @@ impl From<&Scenario> for MissionSpec {
             bounds_min: s.safety.bounds_min.clone(),
             bounds_max: s.safety.bounds_max.clone(),
             goal_tolerance: s.task.goal_tolerance,
+            wind: crate::geometry::norm(&s.disturbance.wind_mean),
+            gust: s.disturbance.gust,
+            tau: s.robot.tau,
         }
     }
 }
@@ -53,6 +66,21 @@ pub struct MarginSettings {
     pub uncertainty_cap: f64,
     /// The workspace box is shrunk by this much while planning.
     pub bounds_inset: f64,
+    /// The gust the margins allow for, in standard deviations of the gust
+    /// the mission declares ([`MarginSettings::drift`]).
+    pub gust_sigmas: f64,
+    /// The share of a period's declared wind, `dt (wind + gust_sigmas
+    /// gust)`, the margins keep: the edge's wind observer takes the rest
+    /// off (the per-period deviation left in realistic wind was at most
+    /// half of it, `edge.rs`
+    /// `with_the_observer_a_period_of_realistic_wind_stays_within_the_planners_allowance`).
+    /// 1 for a vehicle flown without the observer.
+    pub wind_share: f64,
+    /// The velocity error (m/s) the margins allow the vehicle's lag: a drone
+    /// of time constant `tau` flying `u` from velocity `v` ends the period
+    /// `tau (1 - e^(-dt/tau)) |v - u|` short of where the single integrator
+    /// puts it.
+    pub lag_speed_error: f64,
 }
 
 impl Default for MarginSettings {
@@ -63,6 +91,9 @@ impl Default for MarginSettings {
             uncertainty_sigmas: 2.0,
             uncertainty_cap: 0.25,
             bounds_inset: 0.02,
+            gust_sigmas: 2.0,
+            wind_share: 0.6,
+            lag_speed_error: 0.5,
         }
     }
 }
@@ -74,7 +105,28 @@ impl MarginSettings {
         non_negative("tightening", self.tightening)?;
         non_negative("uncertainty_sigmas", self.uncertainty_sigmas)?;
         non_negative("uncertainty_cap", self.uncertainty_cap)?;
-        non_negative("bounds_inset", self.bounds_inset)
+        non_negative("bounds_inset", self.bounds_inset)?;
+        non_negative("gust_sigmas", self.gust_sigmas)?;
+        non_negative("wind_share", self.wind_share)?;
+        non_negative("lag_speed_error", self.lag_speed_error)
+    }
+
+    /// How far (m) the drone may end a control period from where the
+    /// single integrator puts it, by what the mission declares: the share
+    /// of the wind over the period the edge's observer leaves,
+    /// `wind_share dt (wind + gust_sigmas gust)`, and the lag's
+    /// `tau (1 - e^(-dt/tau)) lag_speed_error`. 0 for a calm mission flown
+    /// exactly. Added to every keep-out and to the box's inset: the plan
+    /// then keeps the scenario's margin after a period of what it cannot
+    /// plan.
+    pub fn drift(&self, mission: &MissionSpec) -> f64 {
+        let wind = self.wind_share * mission.dt * (mission.wind + self.gust_sigmas * mission.gust);
+        let lag = if mission.tau > 0.0 {
+            -mission.tau * (-mission.dt / mission.tau).exp_m1() * self.lag_speed_error
+        } else {
+            0.0
+        };
+        wind + lag
     }
 }
 
@@ -146,6 +198,7 @@ impl PlanningProblem {
     ) -> Self {
         let dim = mission.dim;
         let dt = forecast.dt.max(1e-9);
+        let drift = margins.drift(mission);
         let keepouts = forecast
             .obstacles
             .iter()
@@ -164,6 +217,7 @@ impl PlanningProblem {
                             + mission.safety_margin
                             + extra
                             + margins.tightening
+                            + drift
                             + (margins.uncertainty_sigmas * o.sigma[k]).min(margins.uncertainty_cap)
                     })
                     .collect();
@@ -173,7 +227,7 @@ impl PlanningProblem {
                 }
             })
             .collect();
-        let inset = margins.bounds_inset;
+        let inset = margins.bounds_inset + drift;
         PlanningProblem {
             dim: mission.dim,
             horizon: forecast.horizon,

@@ -32,8 +32,11 @@ impl Default for RelaySettings {
         RelaySettings {
             min_interval: 0.05,
             gate: 1.0,
+            // The drone's own state: its filter's estimate, not an
+            // obstacle's evidence of standing still.
             filter: TrackerSettings {
                 accel_noise: 5.0,
+                evidence: false,
                 ..TrackerSettings::default()
             },
         }

@@ -164,6 +164,9 @@ fn mission(dim: usize) -> MissionSpec {
         bounds_min: vec![0.0; dim],
         bounds_max: vec![10.0; dim],
         goal_tolerance: 0.3,
+        wind: 0.0,
+        gust: 0.0,
+        tau: 0.0,
     }
 }
 

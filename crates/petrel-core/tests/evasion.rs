@@ -141,6 +141,9 @@ fn closing_problem() -> PlanningProblem {
         bounds_min: vec![-10.0, -10.0],
         bounds_max: vec![10.0, 10.0],
         goal_tolerance: 0.2,
+        wind: 0.0,
+        gust: 0.0,
+        tau: 0.0,
     };
     let h = 16;
     // From 1.6 m away at 0.6 m/s toward the drone: the hover breaks at knot ~10.

@@ -20,6 +20,9 @@ fn mission() -> MissionSpec {
         bounds_min: vec![0.0, 0.0],
         bounds_max: vec![10.0, 10.0],
         goal_tolerance: 0.3,
+        wind: 0.0,
+        gust: 0.0,
+        tau: 0.0,
     }
 }
 

@@ -92,7 +92,10 @@ impl Worst {
 /// Obstacles on random straight or turning paths, measured with noise at
 /// random intervals (some repeated stamps, some obstacles skipped, new ones
 /// appearing); every few steps both trackers forecast.
-fn kalman_sequence(seed: u64, dim: usize, settings: TrackerSettings, noise: f64, steps: usize) -> Worst {
+fn kalman_sequence(seed: u64, dim: usize, mut settings: TrackerSettings, noise: f64, steps: usize) -> Worst {
+    // The reference predates the evidence of stillness (issue 12): the
+    // filter and its forecast are compared without it.
+    settings.evidence = false;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut new = KalmanTracker::new(settings.clone(), noise);
     let mut old = OldKalmanTracker::new(settings, noise);
@@ -253,7 +256,8 @@ fn associating_tracker_matches_the_hand_written_tracker() {
     for seed in 0..20 {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let dim = 2 + (seed as usize % 2);
-        let s = AssociationSettings::default();
+        let mut s = AssociationSettings::default();
+        s.filter.evidence = false;
         let mut new = AssociatingTracker::new(s.clone(), 0.01);
         let mut old = OldAssociatingTracker::new(s, 0.01);
         // Orbits and straight lines.

@@ -311,3 +311,57 @@ fn realistic_variants_are_the_public_worlds_in_wind_with_lag_and_noise() {
         assert_eq!((s.disturbance.gust, s.disturbance.wind_mean[1]), (0.2, 0.2), "{f}");
     }
 }
+
+#[test]
+fn noisy_variants_are_the_public_worlds_with_5_cm_detection_noise() {
+    for f in ["static", "dynamic-1", "dynamic-2", "dynamic-3", "turbine-3d"] {
+        let base = Scenario::load(dir().join(format!("{f}.toml"))).unwrap();
+        let s = Scenario::load(dir().join(format!("noisy/{f}.toml"))).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s.name, format!("noisy-{f}"));
+        assert_eq!(
+            (&s.obstacles, &s.task, &s.safety, &s.robot, &s.disturbance),
+            (
+                &base.obstacles,
+                &base.task,
+                &base.safety,
+                &base.robot,
+                &base.disturbance
+            ),
+            "{f}"
+        );
+        assert_eq!(s.sensing.position_noise, 0.05, "{f}");
+    }
+}
+
+#[test]
+fn the_margins_take_the_declared_wind_and_lag_and_nothing_when_calm() {
+    use petrel_core::prediction::{ObstacleForecast, PredictedObstacle};
+    use petrel_core::problem::{MarginSettings, MissionSpec, PlanningProblem};
+    let m = MarginSettings::default();
+    let calm = MissionSpec::from(&Scenario::load(dir().join("static.toml")).unwrap());
+    assert_eq!(m.drift(&calm), 0.0);
+    let windy = MissionSpec::from(&Scenario::load(dir().join("realistic/static.toml")).unwrap());
+    assert_eq!((windy.wind, windy.gust, windy.tau), (0.2, 0.2, 0.15));
+    // 0.6 of 0.1 s of 0.2 m/s wind and a 2-sigma gust of 0.2 m/s, and
+    // 0.15 s of lag at 0.5 m/s of velocity error: 0.036 + 0.15 (1 - e^(-2/3)) 0.5.
+    let want = 0.036 + 0.15 * (1.0 - (-0.1f64 / 0.15).exp()) * 0.5;
+    assert!((m.drift(&windy) - want).abs() < 1e-12, "{}", m.drift(&windy));
+    let forecast = ObstacleForecast {
+        dim: 2,
+        horizon: 2,
+        dt: 0.1,
+        obstacles: vec![PredictedObstacle {
+            id: 0,
+            radius: 0.5,
+            centers: vec![5.0, 5.0, 5.0, 5.0, 5.0, 5.0],
+            sigma: vec![0.0; 3],
+        }],
+    };
+    let a = PlanningProblem::new(&calm, &[1.0, 1.0], &[9.0, 9.0], &forecast, &m);
+    let b = PlanningProblem::new(&windy, &[1.0, 1.0], &[9.0, 9.0], &forecast, &m);
+    for (ra, rb) in a.keepouts[0].required.iter().zip(&b.keepouts[0].required) {
+        assert!((rb - ra - want).abs() < 1e-12, "{ra} {rb}");
+    }
+    assert!((b.bounds_min[0] - a.bounds_min[0] - want).abs() < 1e-12);
+    assert!((a.bounds_max[1] - b.bounds_max[1] - want).abs() < 1e-12);
+}

@@ -451,6 +451,13 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                         continue;
                     }
                     edge.state_seq = st.stamp.seq;
+                    // The wind observer (when the mission declares wind),
+                    // on the clock the commands are sent by.
+                    let seen = match edge.clock {
+                        EdgeClock::Mission => st.stamp.time_s,
+                        EdgeClock::Wall => edge.now(),
+                    };
+                    edge.controller.measured(seen, &st.position);
                     edge.position = Some(st.position);
                     edge.position_time = st.stamp.time_s;
                     edge.reckoning.restart(Instant::now());

@@ -441,6 +441,7 @@ impl Planner for DiffusionPlanner {
         // static tracks enclose the goal.
         let cost_to_go = if s.guide.is_geodesic() {
             let geodesic = &mut self.geodesic;
+            geodesic.drift = s.margins.drift(mission);
             times.time(Stage::Guidance, || geodesic.update(&s.guide, mission, obs))?
         } else {
             None
