@@ -79,22 +79,28 @@ fn the_inference_pass_agrees_with_candle_on_the_shipped_models() {
     for name in ["petrel-2d", "petrel-3d"] {
         let m = DiffusionModel::load(&root.join(format!("{name}.json"))).unwrap();
         let (d, c) = (m.layout().len(), m.layout().cond_len());
-        let b = 8;
-        let x: Vec<f32> = (0..b * d).map(|i| 1.5 * (i as f32 * 0.37).sin()).collect();
-        // Two goals in one batch: rows 0..4 and 4..8.
-        let cond: Vec<f32> = (0..b * c)
-            .map(|i| if i < 4 * c { 0.4 } else { -0.2 } + 0.01 * (i % c) as f32)
-            .collect();
-        for step in [0, 7, 19] {
-            let fast = m.predict_eps(&x, step, &cond, b).unwrap();
-            let slow = m.predict_eps_candle(&x, step, &cond, b).unwrap();
-            let worst = fast
-                .iter()
-                .zip(&slow)
-                .map(|(a, s)| (a - s).abs())
-                .fold(0.0f32, f32::max);
-            assert!(worst < 1e-4, "{name} step {step}: the passes differ by {worst}");
+        // Batches of every tiling remainder (8, 4 and single rows).
+        for b in [1, 5, 8, 13] {
+            let x: Vec<f32> = (0..b * d).map(|i| 1.5 * (i as f32 * 0.37).sin()).collect();
+            // Two goals in one batch: the first half of the rows and the rest.
+            let cond: Vec<f32> = (0..b * c)
+                .map(|i| if i < b / 2 * c { 0.4 } else { -0.2 } + 0.01 * (i % c) as f32)
+                .collect();
+            for step in [0, 7, 19] {
+                let fast = m.predict_eps(&x, step, &cond, b).unwrap();
+                let portable = m.predict_eps_portable(&x, step, &cond, b).unwrap();
+                let slow = m.predict_eps_candle(&x, step, &cond, b).unwrap();
+                for (which, got) in [("fast", &fast), ("portable", &portable)] {
+                    let worst = got.iter().zip(&slow).map(|(a, s)| (a - s).abs()).fold(0.0f32, f32::max);
+                    assert!(
+                        worst < 1e-4,
+                        "{name} batch {b} step {step}: the {which} pass differs by {worst}"
+                    );
+                }
+            }
         }
+        let (b, x) = (8, vec![0.0f32; 8 * d]);
+        let cond = vec![0.0f32; 8 * c];
         assert!(
             m.predict_eps(&x, 0, &cond[..c], b).is_err(),
             "a short condition was accepted"

@@ -9,15 +9,6 @@
 
 use candle_nn::VarMap;
 
-/// `y = W x + b`, `W` row-major `[out, in]` as candle's `Linear`.
-#[derive(Clone, Debug)]
-struct Dense {
-    w: Vec<f32>,
-    b: Vec<f32>,
-    n_in: usize,
-    n_out: usize,
-}
-
 /// Sixteen partial sums, so the compiler vectorises the loop (AVX2 when the
 /// caller is compiled for it).
 #[inline(always)]
@@ -37,17 +28,130 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
+/// Output lanes of a packed weight tile: eight, one AVX register.
+const LANES: usize = 8;
+
+/// One weight tile (`[n_in, LANES]`) against `R` input rows: `R x LANES`
+/// sums, by plain multiply-adds (what any x86-64 runs).
+#[inline(always)]
+fn tile_plain<const R: usize>(wt: &[f32], xs: &[&[f32]; R]) -> [[f32; LANES]; R] {
+    let mut acc = [[0.0f32; LANES]; R];
+    for (i, w) in wt.chunks_exact(LANES).enumerate() {
+        for r in 0..R {
+            let xv = xs[r][i];
+            for l in 0..LANES {
+                acc[r][l] += xv * w[l];
+            }
+        }
+    }
+    acc
+}
+
+/// [`tile_plain`] in AVX2 registers with fused multiply-adds: the tile's
+/// row of `LANES` weights loaded once per input, each input row's entry
+/// broadcast against it, `R` accumulators held in registers (the compiler
+/// did not vectorise the plain loop across the lanes: measured, it kept the
+/// sums on the stack, 2.2x slower than the dot products it replaced).
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA; `wt` holds `xs[r].len() * LANES` weights.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn tile_fma<const R: usize>(wt: &[f32], xs: &[&[f32]; R], n_in: usize) -> [[f32; LANES]; R] {
+    use std::arch::x86_64::*;
+    debug_assert!(wt.len() == n_in * LANES && xs.iter().all(|x| x.len() == n_in));
+    let mut acc = [_mm256_setzero_ps(); R];
+    let w = wt.as_ptr();
+    for i in 0..n_in {
+        let wi = _mm256_loadu_ps(w.add(i * LANES));
+        for r in 0..R {
+            acc[r] = _mm256_fmadd_ps(_mm256_set1_ps(*xs[r].get_unchecked(i)), wi, acc[r]);
+        }
+    }
+    let mut out = [[0.0f32; LANES]; R];
+    for r in 0..R {
+        _mm256_storeu_ps(out[r].as_mut_ptr(), acc[r]);
+    }
+    out
+}
+
+/// `y = W x + b`, `W` row-major `[out, in]` as candle's `Linear`, kept
+/// packed for the batched product: tiles of [`LANES`] outputs, each
+/// `[in, LANES]` (the last tile padded with zero rows).
+#[derive(Clone, Debug)]
+struct Dense {
+    w: Vec<f32>,
+    packed: Vec<f32>,
+    b: Vec<f32>,
+    n_in: usize,
+    n_out: usize,
+}
+
 impl Dense {
-    /// `rows` inputs of `n_in` in `x` to `rows` outputs of `n_out`: each
-    /// weight row is used for every input while it is in cache.
+    fn new(w: Vec<f32>, b: Vec<f32>, n_in: usize, n_out: usize) -> Self {
+        let tiles = n_out.div_ceil(LANES);
+        let mut packed = vec![0.0f32; tiles * n_in * LANES];
+        for j in 0..n_out {
+            let (t, l) = (j / LANES, j % LANES);
+            for i in 0..n_in {
+                packed[(t * n_in + i) * LANES + l] = w[j * n_in + i];
+            }
+        }
+        Dense {
+            w,
+            packed,
+            b,
+            n_in,
+            n_out,
+        }
+    }
+
+    /// `rows` inputs of `n_in` in `x` to `rows` outputs of `n_out`, `R`
+    /// rows at a time against one tile of outputs: `R x LANES` sums held in
+    /// registers while the tile's weights stream past once.
     #[inline(always)]
-    fn apply_rows(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
+    fn apply_rows<const FMA: bool>(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
         out.clear();
         out.resize(rows * self.n_out, 0.0);
-        for j in 0..self.n_out {
-            let wj = &self.w[j * self.n_in..(j + 1) * self.n_in];
-            for r in 0..rows {
-                out[r * self.n_out + j] = self.b[j] + dot(wj, &x[r * self.n_in..(r + 1) * self.n_in]);
+        let mut r0 = 0;
+        while rows - r0 >= 8 {
+            self.tile::<8, FMA>(x, r0, out);
+            r0 += 8;
+        }
+        while rows - r0 >= 4 {
+            self.tile::<4, FMA>(x, r0, out);
+            r0 += 4;
+        }
+        while r0 < rows {
+            self.tile::<1, FMA>(x, r0, out);
+            r0 += 1;
+        }
+    }
+
+    #[inline(always)]
+    fn tile<const R: usize, const FMA: bool>(&self, x: &[f32], r0: usize, out: &mut [f32]) {
+        let (n_in, n_out) = (self.n_in, self.n_out);
+        let xs: [&[f32]; R] = std::array::from_fn(|r| &x[(r0 + r) * n_in..(r0 + r + 1) * n_in]);
+        for (t, wt) in self.packed.chunks_exact(n_in * LANES).enumerate() {
+            let acc = if FMA {
+                #[cfg(target_arch = "x86_64")]
+                {
+                    // SAFETY: FMA is true only on the path `forward` takes
+                    // after detecting AVX2 and FMA.
+                    unsafe { tile_fma::<R>(wt, &xs, n_in) }
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                tile_plain::<R>(wt, &xs)
+            } else {
+                tile_plain::<R>(wt, &xs)
+            };
+            let j0 = t * LANES;
+            let width = LANES.min(n_out - j0);
+            for (r, a) in acc.iter().enumerate() {
+                let o = &mut out[(r0 + r) * n_out + j0..(r0 + r) * n_out + j0 + width];
+                for l in 0..width {
+                    o[l] = a[l] + self.b[j0 + l];
+                }
             }
         }
     }
@@ -87,16 +191,38 @@ impl Norm {
     }
 }
 
+/// `e^x` for `x <= 88` in f32 arithmetic only, so that a loop of it
+/// vectorises: `2^n e^f` with `n` the nearest integer to `x log2 e`,
+/// `f = x - n ln 2` and `e^f`, `|f| <= ln2 / 2`, by its degree-6 Taylor
+/// polynomial (relative error below 5e-7 against `f32::exp`, checked in the
+/// tests); clamped to `[-87, 88]`.
+#[inline(always)]
+fn exp_f32(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let y = x * std::f32::consts::LOG2_E;
+    // Round to nearest by the 1.5 * 2^23 trick: arithmetic only.
+    let n = (y + 12_582_912.0) - 12_582_912.0;
+    // f = x - n ln 2 in two parts (Cody and Waite): the high part of ln 2
+    // has few bits, so n * LN2_HI is exact.
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let f = (x - n * LN2_HI) - n * LN2_LO;
+    // e^f on |f| <= ln2 / 2.
+    let p = 1.0 + f * (1.0 + f * (0.5 + f * (1.0 / 6.0 + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0))))));
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    p * scale
+}
+
 /// Mish, `x tanh(ln(1 + e^x))`, with one exponential:
-/// `tanh(ln(1 + e^x)) = n / (n + 2)` where `n = e^x (e^x + 2)`.
+/// `tanh(ln(1 + e^x)) = n / (n + 2)` where `n = e^x (e^x + 2)`; `x` itself
+/// from 20 on (where the factor is 1 in f32). Branch-free, so it vectorises.
 #[inline(always)]
 fn mish(v: &mut [f32]) {
     for x in v {
-        if *x < 20.0 {
-            let e = x.exp();
-            let n = e * (e + 2.0);
-            *x *= n / (n + 2.0);
-        }
+        let e = exp_f32(x.min(20.0));
+        let n = e * (e + 2.0);
+        let m = *x * (n / (n + 2.0));
+        *x = if *x < 20.0 { m } else { *x };
     }
 }
 
@@ -141,7 +267,7 @@ fn dense(varmap: &VarMap, name: &str, bias: bool) -> candle_core::Result<Dense> 
     } else {
         vec![0.0; n_out]
     };
-    Ok(Dense { w, b, n_in, n_out })
+    Ok(Dense::new(w, b, n_in, n_out))
 }
 
 fn norm(varmap: &VarMap, name: &str) -> candle_core::Result<Norm> {
@@ -183,22 +309,27 @@ impl FastDenoiser {
     /// embedded as `t` (one row, shared), conditioned on `cond` (`[batch, c]`).
     pub fn forward(&self, x: &[f32], t: &[f32], cond: &[f32], batch: usize) -> Vec<f32> {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2, checked just above.
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
             return unsafe { self.forward_avx2(x, t, cond, batch) };
         }
-        self.forward_body(x, t, cond, batch)
+        self.forward_portable(x, t, cond, batch)
     }
 
-    /// The same pass compiled for AVX2.
+    /// The same pass for any x86-64 (no AVX2, no fused multiply-adds).
+    pub fn forward_portable(&self, x: &[f32], t: &[f32], cond: &[f32], batch: usize) -> Vec<f32> {
+        self.forward_body::<false>(x, t, cond, batch)
+    }
+
+    /// The same pass compiled for AVX2 with fused multiply-adds.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     unsafe fn forward_avx2(&self, x: &[f32], t: &[f32], cond: &[f32], batch: usize) -> Vec<f32> {
-        self.forward_body(x, t, cond, batch)
+        self.forward_body::<true>(x, t, cond, batch)
     }
 
     #[inline(always)]
-    fn forward_body(&self, x: &[f32], t: &[f32], cond: &[f32], batch: usize) -> Vec<f32> {
+    fn forward_body<const FMA: bool>(&self, x: &[f32], t: &[f32], cond: &[f32], batch: usize) -> Vec<f32> {
         let (d, c) = (self.d, self.c);
         let mut te = Vec::new();
         let mut tmp = Vec::new();
@@ -238,27 +369,78 @@ impl FastDenoiser {
             input.extend_from_slice(&emb[r * e2..(r + 1) * e2]);
         }
         let (mut h, mut z, mut u, mut e) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        self.input.apply_rows(&input, batch, &mut h);
+        self.input.apply_rows::<FMA>(&input, batch, &mut h);
         for (b, be) in self.blocks.iter().zip(&block_emb) {
             b.norm1.apply_rows(&h, &mut u);
             mish(&mut u);
-            b.fc1.apply_rows(&u, batch, &mut z);
+            b.fc1.apply_rows::<FMA>(&u, batch, &mut z);
             for (zi, ei) in z.iter_mut().zip(be) {
                 *zi += ei;
             }
             b.norm2.apply_rows(&z, &mut u);
             mish(&mut u);
-            b.fc2.apply_rows(&u, batch, &mut e);
+            b.fc2.apply_rows::<FMA>(&u, batch, &mut e);
             for (hi, ei) in h.iter_mut().zip(&e) {
                 *hi += ei;
             }
         }
         self.out_norm.apply_rows(&h, &mut u);
-        self.out.apply_rows(&u, batch, &mut z);
-        self.skip.apply_rows(x, batch, &mut e);
+        self.out.apply_rows::<FMA>(&u, batch, &mut z);
+        self.skip.apply_rows::<FMA>(x, batch, &mut e);
         for (zi, ei) in z.iter_mut().zip(&e) {
             *zi += ei;
         }
         z
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_arithmetic_exponential_is_f32_exact_to_a_few_ulps() {
+        let mut worst = 0.0f32;
+        let mut x = -87.0f32;
+        while x <= 20.0 {
+            let (a, b) = (exp_f32(x), x.exp());
+            worst = worst.max(((a - b) / b).abs());
+            x += 0.00173;
+        }
+        assert!(worst < 5e-7, "relative error {worst}");
+        // Clamped below: tiny, not a wrapped exponent.
+        assert!((0.0..1e-37).contains(&exp_f32(-200.0)), "{}", exp_f32(-200.0));
+        let mut v = vec![-30.0f32, -1.0, 0.0, 1.0, 19.9, 20.0, 50.0];
+        mish(&mut v);
+        let want = |x: f32| x * ((1.0 + x.exp()).ln()).tanh();
+        for (m, x) in v.iter().zip([-30.0f32, -1.0, 0.0, 1.0, 19.9, 20.0, 50.0]) {
+            let w = if x >= 20.0 { x } else { want(x) };
+            assert!((m - w).abs() <= 1e-6 * (1.0 + w.abs()), "mish({x}) = {m}, want {w}");
+        }
+    }
+
+    #[test]
+    fn the_tiled_product_is_the_plain_one_for_any_rows_and_widths() {
+        for (n_in, n_out) in [(3, 5), (17, 8), (64, 192), (40, 13)] {
+            let w: Vec<f32> = (0..n_in * n_out)
+                .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+                .collect();
+            let b: Vec<f32> = (0..n_out).map(|j| j as f32 * 0.1).collect();
+            let dense = Dense::new(w.clone(), b.clone(), n_in, n_out);
+            for rows in [1, 3, 4, 8, 13] {
+                let x: Vec<f32> = (0..rows * n_in).map(|i| (i as f32 * 0.37).sin()).collect();
+                let (mut fused, mut plain) = (Vec::new(), Vec::new());
+                dense.apply_rows::<true>(&x, rows, &mut fused);
+                dense.apply_rows::<false>(&x, rows, &mut plain);
+                for r in 0..rows {
+                    for j in 0..n_out {
+                        let want: f32 = b[j] + (0..n_in).map(|i| w[j * n_in + i] * x[r * n_in + i]).sum::<f32>();
+                        for got in [fused[r * n_out + j], plain[r * n_out + j]] {
+                            assert!((got - want).abs() < 1e-4, "{n_in}x{n_out} rows {rows}: {got} vs {want}");
+                        }
+                    }
+                }
+            }
+        }
     }
 }

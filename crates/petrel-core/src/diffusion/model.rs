@@ -296,6 +296,30 @@ impl DiffusionModel {
     /// Predicts the noise of a batch of normalised samples at step `i`
     /// (the candle-free inference pass of a loaded model).
     pub fn predict_eps(&self, x: &[f32], i: usize, cond: &[f32], batch: usize) -> candle_core::Result<Vec<f32>> {
+        self.predict_eps_with(x, i, cond, batch, false)
+    }
+
+    /// [`Self::predict_eps`] by the inference pass compiled for any x86-64
+    /// (no AVX2 or FMA), for the test that it agrees with the fast one.
+    #[doc(hidden)]
+    pub fn predict_eps_portable(
+        &self,
+        x: &[f32],
+        i: usize,
+        cond: &[f32],
+        batch: usize,
+    ) -> candle_core::Result<Vec<f32>> {
+        self.predict_eps_with(x, i, cond, batch, true)
+    }
+
+    fn predict_eps_with(
+        &self,
+        x: &[f32],
+        i: usize,
+        cond: &[f32],
+        batch: usize,
+        portable: bool,
+    ) -> candle_core::Result<Vec<f32>> {
         let (d, c) = (self.layout().len(), self.layout().cond_len());
         if x.len() != batch * d || cond.len() != batch * c {
             return Err(candle_core::Error::Msg(format!(
@@ -310,7 +334,11 @@ impl DiffusionModel {
             Some(f) => {
                 let mut t = Vec::with_capacity(self.manifest.config.embed);
                 step_embedding(i, self.manifest.config.embed, &mut t);
-                Ok(f.forward(x, &t, cond, batch))
+                Ok(if portable {
+                    f.forward_portable(x, &t, cond, batch)
+                } else {
+                    f.forward(x, &t, cond, batch)
+                })
             }
             None => self.predict_eps_candle(x, i, cond, batch),
         }
