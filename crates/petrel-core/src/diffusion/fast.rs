@@ -1,32 +1,13 @@
 //! The denoiser's forward pass for inference, without candle: the same
-//! network and weights (read from the loaded variables), as plain f32 dot
-//! products. At the batch sizes of planning (8 candidates) candle's
-//! per-operation overhead dominates: measured here, one candle call takes
+//! network and weights (read from the loaded variables), as plain f32
+//! products over packed weight tiles. At the batch sizes of planning (8
+//! candidates) candle's per-operation overhead dominates: measured here, one candle call takes
 //! 1.05 ms at batch 8 and 71 µs at batch 1 (`cargo bench --bench diffusion`).
 //! This path also computes the step and goal embeddings once per call. The
 //! training keeps candle (it needs autograd); a test checks that both passes
 //! agree.
 
 use candle_nn::VarMap;
-
-/// Sixteen partial sums, so the compiler vectorises the loop (AVX2 when the
-/// caller is compiled for it).
-#[inline(always)]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 16];
-    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..16 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let mut s: f32 = acc.iter().sum();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
-}
 
 /// Output lanes of a packed weight tile: eight, one AVX register.
 const LANES: usize = 8;
@@ -80,7 +61,6 @@ unsafe fn tile_fma<const R: usize>(wt: &[f32], xs: &[&[f32]; R], n_in: usize) ->
 /// `[in, LANES]` (the last tile padded with zero rows).
 #[derive(Clone, Debug)]
 struct Dense {
-    w: Vec<f32>,
     packed: Vec<f32>,
     b: Vec<f32>,
     n_in: usize,
@@ -88,7 +68,7 @@ struct Dense {
 }
 
 impl Dense {
-    fn new(w: Vec<f32>, b: Vec<f32>, n_in: usize, n_out: usize) -> Self {
+    fn new(w: &[f32], b: Vec<f32>, n_in: usize, n_out: usize) -> Self {
         let tiles = n_out.div_ceil(LANES);
         let mut packed = vec![0.0f32; tiles * n_in * LANES];
         for j in 0..n_out {
@@ -97,13 +77,7 @@ impl Dense {
                 packed[(t * n_in + i) * LANES + l] = w[j * n_in + i];
             }
         }
-        Dense {
-            w,
-            packed,
-            b,
-            n_in,
-            n_out,
-        }
+        Dense { packed, b, n_in, n_out }
     }
 
     /// `rows` inputs of `n_in` in `x` to `rows` outputs of `n_out`, `R`
@@ -156,12 +130,10 @@ impl Dense {
         }
     }
 
+    /// One input (the first `n_in` of `x`): [`Dense::apply_rows`] of one row.
     #[inline(always)]
-    fn apply(&self, x: &[f32], out: &mut Vec<f32>) {
-        out.clear();
-        out.extend(
-            (0..self.n_out).map(|j| self.b[j] + dot(&self.w[j * self.n_in..(j + 1) * self.n_in], &x[..self.n_in])),
-        );
+    fn apply<const FMA: bool>(&self, x: &[f32], out: &mut Vec<f32>) {
+        self.apply_rows::<FMA>(&x[..self.n_in], 1, out);
     }
 }
 
@@ -267,7 +239,7 @@ fn dense(varmap: &VarMap, name: &str, bias: bool) -> candle_core::Result<Dense> 
     } else {
         vec![0.0; n_out]
     };
-    Ok(Dense::new(w, b, n_in, n_out))
+    Ok(Dense::new(&w, b, n_in, n_out))
 }
 
 fn norm(varmap: &VarMap, name: &str) -> candle_core::Result<Norm> {
@@ -333,9 +305,9 @@ impl FastDenoiser {
         let (d, c) = (self.d, self.c);
         let mut te = Vec::new();
         let mut tmp = Vec::new();
-        self.t1.apply(t, &mut tmp);
+        self.t1.apply::<FMA>(t, &mut tmp);
         mish(&mut tmp);
-        self.t2.apply(&tmp, &mut te);
+        self.t2.apply::<FMA>(&tmp, &mut te);
         // The goal embedding and each block's projection of it, once per
         // distinct condition (the usual batch has one goal).
         let e2 = te.len() + self.c1.n_out;
@@ -353,13 +325,13 @@ impl FastDenoiser {
                 }
                 continue;
             }
-            self.c1.apply(cr, &mut ce);
+            self.c1.apply::<FMA>(cr, &mut ce);
             mish(&mut ce);
             let start = emb.len();
             emb.extend_from_slice(&te);
             emb.extend_from_slice(&ce);
             for (b, be) in self.blocks.iter().zip(&mut block_emb) {
-                b.emb.apply(&emb[start..start + e2], &mut one);
+                b.emb.apply::<FMA>(&emb[start..start + e2], &mut one);
                 be.extend_from_slice(&one);
             }
         }
@@ -426,7 +398,7 @@ mod tests {
                 .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
                 .collect();
             let b: Vec<f32> = (0..n_out).map(|j| j as f32 * 0.1).collect();
-            let dense = Dense::new(w.clone(), b.clone(), n_in, n_out);
+            let dense = Dense::new(&w, b.clone(), n_in, n_out);
             for rows in [1, 3, 4, 8, 13] {
                 let x: Vec<f32> = (0..rows * n_in).map(|i| (i as f32 * 0.37).sin()).collect();
                 let (mut fused, mut plain) = (Vec::new(), Vec::new());
