@@ -20,6 +20,7 @@
 use crate::geometry::{dist, dot, norm};
 use crate::prediction::ObstacleForecast;
 use crate::settings::{check, non_negative, positive, SettingsError};
+use crate::sim::{lag_response, lag_step};
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 
@@ -209,16 +210,11 @@ impl EdgeController {
                 for (until, next) in pieces.chain(std::iter::once((now, Vec::new()))) {
                     let h = until - from;
                     if h > 0.0 {
+                        let lag = lag_response(tau, h);
                         for a in 0..moved.len() {
-                            let v = o.velocity[a];
-                            if tau > 0.0 {
-                                let one_minus_e = -(-h / tau).exp_m1();
-                                moved[a] += u[a] * h + (v - u[a]) * tau * one_minus_e;
-                                o.velocity[a] = u[a] + (v - u[a]) * (1.0 - one_minus_e);
-                            } else {
-                                moved[a] += u[a] * h;
-                                o.velocity[a] = u[a];
-                            }
+                            let (step, v) = lag_step(lag, tau, u[a], o.velocity[a], h);
+                            moved[a] += step;
+                            o.velocity[a] = v;
                         }
                         from = until;
                     }
@@ -433,17 +429,24 @@ mod tests {
         assert!((u[0] + 0.25).abs() < 1e-9, "{u:?}");
     }
 
+    /// `static` with the 0.15 s lag, a mean wind of `wind` m/s across the
+    /// track (+y) and gusts of `gust` m/s, long enough for any flight here.
+    fn windy_static(wind: f64, gust: f64) -> crate::scenario::Scenario {
+        let t = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/static.toml")).unwrap();
+        let t = t
+            .replace("u_max = 1.0", "u_max = 1.0\ntau = 0.15")
+            .replace("max_steps = 250", "max_steps = 5000")
+            + &format!("\n[disturbance]\nwind_mean = [0.0, {wind}]\ngust = {gust}\n");
+        crate::scenario::Scenario::parse(&t, "windy.toml").unwrap()
+    }
+
     /// `static` with lag and wind: a drone told to fly 1 m/s along x for
     /// 3 s, through the edge with its wind observer on or off; the drift
     /// across the track at the end, and the edge.
     fn fly_in_wind(gain: f64, gust: f64) -> (Vec<f64>, EdgeController) {
         use crate::problem::MissionSpec;
-        use crate::scenario::Scenario;
         use crate::sim::Simulator;
-        let t = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/static.toml")).unwrap();
-        let t = t.replace("u_max = 1.0", "u_max = 1.0\ntau = 0.15")
-            + &format!("\n[disturbance]\nwind_mean = [0.0, 0.3]\ngust = {gust}\n");
-        let sc = Scenario::parse(&t, "windy.toml").unwrap();
+        let sc = windy_static(0.3, gust);
         let mission = MissionSpec::from(&sc);
         let mut settings = EdgeSettings::for_mission(&mission);
         assert_eq!((settings.wind_gain, settings.tau), (0.5, 0.15));
@@ -514,14 +517,8 @@ mod tests {
         // 0.030 m, p99 0.022 m; without the observer max 0.085, p99 0.063
         // (the whole 0.06 m would not do).
         use crate::problem::{MarginSettings, MissionSpec};
-        use crate::scenario::Scenario;
         use crate::sim::Simulator;
-        let t = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/static.toml")).unwrap();
-        let t = t
-            .replace("u_max = 1.0", "u_max = 1.0\ntau = 0.15")
-            .replace("max_steps = 250", "max_steps = 5000")
-            + "\n[disturbance]\nwind_mean = [0.0, 0.2]\ngust = 0.2\n";
-        let sc = Scenario::parse(&t, "windy.toml").unwrap();
+        let sc = windy_static(0.2, 0.2);
         let mission = MissionSpec::from(&sc);
         let m = MarginSettings::default();
         let allowance = m.wind_share * mission.dt * (mission.wind + m.gust_sigmas * mission.gust);

@@ -18,6 +18,23 @@ use serde::{Deserialize, Serialize};
 /// sub-step count between knot points (`scenarios/FORMAT.md`).
 pub const OBSTACLE_SUBSTEPS: usize = 20;
 
+/// The first-order velocity response of time constant `tau` over `h`
+/// seconds, as `(e^(-h/tau), 1 - e^(-h/tau))` (the second by `exp_m1`,
+/// exact for a long `tau`); None when `tau` is 0 (the command at once).
+pub(crate) fn lag_response(tau: f64, h: f64) -> Option<(f64, f64)> {
+    (tau > 0.0).then(|| ((-h / tau).exp(), -(-h / tau).exp_m1()))
+}
+
+/// One axis flown for `h` seconds commanding `u` from velocity `v` through
+/// the response `lag` of [`lag_response`]: the displacement, and the
+/// velocity after.
+pub(crate) fn lag_step(lag: Option<(f64, f64)>, tau: f64, u: f64, v: f64, h: f64) -> (f64, f64) {
+    match lag {
+        Some((e, one_minus_e)) => (u * h + (v - u) * tau * one_minus_e, u + (v - u) * e),
+        None => (u * h, u),
+    }
+}
+
 /// One noisy measurement of an obstacle's centre (ids are the scenario's
 /// obstacle indices; the tracker service does its own association).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -227,8 +244,8 @@ impl Simulator {
     /// Ornstein–Uhlenbeck step.
     fn fly_realistic(&mut self, first: &[f64], second: &[f64], switch: f64) {
         let h = self.dt / OBSTACLE_SUBSTEPS as f64;
-        // `1 - e` and `1 - decay^2` by `exp_m1`, exact for a long `tau`.
-        let lag = (self.tau > 0.0).then(|| ((-h / self.tau).exp(), -(-h / self.tau).exp_m1()));
+        // `1 - decay^2` by `exp_m1`, as the lag's `1 - e`.
+        let lag = lag_response(self.tau, h);
         let (sigma, corr) = (self.disturbance.gust, self.disturbance.gust_time);
         let decay = (-h / corr).exp();
         let kick = Normal::new(0.0, sigma * (-(-2.0 * h / corr).exp_m1()).sqrt()).ok();
@@ -238,11 +255,7 @@ impl Simulator {
         for s in 0..OBSTACLE_SUBSTEPS {
             let u = if (s as f64 + 0.5) * h < switch { first } else { second };
             for a in 0..self.dim {
-                let v = self.velocity[a];
-                let (moved, v_next) = match lag {
-                    Some((e, one_minus_e)) => (u[a] * h + (v - u[a]) * self.tau * one_minus_e, u[a] + (v - u[a]) * e),
-                    None => (u[a] * h, u[a]),
-                };
+                let (moved, v_next) = lag_step(lag, self.tau, u[a], self.velocity[a], h);
                 p[a] += moved + h * (self.disturbance.wind_mean[a] + self.gust[a]);
                 self.velocity[a] = v_next;
             }
