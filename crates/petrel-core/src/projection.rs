@@ -781,6 +781,11 @@ fn scp<B: QpBackend>(
     run
 }
 
+/// Hovering at `p_0` over the whole horizon.
+fn hover(problem: &PlanningProblem) -> Trajectory {
+    Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt)
+}
+
 /// The projection: SCP from the warm start, and if that finds nothing
 /// feasible, SCP again from the hover.
 fn project_with<B: QpBackend>(
@@ -793,7 +798,7 @@ fn project_with<B: QpBackend>(
     let tol = settings.feasibility_tolerance;
     if !target.is_finite() {
         // Nothing to project toward: the hover, judged, and never safe.
-        let hover = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
+        let hover = hover(problem);
         return ProjectionReport {
             max_violation: true_violation(problem, &hover, settings.with_dynamics),
             trajectory: hover,
@@ -840,7 +845,7 @@ fn project_with<B: QpBackend>(
         // half-spaces can contradict each other. Restart at the hover
         // `p_k = p_0`: its radial half-spaces all contain the hover, so the
         // first QP is feasible whenever hovering is safe.
-        let hover = Trajectory::from_controls(&problem.p0, vec![0.0; problem.horizon * problem.dim], problem.dt);
+        let hover = hover(problem);
         let again = scp(backend, problem, settings, target, hover, false);
         let (n_scp, iters) = (run.scp + again.scp, run.iters + again.iters);
         if again.violation < run.violation {
