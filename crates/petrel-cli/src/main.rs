@@ -5,6 +5,7 @@ mod load;
 mod plot;
 mod recording;
 mod run;
+mod scaling;
 mod table;
 
 use anyhow::{Context, Result};
@@ -49,6 +50,10 @@ enum Command {
     Train(TrainArgs),
     /// Time per control action of a planner over a closed-loop run (JSON on stdout).
     Bench(BenchArgs),
+    /// Time per action against the candidates B, the horizon H and the
+    /// number of static obstacles, planners side by side (one `petrel
+    /// bench` process per point; scaling.json with peak memory, scaling.png).
+    Scaling(scaling::ScalingArgs),
     /// Fly a mission through the services (relay, tracker, projectors, sampler, edge, simulator) in one process.
     Run(run::RunArgs),
     /// Fleets of growing size on one bus (`petrel run --drones N` for each
@@ -272,6 +277,7 @@ fn main() -> ExitCode {
         Command::Table(a) => table::run(a),
         Command::Run(a) => run::run(a),
         Command::Load(a) => load::load(a),
+        Command::Scaling(a) => scaling::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -580,6 +586,14 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// The process's peak resident set (`VmHWM`), MiB, where /proc has it.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
 fn bench_cmd(a: BenchArgs) -> Result<()> {
     use petrel_core::eval::TimeStats;
     let scenario = Scenario::load(&a.planner.scenario)?;
@@ -621,6 +635,8 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
         // when it is unset), not the projection's own pool, which is the
         // planner's setting.
         "rayon_num_threads": std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
+        // The process's peak resident memory (Linux; null elsewhere).
+        "peak_rss_mib": peak_rss_mib(),
     });
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())

@@ -161,3 +161,59 @@ fn plots_are_written_in_2d_and_3d() {
         assert!(bytes.len() > 20_000, "suspiciously small plot: {} bytes", bytes.len());
     }
 }
+
+#[test]
+fn scaling_times_every_point_in_a_process_of_its_own_and_draws_them() {
+    let out = tmp("scaling");
+    let o = petrel()
+        .args([
+            "scaling",
+            "--planners",
+            "dsafempc",
+            "--actions",
+            "2",
+            "--candidates",
+            "1,2",
+        ])
+        .args(["--obstacles", "3,5", "--scenario"])
+        .arg(scenario("static.toml"))
+        .arg("--structure")
+        .arg(scenario("own/deck-3d.toml"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let points: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("scaling.json")).unwrap()).unwrap();
+    // B = 1, 2; H = 32 (no other horizon's model given); 3 and 5 obstacles.
+    let swept: Vec<(String, u64)> = points
+        .iter()
+        .map(|p| (p["sweep"].as_str().unwrap().to_string(), p["value"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(swept.len(), 5, "{swept:?}");
+    assert_eq!(swept[1], ("candidates B".to_string(), 2));
+    assert_eq!(swept[4], ("static obstacles (3D)".to_string(), 5));
+    for p in &points {
+        assert!(p["median_ms"].as_f64().unwrap() > 0.0, "{p}");
+        assert!(p["peak_rss_mib"].as_f64().unwrap() > 1.0, "{p}");
+        assert_eq!(p["bench"]["actions"].as_u64(), Some(2), "{p}");
+    }
+    // The bench of B = 2 ran with 2 candidates: its settings file says so.
+    let cfg = std::fs::read_to_string(out.join("points/01-dsafempc.toml")).unwrap();
+    assert!(cfg.contains("candidates = 2"), "{cfg}");
+    // The structure's nearest obstacles, a valid scenario of that many.
+    let three = std::fs::read_to_string(out.join("points/own-deck-3d-3.toml")).unwrap();
+    assert_eq!(three.matches("[[obstacle]]").count(), 3, "{three}");
+    assert!(std::fs::metadata(out.join("scaling.png")).unwrap().len() > 10_000);
+    // More obstacles than the structure has: a clear refusal.
+    let o = petrel()
+        .args(["scaling", "--planners", "dsafempc", "--obstacles", "500", "--structure"])
+        .arg(scenario("own/deck-3d.toml"))
+        .arg("-o")
+        .arg(tmp("scaling-refused"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("has 100 obstacles"));
+}

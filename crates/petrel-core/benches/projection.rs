@@ -1,6 +1,8 @@
 //! One MPC projection (paper eq. 2) with Clarabel: 2D, H = 32, 5 obstacles and
 //! 3D, H = 32, 20 obstacles, from seeded warm starts that cut through obstacles
-//! and break the control bound.
+//! and break the control bound, cold, warm (a perturbed projection as the
+//! target) and as the denoising loop calls it (linearised at the previous
+//! projection).
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use petrel_core::geometry::dist;
@@ -105,6 +107,30 @@ fn bench(c: &mut Criterion) {
                         &warm[i]
                     },
                     |(p, t)| proj.project(p, &settings, t, None),
+                    BatchSize::SmallInput,
+                )
+            });
+            // As the denoising loop calls it: the perturbed target linearised
+            // at the previous projection (the candidate's last step).
+            let lin: Vec<_> = instances
+                .iter()
+                .zip(&warm)
+                .map(|((p, t), (_, target))| {
+                    (
+                        p.clone(),
+                        target.clone(),
+                        proj.project(p, &settings, t, None).trajectory,
+                    )
+                })
+                .collect();
+            let mut i = 0;
+            c.bench_function(&format!("projection/{name}/{solver}/warm-lin"), |b| {
+                b.iter_batched(
+                    || {
+                        i = (i + 1) % lin.len();
+                        &lin[i]
+                    },
+                    |(p, t, w)| proj.project(p, &settings, t, Some(w)),
                     BatchSize::SmallInput,
                 )
             });

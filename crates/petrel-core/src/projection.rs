@@ -890,6 +890,12 @@ impl Projector for ClarabelProjector {
 pub struct StructuredProjector {
     pub clarabel: ClarabelProjector,
     factor: Option<crate::qp::Factor>,
+    /// The QP's buffers, kept between solves.
+    workspace: crate::qp::GiWorkspace,
+    rows: Vec<crate::qp::GiRow>,
+    b: Vec<f64>,
+    a: Vec<f64>,
+    hint: Vec<usize>,
     /// QPs solved by the structured solver, and handed to Clarabel.
     pub fast_solves: u64,
     pub handed_over: u64,
@@ -933,7 +939,9 @@ impl QpBackend for StructuredProjector {
         }
         let factor = self.factor.as_ref().expect("set above");
         // Linear term: -wp dt L'(p~ - p0) - wu u~, per axis.
-        let mut a = vec![0.0; h * dim];
+        let a = &mut self.a;
+        a.clear();
+        a.resize(h * dim, 0.0);
         for ax in 0..dim {
             let mut acc = 0.0;
             for i in (0..h).rev() {
@@ -941,8 +949,9 @@ impl QpBackend for StructuredProjector {
                 a[i * dim + ax] = -wp * dt * acc - wu * target.control(i)[ax];
             }
         }
-        let mut gi_rows = Vec::with_capacity(2 * h * dim * 2 + rows.len());
-        let mut b = Vec::with_capacity(gi_rows.capacity());
+        let (gi_rows, b) = (&mut self.rows, &mut self.b);
+        gi_rows.clear();
+        b.clear();
         for i in 0..h * dim {
             gi_rows.push(GiRow::Control { index: i, sign: 1.0 });
             b.push(-problem.u_max);
@@ -951,26 +960,26 @@ impl QpBackend for StructuredProjector {
         }
         // Workspace rows only where the target or the iterate comes within
         // the neighbourhood of the box (the true check covers the rest).
-        let mut unit = vec![0.0; dim];
         let near = settings.neighbourhood;
+        let unit = |ax: usize, sign: f64| {
+            let mut n = [0.0; 3];
+            n[ax] = sign;
+            n
+        };
         for k in 1..=h {
             for ax in 0..dim {
                 let (pt, pl) = (target.position(k)[ax], lin.position(k)[ax]);
                 if pt.min(pl) < problem.bounds_min[ax] + near {
-                    unit.iter_mut().for_each(|x| *x = 0.0);
-                    unit[ax] = 1.0;
                     gi_rows.push(GiRow::Position {
                         step: k,
-                        normal: unit.clone(),
+                        normal: unit(ax, 1.0),
                     });
                     b.push(problem.bounds_min[ax] - problem.p0[ax]);
                 }
                 if pt.max(pl) > problem.bounds_max[ax] - near {
-                    unit.iter_mut().for_each(|x| *x = 0.0);
-                    unit[ax] = -1.0;
                     gi_rows.push(GiRow::Position {
                         step: k,
-                        normal: unit.clone(),
+                        normal: unit(ax, -1.0),
                     });
                     b.push(problem.p0[ax] - problem.bounds_max[ax]);
                 }
@@ -978,19 +987,21 @@ impl QpBackend for StructuredProjector {
         }
         for r in rows {
             b.push(r.rhs - dot(&r.normal, &problem.p0));
-            gi_rows.push(GiRow::Position {
-                step: r.step,
-                normal: r.normal.clone(),
-            });
+            let mut normal = [0.0; 3];
+            normal[..dim].copy_from_slice(&r.normal);
+            gi_rows.push(GiRow::Position { step: r.step, normal });
         }
-        let gi = GiProblem {
+        let qp = GiProblem {
             factor,
             dim,
-            a: &a,
-            rows: &gi_rows,
-            b: &b,
-        }
-        .solve(20 * (h * dim) as u32);
+            a,
+            rows: gi_rows,
+            b,
+        };
+        // The rows tight at the linearisation point (where it solved the
+        // previous QP, its active set) are tried first.
+        qp.tight_rows(&mut self.workspace, &lin.controls, HINT_BAND, &mut self.hint);
+        let gi = qp.solve_in(&mut self.workspace, &self.hint, 20 * (h * dim) as u32);
         match gi.status {
             GiStatus::Solved => {
                 self.fast_solves += 1;
@@ -1020,6 +1031,11 @@ impl QpBackend for StructuredProjector {
         self.clarabel.solve_slack(problem, settings, target, rows)
     }
 }
+
+/// The slack (m, or m/s for a control row) within which a row of the QP
+/// counts as tight at the linearisation point, and is offered to the
+/// structured solver first.
+const HINT_BAND: f64 = 1e-3;
 
 /// The hard QP without dynamics rows (the `model-free` baseline), exactly:
 /// it separates into the controls, each clipped to the bound, and one

@@ -14,8 +14,9 @@
 pub enum GiRow {
     /// `sign * u[index] >= b`.
     Control { index: usize, sign: f64 },
-    /// `normal' p_k >= b` (k >= 1), in terms of the positions.
-    Position { step: usize, normal: Vec<f64> },
+    /// `normal' p_k >= b` (k >= 1), in terms of the positions; the entries
+    /// past `dim` are 0.
+    Position { step: usize, normal: [f64; 3] },
 }
 
 /// `G^-1` of one axis block and the prefix sums of its columns.
@@ -158,6 +159,7 @@ impl GiProblem<'_> {
     }
 
     /// `G^-1 v` for a full vector.
+    #[inline]
     fn ginv_mul(&self, v: &[f64], out: &mut [f64]) {
         let (h, d) = (self.factor.horizon, self.dim);
         for ax in 0..d {
@@ -172,6 +174,7 @@ impl GiProblem<'_> {
     }
 
     /// `G^-1 n_row`.
+    #[inline]
     fn ginv_row(&self, row: &GiRow, out: &mut [f64]) {
         let (h, d, dt) = (self.factor.horizon, self.dim, self.factor.dt);
         out.iter_mut().for_each(|x| *x = 0.0);
@@ -196,6 +199,7 @@ impl GiProblem<'_> {
     }
 
     /// `n_a' G^-1 n_b` from the factor's tables, in O(dim).
+    #[inline]
     fn m_entry(&self, a: &GiRow, b: &GiRow) -> f64 {
         let (h, d, dt) = (self.factor.horizon, self.dim, self.factor.dt);
         match (a, b) {
@@ -218,6 +222,7 @@ impl GiProblem<'_> {
     }
 
     /// `n_row' v`.
+    #[inline]
     fn dot_row(&self, row: &GiRow, v: &[f64]) -> f64 {
         let d = self.dim;
         match row {
@@ -234,51 +239,121 @@ impl GiProblem<'_> {
         }
     }
 
-    /// Every row's slack `n' u - b`, using prefix sums of `u`.
-    fn slacks(&self, u: &[f64], out: &mut Vec<f64>) {
-        let (h, d, dt) = (self.factor.horizon, self.dim, self.factor.dt);
-        let mut cum = vec![0.0; (h + 1) * d];
+    /// `cum[k] = sum_{i<k} u_i`, `(H+1) x dim`.
+    #[inline]
+    fn prefix_sums(&self, u: &[f64], cum: &mut Vec<f64>) {
+        let (h, d) = (self.factor.horizon, self.dim);
+        cum.clear();
+        cum.resize((h + 1) * d, 0.0);
         for i in 0..h {
             for ax in 0..d {
                 cum[(i + 1) * d + ax] = cum[i * d + ax] + u[i * d + ax];
             }
         }
+    }
+
+    /// Row `j`'s slack `n' u - b` from the prefix sums of `u`.
+    #[inline]
+    fn slack(&self, j: usize, u_cum: &[f64], u: impl Fn(usize) -> f64) -> f64 {
+        let (d, dt) = (self.dim, self.factor.dt);
+        let v = match &self.rows[j] {
+            GiRow::Control { index, sign } => sign * u(*index),
+            GiRow::Position { step, normal } => dt * (0..d).map(|ax| normal[ax] * u_cum[step * d + ax]).sum::<f64>(),
+        };
+        v - self.b[j]
+    }
+
+    /// Every row's slack `n' u - b`, using prefix sums of `u` (in `cum`).
+    #[inline]
+    fn slacks(&self, u: &[f64], cum: &mut Vec<f64>, out: &mut Vec<f64>) {
+        self.prefix_sums(u, cum);
         out.clear();
-        for (row, b) in self.rows.iter().zip(self.b) {
-            let v = match row {
-                GiRow::Control { index, sign } => sign * u[*index],
-                GiRow::Position { step, normal } => dt * (0..d).map(|ax| normal[ax] * cum[step * d + ax]).sum::<f64>(),
-            };
-            out.push(v - b);
-        }
+        out.extend((0..self.rows.len()).map(|j| self.slack(j, cum, |i| u[i])));
+    }
+
+    /// The rows whose slack at `u` is at most `band` (violated ones
+    /// included), into `out`: at a linearisation point that solved the
+    /// previous QP, its active rows, a hint for [`GiProblem::solve_in`].
+    pub fn tight_rows(&self, ws: &mut GiWorkspace, u: &[f64], band: f64, out: &mut Vec<usize>) {
+        self.slacks(u, &mut ws.cum, &mut ws.slacks);
+        out.clear();
+        out.extend(
+            ws.slacks
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| **s <= band)
+                .map(|(j, _)| j),
+        );
     }
 
     /// Goldfarb-Idnani dual active-set iterations.
     pub fn solve(&self, max_iterations: u32) -> GiResult {
+        self.solve_in(&mut GiWorkspace::default(), &[], max_iterations)
+    }
+
+    /// The same iterations in `ws`'s buffers (no allocation once they have
+    /// grown to the problem's size, but for the returned `u`), taking the
+    /// violated rows of `hint` first. Any violated row may join the active
+    /// set next (the method ends at the one minimum whatever the order, the
+    /// QP being strictly convex): rows likely to be active, such as those
+    /// tight at the linearisation point, are found by scanning only them,
+    /// and the full scan over every row is paid once they all hold.
+    pub fn solve_in(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            return unsafe { self.solve_in_avx2(ws, hint, max_iterations) };
+        }
+        self.solve_in_portable(ws, hint, max_iterations)
+    }
+
+    /// The same iterations compiled for AVX2: the element-wise loops (the
+    /// `z` update, the back substitution, `G^-1` products) four wide. No
+    /// floating-point operation is reordered or fused (Rust contracts
+    /// nothing unasked), so the result is the portable one bit for bit
+    /// (tested).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn solve_in_avx2(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
+        self.solve_body(ws, hint, max_iterations)
+    }
+
+    /// The same iterations for any CPU.
+    #[doc(hidden)]
+    pub fn solve_in_portable(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
+        self.solve_body(ws, hint, max_iterations)
+    }
+
+    #[inline(always)]
+    fn solve_body(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
         let n = self.n();
+        ws.reset(n, self.rows.len());
         let mut u = vec![0.0; n];
-        let neg_a: Vec<f64> = self.a.iter().map(|x| -x).collect();
-        self.ginv_mul(&neg_a, &mut u);
-        let mut active: Vec<usize> = Vec::new();
-        let mut is_active = vec![false; self.rows.len()];
-        let mut mult: Vec<f64> = Vec::new();
-        // G^-1 n_j of each active row, and the Cholesky factor of
-        // M = N' G^-1 N, kept up to date as rows join (recomputed when one leaves).
-        let mut gn: Vec<Vec<f64>> = Vec::new();
-        let mut chol = IncrementalCholesky::with_capacity(n.min(self.rows.len()));
-        let mut slacks = Vec::with_capacity(self.rows.len());
-        let mut hn = vec![0.0; n];
-        let mut z = vec![0.0; n];
-        let mut rhs: Vec<f64> = Vec::new();
-        let mut r: Vec<f64> = Vec::new();
+        ws.neg_a.extend(self.a.iter().map(|x| -x));
+        self.ginv_mul(&ws.neg_a, &mut u);
         let mut iterations = 0u32;
+        let mut hinting = !hint.is_empty();
         loop {
-            self.slacks(&u, &mut slacks);
-            let Some(p) = self.most_violated(&slacks, &is_active) else {
-                return self.solved(u, &active, iterations);
+            let next = if hinting {
+                self.prefix_sums(&u, &mut ws.cum);
+                let p = self.most_violated_of(hint, &ws.cum, &ws.is_active);
+                hinting = p.is_some();
+                p
+            } else {
+                None
+            };
+            let next = match next {
+                Some(p) => Some(p),
+                None => {
+                    self.slacks(&u, &mut ws.cum, &mut ws.slacks);
+                    self.most_violated(&ws.slacks, &ws.is_active)
+                }
+            };
+            let Some(p) = next else {
+                return self.solved(u, &ws.active, iterations);
             };
             let row = &self.rows[p];
-            self.ginv_row(row, &mut hn);
+            self.ginv_row(row, &mut ws.hn);
             let diag = self.m_entry(row, row);
             let mut up = 0.0;
             loop {
@@ -287,50 +362,51 @@ impl GiProblem<'_> {
                     return GiResult::new(u, GiStatus::IterationLimit, iterations);
                 }
                 // r = M^-1 N' G^-1 n_p ; z = G^-1 n_p - (G^-1 N) r
-                rhs.clear();
-                rhs.extend(active.iter().map(|&j| self.m_entry(&self.rows[j], row)));
-                r.clone_from(&rhs);
-                chol.solve(&mut r);
-                z.copy_from_slice(&hn);
-                for (k, rk) in r.iter().enumerate() {
-                    for (zi, gi) in z.iter_mut().zip(&gn[k]) {
+                ws.rhs.clear();
+                ws.rhs
+                    .extend(ws.active.iter().map(|&j| self.m_entry(&self.rows[j], row)));
+                ws.r.clone_from(&ws.rhs);
+                ws.chol.solve(&mut ws.r);
+                ws.z.copy_from_slice(&ws.hn);
+                for (rk, gk) in ws.r.iter().zip(ws.gn.chunks_exact(n)) {
+                    for (zi, gi) in ws.z.iter_mut().zip(gk) {
                         *zi -= rk * gi;
                     }
                 }
-                let (t1, drop) = dual_step(&mult, &r);
+                let (t1, drop) = dual_step(&ws.mult, &ws.r);
                 // n_p' z = n_p' G^-1 n_p - (N' G^-1 n_p)' r.
-                let zn = diag - rhs.iter().zip(&r).map(|(a, b)| a * b).sum::<f64>();
+                let zn = diag - ws.rhs.iter().zip(&ws.r).map(|(a, b)| a * b).sum::<f64>();
                 let sp = self.dot_row(row, &u) - self.b[p];
                 let t2 = if zn > 1e-12 { -sp / zn } else { f64::INFINITY };
                 let t = t1.min(t2);
                 if !t.is_finite() {
                     return GiResult::new(u, GiStatus::Infeasible, iterations);
                 }
-                for (k, rk) in r.iter().enumerate() {
-                    mult[k] -= t * rk;
+                for (m, rk) in ws.mult.iter_mut().zip(&ws.r) {
+                    *m -= t * rk;
                 }
                 up += t;
                 if t2.is_finite() {
-                    for (ui, zi) in u.iter_mut().zip(&z) {
+                    for (ui, zi) in u.iter_mut().zip(&ws.z) {
                         *ui += t * zi;
                     }
                 }
                 if t2 <= t1 {
                     // Full step: p joins the active set.
-                    if !chol.push(&rhs, diag) {
+                    if !ws.chol.push(&ws.rhs, diag) {
                         return GiResult::new(u, GiStatus::IterationLimit, iterations);
                     }
-                    active.push(p);
-                    is_active[p] = true;
-                    mult.push(up);
-                    gn.push(hn.clone());
+                    ws.active.push(p);
+                    ws.is_active[p] = true;
+                    ws.mult.push(up);
+                    ws.gn.extend_from_slice(&ws.hn);
                     break;
                 }
                 // Partial step: drop the blocking constraint and go on with p.
-                is_active[active.remove(drop)] = false;
-                mult.remove(drop);
-                gn.remove(drop);
-                if !chol.remove(drop) {
+                ws.is_active[ws.active.remove(drop)] = false;
+                ws.mult.remove(drop);
+                ws.gn.drain(drop * n..(drop + 1) * n);
+                if !ws.chol.remove(drop) {
                     return GiResult::new(u, GiStatus::IterationLimit, iterations);
                 }
             }
@@ -338,16 +414,74 @@ impl GiProblem<'_> {
     }
 }
 
+/// The solver's buffers, kept between solves by a projector so that a QP
+/// allocates only its solution.
+#[derive(Default)]
+pub struct GiWorkspace {
+    neg_a: Vec<f64>,
+    active: Vec<usize>,
+    is_active: Vec<bool>,
+    mult: Vec<f64>,
+    /// `G^-1 n_j` of each active row, `n` entries each; the factor of
+    /// `M = N' G^-1 N` is kept up to date as rows join and leave.
+    gn: Vec<f64>,
+    chol: IncrementalCholesky,
+    slacks: Vec<f64>,
+    cum: Vec<f64>,
+    hn: Vec<f64>,
+    z: Vec<f64>,
+    rhs: Vec<f64>,
+    r: Vec<f64>,
+}
+
+impl GiWorkspace {
+    fn reset(&mut self, n: usize, rows: usize) {
+        self.neg_a.clear();
+        self.active.clear();
+        self.is_active.clear();
+        self.is_active.resize(rows, false);
+        self.mult.clear();
+        self.gn.clear();
+        self.chol.reset(n.min(rows));
+        self.slacks.clear();
+        self.hn.resize(n, 0.0);
+        self.z.resize(n, 0.0);
+        self.rhs.clear();
+        self.r.clear();
+    }
+}
+
 impl GiProblem<'_> {
     /// The most violated row that is not active, if one is violated beyond the tolerance.
+    #[inline]
     fn most_violated(&self, slacks: &[f64], is_active: &[bool]) -> Option<usize> {
-        let tol = |b: f64| 1e-10 * (1.0 + b.abs());
         let mut p = None;
         let mut worst = 0.0;
         for (i, s) in slacks.iter().enumerate() {
-            if *s < worst && !is_active[i] && *s < -tol(self.b[i]) {
+            if *s < worst && !is_active[i] && *s < -violation_tolerance(self.b[i]) {
                 worst = *s;
                 p = Some(i);
+            }
+        }
+        p
+    }
+
+    /// The most violated of the rows `among` that are not active, if one is
+    /// violated beyond the tolerance; `cum` holds the prefix sums of `u`.
+    #[inline]
+    fn most_violated_of(&self, among: &[usize], cum: &[f64], is_active: &[bool]) -> Option<usize> {
+        let d = self.dim;
+        let u = |i: usize| cum[(i / d + 1) * d + i % d] - cum[(i / d) * d + i % d];
+        let mut p = None;
+        let mut worst = 0.0;
+        for &j in among {
+            if is_active[j] {
+                continue;
+            }
+            let s = self.slack(j, cum, u);
+            if s < worst && s < -violation_tolerance(self.b[j]) {
+                worst = s;
+                p = Some(j);
             }
         }
         p
@@ -372,8 +506,14 @@ impl GiResult {
     }
 }
 
+/// How far below its right-hand side `b` a row's value may be and still hold.
+fn violation_tolerance(b: f64) -> f64 {
+    1e-10 * (1.0 + b.abs())
+}
+
 /// The dual step length: the first active multiplier to reach zero along
 /// `-r`, and its index (infinite and `usize::MAX` when none does).
+#[inline]
 fn dual_step(mult: &[f64], r: &[f64]) -> (f64, usize) {
     let (mut t1, mut drop) = (f64::INFINITY, usize::MAX);
     for (k, rk) in r.iter().enumerate() {
@@ -405,12 +545,22 @@ struct IncrementalCholesky {
 
 impl IncrementalCholesky {
     /// Room for factors of up to `capacity` rows.
+    #[cfg(test)]
     fn with_capacity(capacity: usize) -> Self {
         IncrementalCholesky {
             stride: capacity.max(1),
             q: 0,
             l: Vec::new(),
             new_row: Vec::with_capacity(capacity.max(1)),
+        }
+    }
+
+    /// Empties the factor, with room for `capacity` rows (the buffer kept).
+    fn reset(&mut self, capacity: usize) {
+        self.q = 0;
+        if self.stride < capacity.max(1) {
+            self.stride = capacity.max(1);
+            self.l.clear();
         }
     }
 
@@ -424,6 +574,7 @@ impl IncrementalCholesky {
     }
 
     /// Adds the row/column `[col; diag]` of M; false when M stops being positive definite.
+    #[inline]
     fn push(&mut self, col: &[f64], diag: f64) -> bool {
         let q = self.q;
         if q + 1 > self.stride {
@@ -463,6 +614,7 @@ impl IncrementalCholesky {
     /// rotations of neighbouring columns make the rest triangular again
     /// (O(q^2), where refactoring would be O(q^3)); false when a pivot
     /// vanishes.
+    #[inline]
     fn remove(&mut self, k: usize) -> bool {
         let s = self.stride;
         // Rows after k move up one, keeping their entries: row i >= k then
@@ -503,6 +655,7 @@ impl IncrementalCholesky {
 
     /// Solves `M x = b` in place: `L y = b` by rows, then `L' x = y` by
     /// rows of `L` too (each solved entry taken out of the ones above it).
+    #[inline]
     fn solve(&self, b: &mut [f64]) {
         let q = self.q;
         for i in 0..q {
@@ -551,15 +704,15 @@ mod tests {
             GiRow::Control { index: 4, sign: 1.0 },
             GiRow::Position {
                 step: 3,
-                normal: vec![0.6, -0.8],
+                normal: [0.6, -0.8, 0.0],
             },
             GiRow::Position {
                 step: 6,
-                normal: vec![-0.28, 0.96],
+                normal: [-0.28, 0.96, 0.0],
             },
             GiRow::Position {
                 step: 1,
-                normal: vec![1.0, 0.0],
+                normal: [1.0, 0.0, 0.0],
             },
         ];
         let (a, b) = (vec![0.0; 12], vec![0.0; rows.len()]);
@@ -632,6 +785,103 @@ mod tests {
         for u in &r.u {
             assert!((u - 1.0).abs() < 1e-9, "{:?}", r.u);
         }
+    }
+
+    #[test]
+    fn hinted_solves_in_a_reused_workspace_reach_the_same_minimum() {
+        // Random QPs of two sizes through one workspace, each solved plainly
+        // and with hints (rows tight at the plain solution, the same with
+        // inactive rows mixed in, and inactive rows only): one minimum.
+        let mut rng = 99u64;
+        let mut next = || {
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut ws = GiWorkspace::default();
+        let mut hinted_active = 0;
+        for trial in 0..40 {
+            let (h, dim) = if trial % 2 == 0 { (12, 2) } else { (7, 3) };
+            let f = Factor::new(h, 0.1, 1.0, 0.1);
+            let a: Vec<f64> = (0..h * dim).map(|_| 20.0 * next()).collect();
+            let mut rows = Vec::new();
+            let mut b = Vec::new();
+            for i in 0..h * dim {
+                for sign in [1.0, -1.0] {
+                    rows.push(GiRow::Control { index: i, sign });
+                    b.push(-1.0);
+                }
+            }
+            for _ in 0..15 {
+                let mut normal = [0.0; 3];
+                normal[..dim].iter_mut().for_each(|x| *x = next());
+                let step = 1 + ((next() + 0.5) * h as f64) as usize % h;
+                rows.push(GiRow::Position { step, normal });
+                b.push(-0.05 * (next() + 0.5)); // u = 0 is feasible
+            }
+            let qp = GiProblem {
+                factor: &f,
+                dim,
+                a: &a,
+                rows: &rows,
+                b: &b,
+            };
+            let plain = qp.solve(2000);
+            assert_eq!(plain.status, GiStatus::Solved, "trial {trial}");
+            let mut tight = Vec::new();
+            qp.tight_rows(&mut ws, &plain.u, 1e-9, &mut tight);
+            let loose: Vec<usize> = (0..rows.len()).filter(|j| !tight.contains(j)).collect();
+            hinted_active += tight.len();
+            let mixed: Vec<usize> = tight.iter().chain(loose.iter().step_by(3)).copied().collect();
+            for hint in [&tight, &mixed, &loose] {
+                let r = qp.solve_in(&mut ws, hint, 2000);
+                assert_eq!(r.status, GiStatus::Solved, "trial {trial}");
+                for (x, y) in r.u.iter().zip(&plain.u) {
+                    assert!((x - y).abs() < 1e-8, "trial {trial}: {x} vs {y}");
+                }
+            }
+        }
+        // The QPs have active rows for the hints to find.
+        assert!(hinted_active > 40, "{hinted_active}");
+    }
+
+    #[test]
+    fn the_avx2_and_the_portable_solves_agree_bit_for_bit() {
+        let f = Factor::new(16, 0.1, 1.0, 0.1);
+        let mut rng = 7u64;
+        let mut next = || {
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let a: Vec<f64> = (0..32).map(|_| 30.0 * next()).collect();
+        let mut rows = Vec::new();
+        let mut b = Vec::new();
+        for i in 0..32 {
+            for sign in [1.0, -1.0] {
+                rows.push(GiRow::Control { index: i, sign });
+                b.push(-1.0);
+            }
+        }
+        for k in 1..=16 {
+            rows.push(GiRow::Position {
+                step: k,
+                normal: [next(), next(), 0.0],
+            });
+            b.push(-0.02);
+        }
+        let qp = GiProblem {
+            factor: &f,
+            dim: 2,
+            a: &a,
+            rows: &rows,
+            b: &b,
+        };
+        let (mut w1, mut w2) = (GiWorkspace::default(), GiWorkspace::default());
+        let fast = qp.solve_in(&mut w1, &[], 1000);
+        let plain = qp.solve_in_portable(&mut w2, &[], 1000);
+        assert_eq!(fast.status, GiStatus::Solved);
+        assert!(fast.iterations > 3, "{}", fast.iterations);
+        assert_eq!(fast.iterations, plain.iterations);
+        assert_eq!(fast.u, plain.u);
     }
 
     #[test]
