@@ -105,6 +105,15 @@ async fn a_projection_replica_killed_mid_mission_does_not_stop_it() {
     let stats = services.sampler_stats().unwrap();
     let remote_before = stats.get("remote_shards");
     assert!(remote_before > 0.0, "the replicas took no shard before the kill");
+    // Where the remote batches' time went: the replicas say how long they
+    // projected, within the sampler's wait for them.
+    let (batches, waited, projected) = (
+        stats.get("remote_batches"),
+        stats.get("remote_batch_ms"),
+        stats.get("remote_replica_ms"),
+    );
+    assert!(batches > 0.0 && projected > 0.0, "{:?}", stats.counters());
+    assert!(waited > projected / 2.0, "{:?}", stats.counters());
     services.take("projector-0").unwrap().kill().await;
     let r = within(180, "the rest of the mission", flight)
         .await

@@ -72,11 +72,22 @@ fn an_unknown_planner_exits_2() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("mpc-only"));
 }
 
+/// `petrel eval` of mpc-only with the anytime deadline off: a call cut at
+/// the deadline depends on the machine's load, and these tests are about
+/// what the same arguments give.
 fn eval(name: &str, out: &Path) -> serde_json::Value {
+    let config = tmp("no-deadline.toml");
+    std::fs::write(
+        &config,
+        "[mpc-only.anytime]\ndeadline_fraction = inf\nevasion_deadline_fraction = inf\n",
+    )
+    .unwrap();
     let o = petrel()
         .args(["eval", "-q", "-s"])
         .arg(scenario(name))
-        .args(["--seeds", "2", "--trials", "2", "-o"])
+        .args(["--seeds", "2", "--trials", "2", "--config"])
+        .arg(&config)
+        .arg("-o")
         .arg(out)
         .output()
         .unwrap();

@@ -258,6 +258,11 @@ impl Stats {
         self.lock().counters.get(key).copied().unwrap_or(0.0)
     }
 
+    /// Every counter, by name.
+    pub fn counters(&self) -> BTreeMap<String, f64> {
+        self.lock().counters.clone()
+    }
+
     pub fn set_state(&self, state: &str, message: impl Into<String>) {
         let mut s = self.lock();
         s.state = state.to_string();

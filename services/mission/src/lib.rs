@@ -456,6 +456,9 @@ pub struct Flight {
     pub result: TrialResult,
     pub recording: Option<RecordSummary>,
     pub fault_events: Vec<FaultEvent>,
+    /// The sampler's statistics at the end of the mission (plans, remote
+    /// batches and where their time went, ...).
+    pub sampler: std::collections::BTreeMap<String, f64>,
 }
 
 /// [`fly`], and what the recording holds when `m.record` asks for one: the
@@ -498,6 +501,7 @@ pub async fn fly_recorded(m: &MissionConfig) -> Result<Flight> {
         .map_err(|e| anyhow!("the simulator panicked: {e}"))
         .and_then(|r| r);
     let _ = session.close().await;
+    let sampler = services.sampler_stats().map(|h| h.counters()).unwrap_or_default();
     let mut stopped = services.stop_all().await;
     let recording = match recorder {
         Some(r) => {
@@ -528,6 +532,7 @@ pub async fn fly_recorded(m: &MissionConfig) -> Result<Flight> {
         result,
         recording,
         fault_events,
+        sampler,
     })
 }
 

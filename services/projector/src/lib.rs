@@ -28,6 +28,7 @@ pub fn answer(projector: &mut ParallelProjector, request: &[u8], stats: &Stats) 
             header: None,
             reports: Vec::new(),
             error: why,
+            compute_ms: 0.0,
         }
     };
     let req: pb::ProjectRequest = match petrel_msgs::decode(request) {
@@ -43,11 +44,14 @@ pub fn answer(projector: &mut ParallelProjector, request: &[u8], stats: &Stats) 
         Ok(reports) => {
             stats.add("requests", 1.0);
             stats.add("projected", reports.len() as f64);
-            stats.set("last_ms", started.elapsed().as_secs_f64() * 1e3);
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            stats.set("last_ms", ms);
+            stats.add("project_ms", ms);
             pb::ProjectReply {
                 header: req.header,
                 reports: reports.iter().map(Into::into).collect(),
                 error: String::new(),
+                compute_ms: ms,
             }
         }
         Err(e) => refuse(e.to_string()),

@@ -174,7 +174,9 @@ impl RemoteProjector {
         let sample = reply
             .result()
             .map_err(|e| ShardError::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()))?;
+        let received = Instant::now();
         let m: pb::ProjectReply = petrel_msgs::decode(&sample.payload().to_bytes())?;
+        self.stats.add("remote_replica_ms", m.compute_ms.max(0.0));
         let mut reports = petrel_msgs::project_reply(&m, problem, expected)?;
         for r in &mut reports {
             if r.safe && true_violation(problem, &r.trajectory, true) > settings.feasibility_tolerance {
@@ -182,6 +184,8 @@ impl RemoteProjector {
                 r.safe = false;
             }
         }
+        self.stats
+            .add("remote_check_ms", received.elapsed().as_secs_f64() * 1e3);
         Ok(reports)
     }
 }
@@ -212,7 +216,8 @@ impl Projector for RemoteProjector {
         }
         let shards = replicas.len().min(n);
         let chunk = n.div_ceil(shards);
-        let until = Instant::now() + self.deadline;
+        let started = Instant::now();
+        let until = started + self.deadline;
         let mut pending = Vec::with_capacity(shards);
         for (i, id) in replicas.iter().take(shards).enumerate() {
             let range = i * chunk..((i + 1) * chunk).min(n);
@@ -236,6 +241,13 @@ impl Projector for RemoteProjector {
                 .wait();
             pending.push((id.clone(), range, sent));
         }
+        // Where a remote batch's time goes (`petrel run` prints it): the
+        // requests built and sent, the wait for the replies (the replicas'
+        // own time, `remote_replica_ms`, included), their decoding and check.
+        let sent_at = Instant::now();
+        self.stats.add("remote_batches", 1.0);
+        self.stats
+            .add("remote_send_ms", (sent_at - started).as_secs_f64() * 1e3);
         let mut out: Vec<Option<ProjectionReport>> = vec![None; n];
         for (id, range, sent) in pending {
             let got = match &sent {
@@ -266,6 +278,7 @@ impl Projector for RemoteProjector {
                 }
             }
         }
+        self.stats.add("remote_batch_ms", sent_at.elapsed().as_secs_f64() * 1e3);
         // Targets past the shards (none, by construction) are projected here.
         for (k, slot) in out.iter_mut().enumerate() {
             if slot.is_none() {
