@@ -176,7 +176,7 @@ impl RemoteProjector {
             .map_err(|e| ShardError::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()))?;
         let received = Instant::now();
         let m: pb::ProjectReply = petrel_msgs::decode(&sample.payload().to_bytes())?;
-        self.stats.add("remote_replica_ms", m.compute_ms.max(0.0));
+        self.stats.add("remote_replica_ms", replica_ms(&m));
         let mut reports = petrel_msgs::project_reply(&m, problem, expected)?;
         for r in &mut reports {
             if r.safe && true_violation(problem, &r.trajectory, true) > settings.feasibility_tolerance {
@@ -187,6 +187,16 @@ impl RemoteProjector {
         self.stats
             .add("remote_check_ms", received.elapsed().as_secs_f64() * 1e3);
         Ok(reports)
+    }
+}
+
+/// The time a reply says its replica projected (ms), for the statistics
+/// only; a value no replica could have taken (negative, not finite) counts 0.
+fn replica_ms(m: &pb::ProjectReply) -> f64 {
+    if m.compute_ms.is_finite() && m.compute_ms >= 0.0 {
+        m.compute_ms
+    } else {
+        0.0
     }
 }
 
@@ -581,4 +591,21 @@ pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdow
         .await?
         .map_err(|_| anyhow!("the planning thread panicked"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_replicas_reported_time_counts_only_when_it_could_be_one() {
+        let reply = |ms: f64| pb::ProjectReply {
+            compute_ms: ms,
+            ..Default::default()
+        };
+        assert_eq!(replica_ms(&reply(0.61)), 0.61);
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(replica_ms(&reply(bad)), 0.0, "{bad}");
+        }
+    }
 }
