@@ -252,12 +252,13 @@ impl GiProblem<'_> {
         }
     }
 
-    /// Row `j`'s slack `n' u - b` from the prefix sums of `u`.
+    /// Row `j`'s slack `n' u - b`, its position rows from the prefix sums
+    /// `u_cum` of `u`.
     #[inline]
-    fn slack(&self, j: usize, u_cum: &[f64], u: impl Fn(usize) -> f64) -> f64 {
+    fn slack(&self, j: usize, u: &[f64], u_cum: &[f64]) -> f64 {
         let (d, dt) = (self.dim, self.factor.dt);
         let v = match &self.rows[j] {
-            GiRow::Control { index, sign } => sign * u(*index),
+            GiRow::Control { index, sign } => sign * u[*index],
             GiRow::Position { step, normal } => dt * (0..d).map(|ax| normal[ax] * u_cum[step * d + ax]).sum::<f64>(),
         };
         v - self.b[j]
@@ -268,7 +269,7 @@ impl GiProblem<'_> {
     fn slacks(&self, u: &[f64], cum: &mut Vec<f64>, out: &mut Vec<f64>) {
         self.prefix_sums(u, cum);
         out.clear();
-        out.extend((0..self.rows.len()).map(|j| self.slack(j, cum, |i| u[i])));
+        out.extend((0..self.rows.len()).map(|j| self.slack(j, u, cum)));
     }
 
     /// The rows whose slack at `u` is at most `band` (violated ones
@@ -334,21 +335,18 @@ impl GiProblem<'_> {
         let mut iterations = 0u32;
         let mut hinting = !hint.is_empty();
         loop {
-            let next = if hinting {
+            let hinted = if hinting {
                 self.prefix_sums(&u, &mut ws.cum);
-                let p = self.most_violated_of(hint, &ws.cum, &ws.is_active);
+                let p = self.most_violated_of(hint, &u, &ws.cum, &ws.is_active);
                 hinting = p.is_some();
                 p
             } else {
                 None
             };
-            let next = match next {
-                Some(p) => Some(p),
-                None => {
-                    self.slacks(&u, &mut ws.cum, &mut ws.slacks);
-                    self.most_violated(&ws.slacks, &ws.is_active)
-                }
-            };
+            let next = hinted.or_else(|| {
+                self.slacks(&u, &mut ws.cum, &mut ws.slacks);
+                self.most_violated(&ws.slacks, &ws.is_active)
+            });
             let Some(p) = next else {
                 return self.solved(u, &ws.active, iterations);
             };
@@ -469,16 +467,14 @@ impl GiProblem<'_> {
     /// The most violated of the rows `among` that are not active, if one is
     /// violated beyond the tolerance; `cum` holds the prefix sums of `u`.
     #[inline]
-    fn most_violated_of(&self, among: &[usize], cum: &[f64], is_active: &[bool]) -> Option<usize> {
-        let d = self.dim;
-        let u = |i: usize| cum[(i / d + 1) * d + i % d] - cum[(i / d) * d + i % d];
+    fn most_violated_of(&self, among: &[usize], u: &[f64], cum: &[f64], is_active: &[bool]) -> Option<usize> {
         let mut p = None;
         let mut worst = 0.0;
         for &j in among {
             if is_active[j] {
                 continue;
             }
-            let s = self.slack(j, cum, u);
+            let s = self.slack(j, u, cum);
             if s < worst && s < -violation_tolerance(self.b[j]) {
                 worst = s;
                 p = Some(j);
