@@ -181,11 +181,7 @@ fn plot_load(reports: &[FleetReport], scenario: &Scenario, out: &Path) -> Result
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], RGBColor(150, 150, 150).stroke_width(2)));
         }
         for (i, &r) in replicas.iter().enumerate() {
-            let c = plot::viridis(if replicas.len() > 1 {
-                i as f64 / (replicas.len() - 1) as f64 * 0.8
-            } else {
-                0.0
-            });
+            let c = plot::series_colour(i, replicas.len());
             let mut pts: Vec<(f64, f64)> = reports
                 .iter()
                 .filter(|x| x.projectors == r)

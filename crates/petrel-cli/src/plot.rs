@@ -22,6 +22,12 @@ pub fn register_font() {
     });
 }
 
+/// The colour of series `i` of `n` on a chart: spread over the dark
+/// four fifths of the viridis ramp (its yellow end is hard to see on white).
+pub fn series_colour(i: usize, n: usize) -> RGBColor {
+    viridis(if n > 1 { i as f64 / (n - 1) as f64 * 0.8 } else { 0.0 })
+}
+
 /// A perceptually ordered colour ramp (viridis, 5 stops).
 pub fn viridis(t: f64) -> RGBColor {
     const STOPS: [(f64, f64, f64); 5] = [

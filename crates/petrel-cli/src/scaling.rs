@@ -330,11 +330,7 @@ fn plot_scaling(points: &[Point], planners: &[String], actions: usize, out: &Pat
             .label_style(("sans-serif", 14))
             .draw()?;
         for (i, planner) in planners.iter().enumerate() {
-            let c = plot::viridis(if planners.len() > 1 {
-                i as f64 / (planners.len() - 1) as f64 * 0.8
-            } else {
-                0.0
-            });
+            let c = plot::series_colour(i, planners.len());
             let mut pts: Vec<&&Point> = these.iter().filter(|p| &p.planner == planner).collect();
             pts.sort_by_key(|p| p.value);
             let median: Vec<(f64, f64)> = pts.iter().map(|p| (p.value as f64, p.median_ms)).collect();
