@@ -13,7 +13,7 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use petrel_core::eval::{self, run_trial, EvalResult, TrialOptions};
 use petrel_core::planner;
-use petrel_core::registry::{self, planner_names, PlannerConfig};
+use petrel_core::registry::{self, PlannerConfig};
 use petrel_core::scenario::{Scenario, ScenarioError};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -126,10 +126,14 @@ struct PlannerArgs {
     /// Scenario file (TOML).
     #[arg(long, short)]
     scenario: PathBuf,
-    /// Planner name.
-    #[arg(long, short, default_value = "mpc-only", value_parser = clap::builder::PossibleValuesParser::new(planner_names()))]
+    /// Planner name: a built-in planner (mpc-only, mppi, cem, petrel,
+    /// dsafempc, the baselines of Table I: see `petrel table --help`) or a
+    /// variant the --config file defines, e.g. `[no-guidance] base =
+    /// "dsafempc"` then `guidance = "none"` (its results carry its name).
+    #[arg(long, short, default_value = "mpc-only")]
     planner: String,
-    /// Planner settings (TOML, one table per planner, e.g. [mpc-only] horizon = 24).
+    /// Planner settings (TOML, one table per planner, e.g. [mpc-only] horizon = 24;
+    /// a table with `base = "<planner>"` defines a variant).
     #[arg(long)]
     config: Option<PathBuf>,
 }

@@ -17,7 +17,10 @@ pub struct TableArgs {
     /// Scenario files (default: every file in scenarios/).
     #[arg(long, num_args = 1..)]
     scenarios: Vec<PathBuf>,
-    /// Planners, comma-separated, or "all".
+    /// Planners, comma-separated, or "all" (the built-in ones: mpc-only,
+    /// mppi, cem and the diffusion presets). Variants defined in --config
+    /// (`[name] base = "dsafempc"` and the settings that differ) are
+    /// planners too: an ablation table is a list of them.
     #[arg(long, default_value = "all")]
     planners: String,
     /// Seeds per scenario (0..N-1).

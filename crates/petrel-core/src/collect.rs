@@ -21,7 +21,8 @@ use std::path::Path;
 
 /// File magic and format version of a dataset.
 pub const MAGIC: &[u8; 8] = b"PETRELDS";
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: the settings carry `speed_cap` (the expert's speed norm bound).
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Settings of the scripted pilot, with their defaults.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -44,6 +45,11 @@ pub struct CollectSettings {
     pub expert_clearance: [f64; 2],
     /// Cruise speed range (m/s, norm).
     pub speed: [f64; 2],
+    /// The expert's speed *norm* never exceeds `speed_cap * u_max` (noise
+    /// included): a model trained in the goal-aligned frame then proposes
+    /// speeds within the vehicle's bound in every direction, not only along
+    /// the world's axes (each axis is still clamped to `u_max`).
+    pub speed_cap: f64,
     /// Ornstein-Uhlenbeck velocity noise: rate (1/s) and std (m/s).
     pub noise_rate: f64,
     pub noise_std: f64,
@@ -74,6 +80,7 @@ impl Default for CollectSettings {
             in_the_way: 0.6,
             expert_clearance: [0.1, 0.45],
             speed: [0.75, 1.1],
+            speed_cap: 0.95,
             noise_rate: 1.5,
             noise_std: 0.15,
             max_steps: 600,
@@ -356,9 +363,13 @@ fn episode(rng: &mut ChaCha8Rng, s: &CollectSettings) -> Option<Episode> {
             noise[a] = decay * noise[a] + kick * z;
         }
         let fade = (dg / 1.0).min(1.0);
-        let u: Vec<f64> = (0..dim)
+        let mut u: Vec<f64> = (0..dim)
             .map(|a| (v_des * to[a] / dir + fade * noise[a]).clamp(-s.u_max, s.u_max))
             .collect();
+        let (speed_now, cap) = (norm(&u), s.speed_cap * s.u_max);
+        if speed_now > cap {
+            u.iter_mut().for_each(|x| *x *= cap / speed_now);
+        }
         for a in 0..dim {
             p[a] += s.dt * u[a];
         }
@@ -401,6 +412,12 @@ pub fn collect(
     if settings.episodes == 0 || settings.dt <= 0.0 || settings.u_max <= 0.0 {
         return Err(DatasetError::Settings("episodes, dt and u_max must be positive".into()));
     }
+    if !(settings.speed_cap > 0.0 && settings.speed_cap <= 1.0) {
+        return Err(DatasetError::Settings(format!(
+            "speed_cap must be in (0, 1] (a fraction of u_max), got {}",
+            settings.speed_cap
+        )));
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut episodes = Vec::with_capacity(settings.episodes);
     let mut draws = 0usize;
@@ -434,6 +451,7 @@ mod tests {
     #[test]
     fn experts_keep_the_margin_and_reach_the_goal_in_2d_and_3d() {
         for dim in [2, 3] {
+            let mut top: f64 = 0.0;
             let s = CollectSettings {
                 dim,
                 episodes: 40,
@@ -446,6 +464,10 @@ mod tests {
                 let last = &e.positions[t * dim..];
                 assert!(dist(last, &e.goal) < 0.1 + 1e-9);
                 assert!(e.controls.iter().all(|u| u.abs() <= s.u_max + 1e-12));
+                // The speed norm stays within the cap, and the expert does fly at it.
+                let speeds: Vec<f64> = e.controls.chunks(dim).map(norm).collect();
+                assert!(speeds.iter().all(|v| *v <= s.speed_cap * s.u_max + 1e-12));
+                top = speeds.iter().copied().fold(top, f64::max);
                 for k in 0..=t {
                     let p = &e.positions[k * dim..(k + 1) * dim];
                     for o in &e.obstacles {
@@ -453,6 +475,19 @@ mod tests {
                     }
                 }
             }
+            assert!(top > 0.9 * s.speed_cap * s.u_max, "the fastest command was {top}");
+        }
+    }
+
+    #[test]
+    fn a_speed_cap_outside_its_range_is_refused() {
+        for cap in [0.0, -0.5, 1.2, f64::NAN] {
+            let s = CollectSettings {
+                episodes: 1,
+                speed_cap: cap,
+                ..CollectSettings::default()
+            };
+            assert!(matches!(collect(&s, 0, |_| {}), Err(DatasetError::Settings(m)) if m.contains("speed_cap")));
         }
     }
 

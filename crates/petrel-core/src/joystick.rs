@@ -72,17 +72,25 @@ impl JoystickRecorder {
             if s.stop {
                 break;
             }
-            for a in 0..dim {
-                let raw = if s.axes[a].is_finite() {
-                    s.axes[a].clamp(-1.0, 1.0)
-                } else {
-                    0.0
-                };
-                let dz = if raw.abs() < self.deadzone { 0.0 } else { raw };
-                let u = self.settings.u_max * dz;
-                p[a] += self.settings.dt * u;
-                controls.push(u);
+            let mut u: Vec<f64> = (0..dim)
+                .map(|a| {
+                    let raw = if s.axes[a].is_finite() {
+                        s.axes[a].clamp(-1.0, 1.0)
+                    } else {
+                        0.0
+                    };
+                    self.settings.u_max * if raw.abs() < self.deadzone { 0.0 } else { raw }
+                })
+                .collect();
+            // A diagonal deflection flies at the expert's speed cap, as `petrel collect` does.
+            let (speed, cap) = (crate::geometry::norm(&u), self.settings.speed_cap * self.settings.u_max);
+            if speed > cap {
+                u.iter_mut().for_each(|x| *x *= cap / speed);
             }
+            for a in 0..dim {
+                p[a] += self.settings.dt * u[a];
+            }
+            controls.extend_from_slice(&u);
             positions.extend_from_slice(&p);
             if dist(&p, goal) <= self.goal_tolerance {
                 break;
@@ -196,7 +204,8 @@ mod tests {
         let e = rec.record(&mut ScriptedInput::new(script), &[1.0, 1.0], &[9.0, 9.0]);
         assert_eq!(e.steps(), 35);
         let end = &e.positions[35 * 2..];
-        assert!((end[0] - 3.0).abs() < 1e-12 && (end[1] - 1.5).abs() < 1e-12, "{end:?}");
+        // Full deflection flies at the speed cap (0.95 u_max), half deflection at half.
+        assert!((end[0] - 2.9).abs() < 1e-12 && (end[1] - 1.5).abs() < 1e-12, "{end:?}");
         assert!(e.controls.iter().all(|u| u.abs() <= 1.0));
         let ds = rec.dataset(vec![e]);
         let dir = std::env::temp_dir().join(format!("petrel-joy-{}", std::process::id()));

@@ -17,6 +17,7 @@ pub mod global_guide;
 pub mod guide;
 pub mod joystick;
 pub mod mpc_only;
+pub mod mppi;
 pub mod peers;
 pub mod planner;
 pub mod prediction;

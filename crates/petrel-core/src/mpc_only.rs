@@ -55,6 +55,7 @@ impl Default for MpcOnlySettings {
 /// shifted by one step (which keeps the side of each obstacle), or the
 /// rollout of the line's controls (the projection's cold start).
 pub struct MpcOnly {
+    name: String,
     settings: MpcOnlySettings,
     projector: Box<dyn Projector>,
     previous: Option<Trajectory>,
@@ -66,8 +67,17 @@ impl MpcOnly {
         Self::with_projector(settings, Box::new(ClarabelProjector::new()))
     }
 
+    /// The same planner under another name (a variant of the config).
+    pub fn named(self, name: &str) -> Self {
+        MpcOnly {
+            name: name.to_string(),
+            ..self
+        }
+    }
+
     pub fn with_projector(settings: MpcOnlySettings, projector: Box<dyn Projector>) -> Self {
         MpcOnly {
+            name: "mpc-only".into(),
             settings,
             projector,
             previous: None,
@@ -78,7 +88,7 @@ impl MpcOnly {
 
 impl Planner for MpcOnly {
     fn name(&self) -> &str {
-        "mpc-only"
+        &self.name
     }
 
     fn horizon(&self) -> usize {

@@ -4,13 +4,14 @@
 //! not know it.
 
 use crate::mpc_only::{MpcOnly, MpcOnlySettings};
+use crate::mppi::{MppiSettings, SamplingMpc};
 use crate::planner::{Planner, PlannerError};
 use crate::projection::Projector;
 use serde::{Deserialize, Serialize};
 
 /// The planners this build knows.
 pub fn planner_names() -> Vec<&'static str> {
-    let names = vec!["mpc-only"];
+    let names = vec!["mpc-only", "mppi", "cem"];
     #[cfg(feature = "diffusion")]
     let names = [names.as_slice(), crate::diffusion::presets::DIFFUSION_PLANNERS].concat();
     names
@@ -25,13 +26,16 @@ pub struct PlannerConfig {
 }
 
 impl PlannerConfig {
-    /// The preset `base` with the table of `name` laid over it.
+    /// The preset `base` with the table of `name` laid over it (a variant's
+    /// `base` key is not a setting).
     pub fn settings<T: Serialize + serde::de::DeserializeOwned>(&self, name: &str, base: T) -> Result<T, PlannerError> {
         let Some(table) = self.tables.get(name) else {
             return Ok(base);
         };
+        let mut table = table.clone();
+        table.remove(VARIANT_BASE);
         let mut merged = toml::Table::try_from(&base).map_err(|e| PlannerError::InvalidSettings(e.to_string()))?;
-        merge(&mut merged, table);
+        merge(&mut merged, &table);
         toml::Value::Table(merged)
             .try_into()
             .map_err(|e: toml::de::Error| PlannerError::InvalidSettings(format!("[{name}]: {}", e.to_string().trim())))
@@ -49,27 +53,69 @@ fn merge(into: &mut toml::Table, over: &toml::Table) {
     }
 }
 
+/// The key that makes a table of the config a named variant:
+/// `[dsafempc-no-guidance] base = "dsafempc"` followed by the settings that
+/// differ defines a planner `dsafempc-no-guidance` (for ablations: its
+/// results carry its own name).
+pub const VARIANT_BASE: &str = "base";
+
+impl PlannerConfig {
+    /// The built-in planner a variant named `name` is made from, `None` for
+    /// a name without a table or a table without `base`.
+    pub fn variant_base(&self, name: &str) -> Option<&str> {
+        self.tables.get(name)?.get(VARIANT_BASE)?.as_str()
+    }
+
+    /// The built-in planners and the variants the config defines.
+    pub fn names(&self) -> Vec<String> {
+        let mut v: Vec<String> = planner_names().iter().map(|s| s.to_string()).collect();
+        v.extend(self.tables.keys().filter(|k| self.variant_base(k).is_some()).cloned());
+        v
+    }
+}
+
 fn check_tables(config: &PlannerConfig) -> Result<(), PlannerError> {
-    for key in config.tables.keys() {
-        if !planner_names().contains(&key.as_str()) {
-            return Err(PlannerError::InvalidSettings(format!(
-                "a table for unknown planner `{key}`"
-            )));
+    let known = planner_names();
+    for (key, table) in &config.tables {
+        match table.get(VARIANT_BASE) {
+            None if known.contains(&key.as_str()) => {}
+            None => {
+                return Err(PlannerError::InvalidSettings(format!(
+                    "a table for unknown planner `{key}` (a variant needs `{VARIANT_BASE} = \"<planner>\"`)"
+                )))
+            }
+            Some(_) if known.contains(&key.as_str()) => {
+                return Err(PlannerError::InvalidSettings(format!(
+                    "[{key}] is a built-in planner: it cannot be a variant (`{VARIANT_BASE}`)"
+                )))
+            }
+            Some(toml::Value::String(b)) if known.contains(&b.as_str()) => {}
+            Some(b) => {
+                return Err(PlannerError::InvalidSettings(format!(
+                    "[{key}] {VARIANT_BASE} = {b}: not a built-in planner (known: {})",
+                    known.join(", ")
+                )))
+            }
         }
     }
     Ok(())
 }
 
+/// The built-in planner `name` is: itself, or a variant's `base`.
+fn kind<'a>(name: &'a str, config: &'a PlannerConfig) -> &'a str {
+    config.variant_base(name).unwrap_or(name)
+}
+
 /// Builds planner `name` with `projector` doing the diffusion planners'
 /// batch projections (the services' remote, sharded projector); `mpc-only`
-/// keeps its own local projector.
+/// keeps its own local projector, `mppi` and `cem` do not project.
 pub fn build_with_projector(
     name: &str,
     config: &PlannerConfig,
     projector: Box<dyn Projector>,
 ) -> Result<Box<dyn Planner>, PlannerError> {
     #[cfg(feature = "diffusion")]
-    if let Some(p) = crate::diffusion::presets::preset(name) {
+    if let Some(p) = crate::diffusion::presets::preset(kind(name, config)) {
         check_tables(config)?;
         let settings = config.settings(name, p)?;
         settings.validate()?;
@@ -81,16 +127,27 @@ pub fn build_with_projector(
     build(name, config)
 }
 
-/// Builds a planner by name.
+/// Builds a planner by name: a built-in one, or a variant the config defines.
 pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, PlannerError> {
     check_tables(config)?;
-    if name == "mpc-only" {
+    let base = kind(name, config);
+    if base == "mpc-only" {
         let settings = config.settings(name, MpcOnlySettings::default())?;
         settings.validate()?;
-        return Ok(Box::new(MpcOnly::new(settings)));
+        return Ok(Box::new(MpcOnly::new(settings).named(name)));
+    }
+    if base == "mppi" || base == "cem" {
+        let preset = if base == "cem" {
+            MppiSettings::cem()
+        } else {
+            MppiSettings::default()
+        };
+        let settings = config.settings(name, preset)?;
+        settings.validate()?;
+        return Ok(Box::new(SamplingMpc::new(name, settings)));
     }
     #[cfg(feature = "diffusion")]
-    if let Some(p) = crate::diffusion::presets::preset(name) {
+    if let Some(p) = crate::diffusion::presets::preset(base) {
         let settings = config.settings(name, p)?;
         settings.validate()?;
         return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::new(
@@ -99,7 +156,7 @@ pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, Pla
     }
     Err(PlannerError::Unknown {
         name: name.to_string(),
-        known: planner_names().join(", "),
+        known: config.names().join(", "),
     })
 }
 
@@ -138,5 +195,32 @@ mod tests {
             Err(PlannerError::InvalidSettings(_))
         ));
         assert!(planner_names().contains(&"mpc-only"));
+    }
+
+    #[test]
+    fn a_variant_is_its_base_with_its_own_settings_and_its_own_name() {
+        let c = config("[wide]\nbase = \"mpc-only\"\nhorizon = 12\n[mpc-only]\nhorizon = 20\n[many]\nbase = \"mppi\"\nsamples = 64");
+        let p = build("wide", &c).expect("the variant builds");
+        assert_eq!((p.name(), p.horizon()), ("wide", 12));
+        let p = build("mpc-only", &c).unwrap();
+        assert_eq!((p.name(), p.horizon()), ("mpc-only", 20));
+        assert_eq!(build("many", &c).unwrap().name(), "many");
+        assert!(c.names().contains(&"wide".to_string()) && c.names().contains(&"many".to_string()));
+        // Its settings are checked like the base's, with the field named.
+        let e = build("wide", &config("[wide]\nbase = \"mpc-only\"\nhorizon = 0"))
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("`horizon` = 0"), "{e}");
+        for (text, says) in [
+            ("[wide]\nbase = \"no-such\"", "not a built-in planner"),
+            ("[mpc-only]\nbase = \"mppi\"", "cannot be a variant"),
+            ("[wide]\nbase = 3", "not a built-in planner"),
+        ] {
+            let e = build("mpc-only", &config(text)).err().expect(text);
+            assert!(e.to_string().contains(says), "{text}: {e}");
+        }
+        // A name neither built in nor defined lists the variants among the known.
+        let e = build("nope", &c).err().unwrap();
+        assert!(e.to_string().contains("wide"), "{e}");
     }
 }

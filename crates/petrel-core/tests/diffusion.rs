@@ -226,6 +226,42 @@ fn dsafempc_plans_are_feasible_in_2d_and_3d() {
 }
 
 #[test]
+fn without_feedback_the_projections_still_run_and_the_last_is_flown() {
+    // The ablation `feed_back_projection = false`: the same seed and the
+    // same number of projections, each step continuing from the unprojected
+    // sample. The plan flown is still the last projection (safe), and the
+    // chain differs from the fed-back one: the feedback does something.
+    let model = Arc::new(load_model(2, None).expect("the shipped model"));
+    let (p, g) = (vec![1.0, 5.0], vec![9.0, 5.0]);
+    let f = forecast(2, vec![2.6, 5.05], 32);
+    let m = mission(2);
+    let plans: Vec<_> = [true, false]
+        .into_iter()
+        .map(|feed_back| {
+            let mut settings = preset("dsafempc").unwrap();
+            settings.feed_back_projection = feed_back;
+            settings.anytime.deadline_fraction = f64::INFINITY;
+            let mut planner = DiffusionPlanner::new("dsafempc", settings).unwrap();
+            planner.set_model(model.clone());
+            planner.reset(5);
+            let obs = Observation {
+                time: 0.0,
+                position: &p,
+                goal: &g,
+                forecast: &f,
+            };
+            planner.plan(&m, &obs).unwrap()
+        })
+        .collect();
+    let problem = PlanningProblem::new(&m, &p, &g, &f, &MarginSettings::default());
+    for plan in &plans {
+        assert!(plan.safe);
+        assert!(true_violation(&problem, &plan.trajectory, true) <= 1e-6);
+    }
+    assert_ne!(plans[0].candidates, plans[1].candidates);
+}
+
+#[test]
 fn bad_observations_are_refused_with_a_typed_error() {
     let mut planner = DiffusionPlanner::new("dsafempc", preset("dsafempc").unwrap()).unwrap();
     let m = mission(2);

@@ -265,8 +265,11 @@ impl ReverseProcess<'_> {
             if let Some(g) = guide {
                 self.guide(g, &mut tau, &step);
             }
-            if project {
+            if project && self.s.feed_back_projection {
                 self.project(i, &mut tau)?;
+            } else if project {
+                // The ablation: project a copy, continue from the sample.
+                self.project(i, &mut tau.clone())?;
             }
             self.times.time(Stage::Guidance, || {
                 let mut x0 = x0;
@@ -291,8 +294,10 @@ impl ReverseProcess<'_> {
             if project {
                 let mut tau = self.times.time(Stage::Guidance, || self.codec.decode_batch(&self.x));
                 self.project(i, &mut tau)?;
-                self.times
-                    .time(Stage::Guidance, || self.codec.encode_batch(&tau, &mut self.x, true));
+                if self.s.feed_back_projection {
+                    self.times
+                        .time(Stage::Guidance, || self.codec.encode_batch(&tau, &mut self.x, true));
+                }
             }
         }
         Ok(project && i == 1)

@@ -122,6 +122,11 @@ pub struct DiffusionSettings {
     /// (true, D-SafeMPC: the next step's input stays at its noise level), or
     /// project the noisy sample `x_{i-1}` itself (false, DPCC's code).
     pub project_clean_estimate: bool,
+    /// The projected trajectory replaces the sample the next step starts
+    /// from (true, D-SafeMPC and DPCC). False, for the ablation: the same
+    /// projections run (they still count toward the selection, and the last
+    /// one is flown) but each step continues from the unprojected sample.
+    pub feed_back_projection: bool,
     pub projection: ProjectionSettings,
     /// SCP iterations of the projections at the denoising steps before the
     /// last (unset: `projection.scp_iterations`). Each of them is still
@@ -165,6 +170,7 @@ impl Default for DiffusionSettings {
             threshold: 0.5,
             projection_mode: ProjectionMode::EveryStep,
             project_clean_estimate: true,
+            feed_back_projection: true,
             projection: ProjectionSettings::default(),
             intermediate_scp_iterations: None,
             projection_threads: 2,
