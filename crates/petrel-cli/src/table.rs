@@ -140,7 +140,11 @@ pub fn run(a: TableArgs) -> Result<()> {
         results.push(row);
         with_latency.push(row_latency);
     }
-    write_tables(&a.out, &planners, &scenarios, &results)?;
+    let work: Vec<String> = planners
+        .iter()
+        .map(|p| registry::work_per_action(p, &config))
+        .collect::<Result<_, _>>()?;
+    write_tables(&a.out, &planners, &scenarios, &results, &work)?;
     if a.measured_latency {
         let md = latency_table(&planners, &scenarios, &with_latency);
         let path = a.out.join("table1.md");
@@ -178,7 +182,13 @@ fn top_two(values: &[f64]) -> (f64, f64) {
     )
 }
 
-fn write_tables(out: &Path, planners: &[String], scenarios: &[Scenario], results: &[Vec<EvalResult>]) -> Result<()> {
+fn write_tables(
+    out: &Path,
+    planners: &[String],
+    scenarios: &[Scenario],
+    results: &[Vec<EvalResult>],
+    work: &[String],
+) -> Result<()> {
     let mut md = String::from("| planner |");
     let mut csv = String::from("planner");
     for s in scenarios {
@@ -266,6 +276,10 @@ fn write_tables(out: &Path, planners: &[String], scenarios: &[Scenario], results
     md.push_str(&failure_table(planners, scenarios, results));
     md.push_str(&quality_table(planners, scenarios, results));
     md.push_str(&time_table(planners, scenarios, results));
+    md.push_str("\n### What a call computes\n\n| planner | per control action |\n|---|---|\n");
+    for (p, w) in planners.iter().zip(work) {
+        md.push_str(&format!("| {p} | {w} |\n"));
+    }
     std::fs::create_dir_all(out).with_context(|| format!("while creating {}", out.display()))?;
     std::fs::write(out.join("table1.md"), md).context("while writing table1.md")?;
     std::fs::write(out.join("table1.csv"), csv).context("while writing table1.csv")?;

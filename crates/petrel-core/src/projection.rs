@@ -269,7 +269,8 @@ impl Projector for ParallelProjector {
 struct Row {
     obstacle: usize,
     step: usize,
-    normal: Vec<f64>,
+    /// The first `dim` entries (no allocation per row).
+    normal: [f64; 3],
     rhs: f64,
 }
 
@@ -326,6 +327,7 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
     let (dim, horizon) = (problem.dim, problem.horizon);
     let mut rows = Vec::new();
     let mut d = Vec::with_capacity(horizon + 1);
+    let mut offsets: Vec<f64> = Vec::with_capacity((horizon + 1) * dim);
     for (j, o) in problem.keepouts.iter().enumerate() {
         // The clearances first: an obstacle beyond the neighbourhood at
         // every knot (most of a large structure) costs no allocation.
@@ -338,16 +340,20 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
         }
         d.clear();
         d.extend((0..=horizon).map(|k| dist(lin.position(k), o.center(k)) - o.required[k]));
-        let offsets: Vec<Vec<f64>> = (0..=horizon)
-            .map(|k| lin.position(k).iter().zip(o.center(k)).map(|(p, c)| p - c).collect())
-            .collect();
+        // The offsets from the centre, `(H+1) x dim` in one buffer.
+        offsets.clear();
+        offsets.extend((0..=horizon).flat_map(|k| lin.position(k).iter().zip(o.center(k)).map(|(p, c)| p - c)));
+        let offset = |k: usize| &offsets[k * dim..(k + 1) * dim];
         let mut k = 1;
         while k <= horizon {
             // A non-finite knot counts as outside (and gets no row), so
             // that the scan always moves on; the true check judges it.
             if d[k] >= 0.0 || d[k].is_nan() {
                 if d[k] < settings.neighbourhood {
-                    let n: Vec<f64> = offsets[k].iter().map(|x| x / (d[k] + o.required[k])).collect();
+                    let mut n = [0.0; 3];
+                    for (na, x) in n.iter_mut().zip(offset(k)) {
+                        *na = x / (d[k] + o.required[k]);
+                    }
                     rows.push(row(j, k, n, o.center(k), o.required[k], settings.row_backoff));
                 }
                 k += 1;
@@ -363,21 +369,20 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
                 k += 1;
             }
             let end = k - 1;
-            let side = run_normal(&offsets[start - 1..=end.min(horizon)], dim);
+            let side = run_normal(&offsets[(start - 1) * dim..(end.min(horizon) + 1) * dim], dim);
             for s in start..=end {
-                let r = norm(&offsets[s]);
+                let r = norm(offset(s));
                 let depth = (-d[s] / o.required[s]).clamp(0.0, 1.0);
-                let mut n: Vec<f64> = (0..dim)
-                    .map(|a| {
-                        let radial = if r > 1e-9 { offsets[s][a] / r } else { side[a] };
-                        (1.0 - depth) * radial + depth * side[a]
-                    })
-                    .collect();
-                let nn = norm(&n);
+                let mut n = [0.0; 3];
+                for a in 0..dim {
+                    let radial = if r > 1e-9 { offset(s)[a] / r } else { side[a] };
+                    n[a] = (1.0 - depth) * radial + depth * side[a];
+                }
+                let nn = norm(&n[..dim]);
                 if nn < 1e-9 {
-                    n.clone_from(&side);
+                    n[..dim].copy_from_slice(&side);
                 } else {
-                    n.iter_mut().for_each(|x| *x /= nn);
+                    n[..dim].iter_mut().for_each(|x| *x /= nn);
                 }
                 rows.push(row(j, s, n, o.center(s), o.required[s], settings.row_backoff));
             }
@@ -386,8 +391,8 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
     rows
 }
 
-fn row(obstacle: usize, step: usize, normal: Vec<f64>, center: &[f64], required: f64, backoff: f64) -> Row {
-    let rhs = dot(&normal, center) + required + backoff;
+fn row(obstacle: usize, step: usize, normal: [f64; 3], center: &[f64], required: f64, backoff: f64) -> Row {
+    let rhs = dot(&normal[..center.len()], center) + required + backoff;
     Row {
         obstacle,
         step,
@@ -396,18 +401,20 @@ fn row(obstacle: usize, step: usize, normal: Vec<f64>, center: &[f64], required:
     }
 }
 
-/// The shared normal of a run of offsets from the centre (the first one is the
-/// point before the run): the run's mean offset with its component along the
-/// relative direction of travel removed.
-fn run_normal(offsets: &[Vec<f64>], dim: usize) -> Vec<f64> {
-    let first = &offsets[0];
-    let last = &offsets[offsets.len() - 1];
+/// The shared normal of a run of offsets from the centre (`dim` each, one
+/// after the other; the first one is the point before the run): the run's
+/// mean offset with its component along the relative direction of travel
+/// removed.
+fn run_normal(offsets: &[f64], dim: usize) -> Vec<f64> {
+    let count = offsets.len() / dim;
+    let first = &offsets[..dim];
+    let last = &offsets[(count - 1) * dim..];
     let travel: Vec<f64> = last.iter().zip(first).map(|(a, b)| a - b).collect();
     let tn = norm(&travel);
     let mut mean = vec![0.0; dim];
-    for o in offsets {
+    for o in offsets.chunks(dim) {
         for a in 0..dim {
-            mean[a] += o[a] / offsets.len() as f64;
+            mean[a] += o[a] / count as f64;
         }
     }
     if tn < 1e-9 {
@@ -986,10 +993,11 @@ impl QpBackend for StructuredProjector {
             }
         }
         for r in rows {
-            b.push(r.rhs - dot(&r.normal, &problem.p0));
-            let mut normal = [0.0; 3];
-            normal[..dim].copy_from_slice(&r.normal);
-            gi_rows.push(GiRow::Position { step: r.step, normal });
+            b.push(r.rhs - dot(&r.normal[..dim], &problem.p0));
+            gi_rows.push(GiRow::Position {
+                step: r.step,
+                normal: r.normal,
+            });
         }
         let qp = GiProblem {
             factor,
@@ -1058,7 +1066,11 @@ fn solve_separable(problem: &PlanningProblem, target: &Trajectory, rows: &[Row])
             e[a] = -1.0;
             knot_rows.push((e, -problem.bounds_max[a]));
         }
-        knot_rows.extend(rows.iter().filter(|r| r.step == k).map(|r| (r.normal.clone(), r.rhs)));
+        knot_rows.extend(
+            rows.iter()
+                .filter(|r| r.step == k)
+                .map(|r| (r.normal[..dim].to_vec(), r.rhs)),
+        );
         positions.extend(project_onto_polytope(target.position(k), &knot_rows)?);
     }
     let controls = target

@@ -160,6 +160,64 @@ pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, Pla
     })
 }
 
+/// What one planning call of `name` computes, from its settings: the
+/// projections (QPs of the SCP, each up to `scp_iterations`) or the
+/// rollouts. For the tables, so every row says what it paid for.
+pub fn work_per_action(name: &str, config: &PlannerConfig) -> Result<String, PlannerError> {
+    check_tables(config)?;
+    let base = kind(name, config);
+    if base == "mpc-only" {
+        let s = config.settings(name, MpcOnlySettings::default())?;
+        return Ok(format!(
+            "1 projection (a 2nd from the line when the shifted plan fails), SCP ≤ {}",
+            s.projection.scp_iterations
+        ));
+    }
+    if base == "mppi" || base == "cem" {
+        let preset = if base == "cem" {
+            MppiSettings::cem()
+        } else {
+            MppiSettings::default()
+        };
+        let s = config.settings(name, preset)?;
+        return Ok(format!(
+            "{} rollouts ({} × {}), no projection",
+            s.samples - s.samples % s.iterations,
+            s.iterations,
+            s.samples / s.iterations
+        ));
+    }
+    #[cfg(feature = "diffusion")]
+    if let Some(p) = crate::diffusion::presets::preset(base) {
+        let s = config.settings(name, p)?;
+        let steps = (1..=s.steps)
+            .filter(|i| s.projection_mode.acts_at(*i, s.threshold_step()))
+            .count();
+        let scp = match s.intermediate_scp_iterations {
+            Some(n) if steps > 1 => format!("SCP ≤ {n}, the last ≤ {}", s.projection.scp_iterations),
+            _ => format!("SCP ≤ {}", s.projection.scp_iterations),
+        };
+        let fed = if s.feed_back_projection || steps == 0 {
+            ""
+        } else {
+            ", not fed back"
+        };
+        return Ok(match steps {
+            0 => format!("{} denoising steps × B {}, no projection", s.steps, s.candidates),
+            _ => format!(
+                "{} projections (B {} × {steps} of {} steps{fed}), {scp}",
+                s.candidates * steps,
+                s.candidates,
+                s.steps
+            ),
+        });
+    }
+    Err(PlannerError::Unknown {
+        name: name.to_string(),
+        known: config.names().join(", "),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -219,6 +277,25 @@ mod tests {
             let e = build("mpc-only", &config(text)).err().expect(text);
             assert!(e.to_string().contains(says), "{text}: {e}");
         }
+        // What a call computes follows the variant's settings.
+        let c = config(
+            "[half]\nbase = \"dsafempc\"\nprojection_mode = \"threshold\"\n[b4]\nbase = \"dsafempc\"\ncandidates = 4",
+        );
+        #[cfg(feature = "diffusion")]
+        {
+            assert!(work_per_action("dsafempc", &c).unwrap().starts_with("160 projections"));
+            assert!(work_per_action("half", &c).unwrap().starts_with("80 projections"));
+            assert!(work_per_action("b4", &c)
+                .unwrap()
+                .starts_with("80 projections (B 4 × 20"));
+            assert!(work_per_action("post-proc", &c).unwrap().starts_with("8 projections"));
+            assert!(work_per_action("diffuser", &c).unwrap().contains("no projection"));
+        }
+        assert!(work_per_action("mppi", &c).unwrap().starts_with("1000 rollouts"));
+        assert!(work_per_action("cem", &c)
+            .unwrap()
+            .starts_with("1000 rollouts (4 × 250)"));
+        let c = config("[wide]\nbase = \"mpc-only\"\nhorizon = 12\n[mpc-only]\nhorizon = 20\n[many]\nbase = \"mppi\"\nsamples = 64");
         // A name neither built in nor defined lists the variants among the known.
         let e = build("nope", &c).err().unwrap();
         assert!(e.to_string().contains("wide"), "{e}");
