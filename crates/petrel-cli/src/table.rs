@@ -46,6 +46,12 @@ pub struct TableArgs {
     figure_step: usize,
     #[command(flatten)]
     flight: crate::FlightArgs,
+    /// Also draw `versus-<SETTING>.png`: SCGR per scenario and the time per
+    /// action against this setting's value in each planner's settings
+    /// (a dotted path, e.g. `candidates` for the B sweep of the ablation:
+    /// planners without a number there are left out).
+    #[arg(long, value_name = "SETTING")]
+    versus: Option<String>,
     /// Also fly every cell with `--latency measured` (the command takes
     /// effect after the time the planner took) and add its SCGR, GR and
     /// failures as a second column set (twice the CPU time).
@@ -106,6 +112,22 @@ pub fn run(a: TableArgs) -> Result<()> {
     for p in &planners {
         registry::build(p, &config)?;
     }
+    // The setting of --versus, checked before hours of flying.
+    let versus: Vec<Option<f64>> = match &a.versus {
+        Some(key) => planners
+            .iter()
+            .map(|p| registry::setting_value(p, &config, key))
+            .collect::<Result<_, _>>()?,
+        None => Vec::new(),
+    };
+    if let Some(key) = &a.versus {
+        if versus.iter().flatten().count() < 2 {
+            return Err(crate::InputError(format!(
+                "--versus {key}: fewer than two of the planners have a number at `{key}` in their settings"
+            ))
+            .into());
+        }
+    }
     let results_dir = a.out.join("results");
     let options = a.flight.options();
     let measured = TrialOptions {
@@ -153,6 +175,18 @@ pub fn run(a: TableArgs) -> Result<()> {
         std::fs::write(&path, text).context("while writing table1.md")?;
     }
     fig2(&a.out.join("fig2.png"), &planners, &results)?;
+    if let Some(key) = &a.versus {
+        let mut points: Vec<(f64, &String, &Vec<EvalResult>)> = Vec::new();
+        for ((p, row), v) in planners.iter().zip(&results).zip(&versus) {
+            if let Some(v) = v {
+                points.push((*v, p, row));
+            }
+        }
+        points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let file = a.out.join(format!("versus-{key}.png"));
+        versus_plot(&file, key, &scenarios, &points)?;
+        eprintln!("wrote {}", file.display());
+    }
     for s in &scenarios {
         if planners.contains(&a.figure_planner) {
             fig1(
@@ -441,6 +475,116 @@ fn fig2(path: &Path, planners: &[String], results: &[Vec<EvalResult>]) -> Result
             ("sans-serif", 13),
         ))?;
     }
+    root.present()
+        .with_context(|| format!("while writing {}", path.display()))?;
+    Ok(())
+}
+
+/// SCGR per scenario (left) and the time per action pooled over the
+/// scenarios (right, median solid, p95 dashed) against one setting.
+fn versus_plot(
+    path: &Path,
+    key: &str,
+    scenarios: &[Scenario],
+    points: &[(f64, &String, &Vec<EvalResult>)],
+) -> Result<()> {
+    plot::register_font();
+    let root = BitMapBackend::new(path, (1200, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (header, body) = root.split_vertically(50);
+    let names: Vec<&str> = points.iter().map(|p| p.1.as_str()).collect();
+    header.draw(&Text::new(
+        format!("against `{key}`: {}", names.join(", ")),
+        (20, 14),
+        ("sans-serif", 18).into_font(),
+    ))?;
+    let (left, right) = body.split_horizontally(600);
+    let (x0, x1) = (points[0].0, points[points.len() - 1].0);
+    let pad = (x1 - x0).max(1e-9) * 0.05;
+    let xr = (x0 - pad)..(x1 + pad);
+    let mut chart = ChartBuilder::on(&left)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(55)
+        .caption("SCGR (mean over seeds)", ("sans-serif", 18))
+        .build_cartesian_2d(xr.clone(), 0.0..1.05)?;
+    chart
+        .configure_mesh()
+        .x_desc(key)
+        .x_label_formatter(&|x| format!("{}", (x * 1000.0).round() / 1000.0))
+        .y_desc("SCGR")
+        .light_line_style(RGBColor(240, 240, 240))
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    for (j, s) in scenarios.iter().enumerate() {
+        let c = plot::series_colour(j, scenarios.len());
+        let line: Vec<(f64, f64)> = points.iter().map(|(v, _, row)| (*v, row[j].scgr.mean)).collect();
+        chart
+            .draw_series(LineSeries::new(line.clone(), c.stroke_width(3)))?
+            .label(s.name.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3)));
+        chart.draw_series(line.iter().map(|p| Circle::new(*p, 4, c.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()?;
+    let stats: Vec<(f64, TimeStats)> = points
+        .iter()
+        .map(|(v, _, row)| {
+            let all: Vec<f64> = row
+                .iter()
+                .flat_map(|r| r.trials.iter().flat_map(|t| t.time_per_action_ms.iter().copied()))
+                .collect();
+            (*v, TimeStats::of(&all))
+        })
+        .collect();
+    let top = stats
+        .iter()
+        .map(|s| s.1.p95)
+        .filter(|x| x.is_finite())
+        .fold(10.0, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(&right)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(55)
+        .caption("time per control action, all scenarios", ("sans-serif", 18))
+        .build_cartesian_2d(xr, 0.0..top)?;
+    chart
+        .configure_mesh()
+        .x_desc(key)
+        .x_label_formatter(&|x| format!("{}", (x * 1000.0).round() / 1000.0))
+        .y_desc("ms per action")
+        .light_line_style(RGBColor(240, 240, 240))
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    let c = RGBColor(220, 90, 40);
+    let median: Vec<(f64, f64)> = stats.iter().map(|(v, t)| (*v, t.median)).collect();
+    chart
+        .draw_series(LineSeries::new(median.clone(), c.stroke_width(3)))?
+        .label("median")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3)));
+    chart.draw_series(median.iter().map(|p| Circle::new(*p, 4, c.filled())))?;
+    chart
+        .draw_series(DashedLineSeries::new(
+            stats.iter().map(|(v, t)| (*v, t.p95)),
+            6,
+            4,
+            c.stroke_width(1),
+        ))?
+        .label("p95")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(1)));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()?;
     root.present()
         .with_context(|| format!("while writing {}", path.display()))?;
     Ok(())

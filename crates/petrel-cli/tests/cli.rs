@@ -228,3 +228,73 @@ fn scaling_times_every_point_in_a_process_of_its_own_and_draws_them() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("has 100 obstacles"));
 }
+
+#[test]
+fn a_table_of_variants_names_them_says_what_they_compute_and_plots_them_against_a_setting() {
+    let config = tmp("variants.toml");
+    std::fs::write(
+        &config,
+        "[mpc-only-h16]\nbase = \"mpc-only\"\nhorizon = 16\n[mppi-small]\nbase = \"mppi\"\nsamples = 200\nhorizon = 16\n",
+    )
+    .unwrap();
+    let out = tmp("variants-table");
+    let o = petrel()
+        .args(["table", "--scenarios"])
+        .arg(scenario("dynamic-1.toml"))
+        .args([
+            "--planners",
+            "mpc-only,mpc-only-h16,mppi-small",
+            "--seeds",
+            "1",
+            "--trials",
+            "1",
+            "--versus",
+            "horizon",
+            "--figure-planner",
+            "mpc-only",
+            "--config",
+        ])
+        .arg(&config)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("table1.md")).unwrap();
+    for row in [
+        "| mpc-only-h16 |",
+        "| mppi-small |",
+        "200 rollouts (1 × 200), no projection",
+    ] {
+        assert!(md.contains(row), "{row} missing from\n{md}");
+    }
+    // Each variant's result carries its own name.
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results/dynamic-1--mpc-only-h16.json")).unwrap())
+            .unwrap();
+    assert_eq!(r["planner"], "mpc-only-h16");
+    let png = std::fs::read(out.join("versus-horizon.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG"));
+    // A setting no planner has a number at is refused, exit 2.
+    let o = petrel()
+        .args(["table", "--scenarios"])
+        .arg(scenario("dynamic-1.toml"))
+        .args([
+            "--planners",
+            "mpc-only",
+            "--seeds",
+            "1",
+            "--trials",
+            "1",
+            "--versus",
+            "no_such",
+            "--config",
+        ])
+        .arg(&config)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--versus no_such"));
+}

@@ -160,6 +160,47 @@ pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, Pla
     })
 }
 
+/// The numeric value of setting `key` (a dotted path, e.g. `candidates` or
+/// `margins.tightening`) in planner `name`'s settings, `None` where its
+/// settings have no number there (for plots against a setting).
+pub fn setting_value(name: &str, config: &PlannerConfig, key: &str) -> Result<Option<f64>, PlannerError> {
+    check_tables(config)?;
+    let base = kind(name, config);
+    let table = |t: Result<toml::Table, toml::ser::Error>| t.map_err(|e| PlannerError::InvalidSettings(e.to_string()));
+    let settings: toml::Table = if base == "mpc-only" {
+        table(toml::Table::try_from(
+            config.settings(name, MpcOnlySettings::default())?,
+        ))?
+    } else if base == "mppi" || base == "cem" {
+        let preset = if base == "cem" {
+            MppiSettings::cem()
+        } else {
+            MppiSettings::default()
+        };
+        table(toml::Table::try_from(config.settings(name, preset)?))?
+    } else {
+        #[cfg(feature = "diffusion")]
+        match crate::diffusion::presets::preset(base) {
+            Some(p) => table(toml::Table::try_from(config.settings(name, p)?))?,
+            None => return Ok(None),
+        }
+        #[cfg(not(feature = "diffusion"))]
+        return Ok(None);
+    };
+    let mut at = &toml::Value::Table(settings);
+    for part in key.split('.') {
+        match at.get(part) {
+            Some(v) => at = v,
+            None => return Ok(None),
+        }
+    }
+    Ok(match at {
+        toml::Value::Integer(i) => Some(*i as f64),
+        toml::Value::Float(x) => Some(*x),
+        _ => None,
+    })
+}
+
 /// What one planning call of `name` computes, from its settings: the
 /// projections (QPs of the SCP, each up to `scp_iterations`) or the
 /// rollouts. For the tables, so every row says what it paid for.
@@ -292,6 +333,17 @@ mod tests {
             assert!(work_per_action("diffuser", &c).unwrap().contains("no projection"));
         }
         assert!(work_per_action("mppi", &c).unwrap().starts_with("1000 rollouts"));
+        #[cfg(feature = "diffusion")]
+        {
+            assert_eq!(setting_value("b4", &c, "candidates").unwrap(), Some(4.0));
+            assert_eq!(setting_value("dsafempc", &c, "candidates").unwrap(), Some(8.0));
+            assert_eq!(
+                setting_value("dpcc-r-tight", &c, "margins.tightening").unwrap(),
+                Some(0.1)
+            );
+        }
+        assert_eq!(setting_value("mppi", &c, "candidates").unwrap(), None);
+        assert_eq!(setting_value("mppi", &c, "samples").unwrap(), Some(1000.0));
         assert!(work_per_action("cem", &c)
             .unwrap()
             .starts_with("1000 rollouts (4 × 250)"));
