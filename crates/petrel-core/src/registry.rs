@@ -101,6 +101,15 @@ fn check_tables(config: &PlannerConfig) -> Result<(), PlannerError> {
     Ok(())
 }
 
+/// The preset of the sampling MPCs, `None` for another planner.
+fn sampling_preset(base: &str) -> Option<MppiSettings> {
+    match base {
+        "mppi" => Some(MppiSettings::default()),
+        "cem" => Some(MppiSettings::cem()),
+        _ => None,
+    }
+}
+
 /// The built-in planner `name` is: itself, or a variant's `base`.
 fn kind<'a>(name: &'a str, config: &'a PlannerConfig) -> &'a str {
     config.variant_base(name).unwrap_or(name)
@@ -136,12 +145,7 @@ pub fn build(name: &str, config: &PlannerConfig) -> Result<Box<dyn Planner>, Pla
         settings.validate()?;
         return Ok(Box::new(MpcOnly::new(settings).named(name)));
     }
-    if base == "mppi" || base == "cem" {
-        let preset = if base == "cem" {
-            MppiSettings::cem()
-        } else {
-            MppiSettings::default()
-        };
+    if let Some(preset) = sampling_preset(base) {
         let settings = config.settings(name, preset)?;
         settings.validate()?;
         return Ok(Box::new(SamplingMpc::new(name, settings)));
@@ -171,12 +175,7 @@ pub fn setting_value(name: &str, config: &PlannerConfig, key: &str) -> Result<Op
         table(toml::Table::try_from(
             config.settings(name, MpcOnlySettings::default())?,
         ))?
-    } else if base == "mppi" || base == "cem" {
-        let preset = if base == "cem" {
-            MppiSettings::cem()
-        } else {
-            MppiSettings::default()
-        };
+    } else if let Some(preset) = sampling_preset(base) {
         table(toml::Table::try_from(config.settings(name, preset)?))?
     } else {
         #[cfg(feature = "diffusion")]
@@ -214,12 +213,7 @@ pub fn work_per_action(name: &str, config: &PlannerConfig) -> Result<String, Pla
             s.projection.scp_iterations
         ));
     }
-    if base == "mppi" || base == "cem" {
-        let preset = if base == "cem" {
-            MppiSettings::cem()
-        } else {
-            MppiSettings::default()
-        };
+    if let Some(preset) = sampling_preset(base) {
         let s = config.settings(name, preset)?;
         return Ok(format!(
             "{} rollouts ({} × {}), no projection",
