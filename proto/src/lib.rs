@@ -254,7 +254,9 @@ impl TryFrom<&pb::PlanningProblem> for PlanningProblem {
             bounds_max: p.bounds_max.clone(),
             keepouts,
             cost_to_go: None,
-        })
+            start: Default::default(),
+        }
+        .with_start_bounds())
     }
 }
 
@@ -685,6 +687,7 @@ mod tests {
                         .map(|(centers, required)| Keepout { centers, required })
                         .collect(),
                     cost_to_go: None,
+                    start: Default::default(),
                 })
         })
     }

@@ -21,24 +21,6 @@ fn bench(c: &mut Criterion) {
         });
     }
     let h = 32;
-    let keepouts: Vec<Keepout> = (0..6)
-        .map(|j| Keepout {
-            centers: (0..=h).flat_map(|_| [2.0 + j as f64, 5.0 + (j % 2) as f64]).collect(),
-            required: vec![1.1; h + 1],
-        })
-        .collect();
-    let problem = PlanningProblem {
-        dim: 2,
-        horizon: h,
-        dt: 0.1,
-        u_max: 1.0,
-        p0: vec![0.5, 5.0],
-        goal: vec![9.5, 5.0],
-        bounds_min: vec![0.0; 2],
-        bounds_max: vec![10.0; 2],
-        keepouts,
-        cost_to_go: None,
-    };
     let controls: Vec<Vec<f64>> = (0..8)
         .map(|k| {
             (0..h * 2)
@@ -46,14 +28,46 @@ fn bench(c: &mut Criterion) {
                 .collect()
         })
         .collect();
-    c.bench_function("guided_step/cbf_clf_8_candidates", |bn| {
-        bn.iter(|| {
-            controls
-                .iter()
-                .map(|u| guidance_terms(&problem, u, 0.2, 0.05, 10.0).cbf_violation)
-                .sum::<f64>()
-        })
-    });
+    // Six discs on the way, then the same with 94 more of a structure out
+    // of the horizon's reach (a 20 m wide grid beyond x = 12 m).
+    for (name, far) in [("", 0usize), ("_94far", 94)] {
+        let mut keepouts: Vec<Keepout> = (0..6)
+            .map(|j| Keepout {
+                centers: (0..=h).flat_map(|_| [2.0 + j as f64, 5.0 + (j % 2) as f64]).collect(),
+                required: vec![1.1; h + 1],
+            })
+            .collect();
+        keepouts.extend((0..far).map(|j| {
+            Keepout {
+                centers: (0..=h)
+                    .flat_map(|_| [12.0 + (j % 10) as f64, -5.0 + 2.0 * (j / 10) as f64])
+                    .collect(),
+                required: vec![1.1; h + 1],
+            }
+        }));
+        let problem = PlanningProblem {
+            dim: 2,
+            horizon: h,
+            dt: 0.1,
+            u_max: 1.0,
+            p0: vec![0.5, 5.0],
+            goal: vec![9.5, 5.0],
+            bounds_min: vec![-10.0; 2],
+            bounds_max: vec![30.0; 2],
+            keepouts,
+            cost_to_go: None,
+            start: Default::default(),
+        }
+        .with_start_bounds();
+        c.bench_function(&format!("guided_step/cbf_clf_8_candidates{name}"), |bn| {
+            bn.iter(|| {
+                controls
+                    .iter()
+                    .map(|u| guidance_terms(&problem, u, 0.2, 0.05, 10.0).cbf_violation)
+                    .sum::<f64>()
+            })
+        });
+    }
 }
 
 criterion_group!(benches, bench);

@@ -1,5 +1,5 @@
-//! One MPC projection (paper eq. 2) with Clarabel: 2D, H = 32, 5 obstacles and
-//! 3D, H = 32, 20 obstacles, from seeded warm starts that cut through obstacles
+//! One MPC projection (paper eq. 2) with Clarabel: 2D, H = 32, 5 obstacles,
+//! 3D, H = 32, 20 obstacles, and the same with 80 static ones out of reach, from seeded warm starts that cut through obstacles
 //! and break the control bound, cold, warm (a perturbed projection as the
 //! target) and as the denoising loop calls it (linearised at the previous
 //! projection).
@@ -11,7 +11,10 @@ use petrel_core::projection::{ClarabelProjector, ProjectionSettings, Projector, 
 use petrel_core::trajectory::Trajectory;
 use rand::{Rng, SeedableRng};
 
-fn instance(dim: usize, n_obs: usize, seed: u64) -> (PlanningProblem, Trajectory) {
+/// `n_obs` obstacles near the line, and `n_far` static spheres beyond
+/// x = 7.5 m, out of the horizon's reach from `p_0` (as most of a large
+/// structure is).
+fn instance(dim: usize, n_obs: usize, n_far: usize, seed: u64) -> (PlanningProblem, Trajectory) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let h = 32;
     let dt = 0.1;
@@ -40,6 +43,21 @@ fn instance(dim: usize, n_obs: usize, seed: u64) -> (PlanningProblem, Trajectory
             });
         }
     }
+    for _ in 0..n_far {
+        let c: Vec<f64> = (0..dim)
+            .map(|a| {
+                if a == 0 {
+                    rng.random_range(7.5..10.0)
+                } else {
+                    rng.random_range(0.0..10.0)
+                }
+            })
+            .collect();
+        keepouts.push(Keepout {
+            centers: (0..=h).flat_map(|_| c.clone()).collect(),
+            required: vec![rng.random_range(0.5..0.9); h + 1],
+        });
+    }
     let mut t = Trajectory::straight_line(&p0, &goal, h, dt, 1.0);
     for u in t.controls.iter_mut() {
         *u *= 1.4; // beyond the bound
@@ -58,14 +76,20 @@ fn instance(dim: usize, n_obs: usize, seed: u64) -> (PlanningProblem, Trajectory
         bounds_max: vec![10.0; dim],
         keepouts,
         cost_to_go: None,
-    };
+        start: Default::default(),
+    }
+    .with_start_bounds();
     (problem, t)
 }
 
 fn bench(c: &mut Criterion) {
     let settings = ProjectionSettings::default();
-    for (name, dim, n) in [("2d_h32_5obs", 2, 5), ("3d_h32_20obs", 3, 20)] {
-        let instances: Vec<_> = (0..50).map(|s| instance(dim, n, s)).collect();
+    for (name, dim, n, far) in [
+        ("2d_h32_5obs", 2, 5, 0),
+        ("3d_h32_20obs", 3, 20, 0),
+        ("3d_h32_20obs_80far", 3, 20, 80),
+    ] {
+        let instances: Vec<_> = (0..50).map(|s| instance(dim, n, far, s)).collect();
         let projectors: Vec<(&str, Box<dyn Projector>)> = vec![
             ("clarabel", Box::new(ClarabelProjector::new())),
             ("structured", Box::new(StructuredProjector::new())),

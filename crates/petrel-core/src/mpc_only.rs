@@ -4,10 +4,8 @@
 
 use crate::anytime::{self, AnytimeSettings};
 use crate::global_guide::{geodesic_reference, GeodesicGuide, GlobalGuideSettings};
-use crate::planner::{
-    truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
-};
-use crate::problem::{MarginSettings, MissionSpec, PlanningProblem, SharedCostToGo};
+use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
+use crate::problem::{MarginSettings, MissionSpec};
 use crate::projection::{ClarabelProjector, ProjectionSettings, Projector};
 use crate::settings::{check, SettingsError};
 use crate::trajectory::Trajectory;
@@ -103,20 +101,11 @@ impl Planner for MpcOnly {
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
         let started = std::time::Instant::now();
         let h = self.settings.horizon;
-        validate_observation(mission, obs, h)?;
-        let forecast = truncate_forecast(obs.forecast, h);
-        let mut problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &self.settings.margins);
         let mut times = StageTimes::default();
         let builds = self.geodesic.builds;
-        let cost_to_go = if self.settings.guide.is_geodesic() {
-            self.geodesic.drift = self.settings.margins.drift(mission);
-            times.time(Stage::Guidance, || {
-                self.geodesic.update(&self.settings.guide, mission, obs)
-            })?
-        } else {
-            None
-        };
-        problem.cost_to_go = cost_to_go.clone().map(SharedCostToGo);
+        let s = &self.settings;
+        let problem = prepare_problem(mission, obs, h, &s.margins, &s.guide, &mut self.geodesic, &mut times)?;
+        let cost_to_go = problem.cost_to_go.as_ref().map(|c| c.0.clone());
         let deadline = self.settings.anytime.deadline(started, mission.dt);
         let settings = ProjectionSettings {
             deadline,

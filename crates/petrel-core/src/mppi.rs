@@ -34,10 +34,8 @@
 //! and costs `guidance`, the weighting and the update `selection`.
 
 use crate::global_guide::{GeodesicGuide, GlobalGuideSettings};
-use crate::planner::{
-    truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
-};
-use crate::problem::{MarginSettings, MissionSpec, PlanningProblem, SharedCostToGo};
+use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
+use crate::problem::{MarginSettings, MissionSpec, PlanningProblem};
 use crate::projection::true_violation;
 use crate::settings::{check, non_negative, positive, SettingsError};
 use crate::trajectory::Trajectory;
@@ -270,16 +268,9 @@ impl Planner for SamplingMpc {
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
         let s = self.settings.clone();
         let (h, dim) = (s.horizon, mission.dim);
-        validate_observation(mission, obs, h)?;
-        let forecast = truncate_forecast(obs.forecast, h);
-        let mut problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &s.margins);
         let mut times = StageTimes::default();
         let builds = self.geodesic.builds;
-        if s.guide.is_geodesic() {
-            self.geodesic.drift = s.margins.drift(mission);
-            let c = times.time(Stage::Guidance, || self.geodesic.update(&s.guide, mission, obs))?;
-            problem.cost_to_go = c.map(SharedCostToGo);
-        }
+        let problem = prepare_problem(mission, obs, h, &s.margins, &s.guide, &mut self.geodesic, &mut times)?;
         let u_max = mission.u_max;
         // The nominal: the last plan shifted by one step (its last control
         // repeated), or the straight line toward the goal at the first call.

@@ -3,8 +3,9 @@
 //! plan whose first control is executed (receding horizon). The planners are
 //! in `mpc_only` and `diffusion`; `registry` builds them by name.
 
+use crate::global_guide::{GeodesicGuide, GlobalGuideSettings};
 use crate::prediction::ObstacleForecast;
-use crate::problem::MissionSpec;
+use crate::problem::{MarginSettings, MissionSpec, PlanningProblem, SharedCostToGo};
 use crate::projection::ProjectionError;
 use crate::settings::SettingsError;
 use crate::trajectory::Trajectory;
@@ -167,6 +168,31 @@ pub fn validate_observation(mission: &MissionSpec, obs: &Observation, horizon: u
         }
     }
     Ok(())
+}
+
+/// What every planner does first: the observation checked against the
+/// mission, the forecast cut to the horizon, the problem built with the
+/// margins, and under the global guide the cost-to-go updated (its time
+/// counted as guidance) and set on the problem (none, the straight line,
+/// while the static tracks enclose the goal).
+pub fn prepare_problem(
+    mission: &MissionSpec,
+    obs: &Observation,
+    horizon: usize,
+    margins: &MarginSettings,
+    guide: &GlobalGuideSettings,
+    geodesic: &mut GeodesicGuide,
+    times: &mut StageTimes,
+) -> Result<PlanningProblem, PlannerError> {
+    validate_observation(mission, obs, horizon)?;
+    let forecast = truncate_forecast(obs.forecast, horizon);
+    let mut problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, margins);
+    if guide.is_geodesic() {
+        geodesic.drift = margins.drift(mission);
+        let c = times.time(Stage::Guidance, || geodesic.update(guide, mission, obs))?;
+        problem.cost_to_go = c.map(SharedCostToGo);
+    }
+    Ok(problem)
 }
 
 /// The forecast cut to the planner's horizon.

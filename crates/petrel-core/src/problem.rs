@@ -165,6 +165,78 @@ pub struct PlanningProblem {
     /// (the projection does not use the goal).
     #[serde(skip)]
     pub cost_to_go: Option<SharedCostToGo>,
+    /// Lower bounds on the keep-outs' clearances from `p0` (see
+    /// [`StartBounds`]); derived data, not sent: `new` and the message
+    /// decoder compute it, a problem built field by field leaves it empty.
+    #[serde(skip)]
+    pub start: StartBounds,
+}
+
+/// Slack (m) on the triangle-inequality bounds of [`StartBounds`], far above
+/// the rounding of a distance between points metres apart, so that a keep-out
+/// skipped by a bound is one the exact test would also have passed over.
+pub const BOUND_SLACK: f64 = 1e-9;
+
+/// Every keep-out's clearance from the start, `|p_0 - c_j(k)| - required_j(k)`
+/// at each knot, and its smallest over the knots `1..=H`. By the triangle
+/// inequality a point `p` at knot `k` has clearance at least
+/// `at(j, k) - |p - p_0|`, so the obstacle loops (the projection's
+/// linearisation and judge, the CBF guidance) skip the keep-outs that a
+/// bound already puts out of reach, without computing their distances: most
+/// of a large structure's primitives at any time. The skips are exact: the
+/// loops return what they return without them (tests/start_bounds.rs).
+#[derive(Clone, Debug, Default)]
+pub struct StartBounds {
+    p0: Vec<f64>,
+    knots: usize,
+    per_knot: Vec<f64>,
+    min: Vec<f64>,
+}
+
+impl StartBounds {
+    /// The bounds of `problem`'s keep-outs from its `p0`.
+    pub fn of(problem: &PlanningProblem) -> Self {
+        let knots = problem.horizon + 1;
+        let mut per_knot = Vec::with_capacity(problem.keepouts.len() * knots);
+        let mut min = Vec::with_capacity(problem.keepouts.len());
+        for o in &problem.keepouts {
+            let mut m = f64::INFINITY;
+            for k in 0..knots {
+                let c = crate::geometry::dist(&problem.p0, o.center(k)) - o.required[k];
+                per_knot.push(c);
+                if k > 0 {
+                    m = m.min(c);
+                }
+            }
+            min.push(m);
+        }
+        StartBounds {
+            p0: problem.p0.clone(),
+            knots,
+            per_knot,
+            min,
+        }
+    }
+
+    /// The bound of keep-out `j` at knot `k`.
+    #[inline]
+    pub fn at(&self, j: usize, k: usize) -> f64 {
+        self.per_knot[j * self.knots + k]
+    }
+
+    /// The smallest bound of keep-out `j` over the knots `1..=H`.
+    #[inline]
+    pub fn min(&self, j: usize) -> f64 {
+        self.min[j]
+    }
+}
+
+/// Derived from the rest of the problem: two problems with the same fields
+/// are equal whether or not one has its bounds computed.
+impl PartialEq for StartBounds {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
 }
 
 /// A shared cost-to-go in a problem; equal when it is the same build.
@@ -185,6 +257,39 @@ impl PlanningProblem {
             Some(c) => c.0.value(p),
             None => crate::geometry::dist(p, &self.goal),
         }
+    }
+
+    /// The problem with its [`StartBounds`] computed (after building it
+    /// field by field, or after changing its keep-outs or `p0`).
+    pub fn with_start_bounds(mut self) -> Self {
+        self.start = StartBounds::of(&self);
+        self
+    }
+
+    /// The start bounds, when they were computed for this problem's `p0`,
+    /// horizon and keep-outs (else none, and the loops test every keep-out).
+    pub fn start_bounds(&self) -> Option<&StartBounds> {
+        let b = &self.start;
+        (b.knots == self.horizon + 1
+            && b.min.len() == self.keepouts.len()
+            && b.per_knot.len() == b.knots * b.min.len()
+            && b.p0 == self.p0)
+            .then_some(b)
+    }
+
+    /// The largest distance from `p0` of `t`'s knots `1..=H`, paired with
+    /// the start bounds when both are known (none for a non-finite knot).
+    pub fn reach_of(&self, t: &crate::trajectory::Trajectory) -> Option<(&StartBounds, f64)> {
+        let b = self.start_bounds()?;
+        let mut r = 0.0f64;
+        for k in 1..=self.horizon.min(t.horizon) {
+            let d = crate::geometry::dist(t.position(k), &self.p0);
+            if !d.is_finite() {
+                return None;
+            }
+            r = r.max(d);
+        }
+        Some((b, r))
     }
 
     /// Builds the problem from the mission, the measured position, the goal and
@@ -239,7 +344,9 @@ impl PlanningProblem {
             bounds_max: mission.bounds_max.iter().map(|b| b - inset).collect(),
             keepouts,
             cost_to_go: None,
+            start: StartBounds::default(),
         }
+        .with_start_bounds()
     }
 
     /// `d_j(p, k)` for every keep-out.

@@ -18,7 +18,7 @@
 //! the true nonlinear constraints.
 
 use crate::geometry::{dist, dist2, dot, norm, perpendicular};
-use crate::problem::PlanningProblem;
+use crate::problem::{PlanningProblem, BOUND_SLACK};
 use crate::settings::{check, non_negative, positive, SettingsError};
 use crate::trajectory::Trajectory;
 use clarabel::algebra::CscMatrix;
@@ -328,9 +328,14 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
     let mut rows = Vec::new();
     let mut d = Vec::with_capacity(horizon + 1);
     let mut offsets: Vec<f64> = Vec::with_capacity((horizon + 1) * dim);
+    let reach = problem.reach_of(lin);
     for (j, o) in problem.keepouts.iter().enumerate() {
         // The clearances first: an obstacle beyond the neighbourhood at
-        // every knot (most of a large structure) costs no allocation.
+        // every knot (most of a large structure) costs no allocation, and
+        // one that the start bound puts beyond it costs no distance.
+        if reach.is_some_and(|(b, r)| b.min(j) > r + settings.neighbourhood + BOUND_SLACK) {
+            continue;
+        }
         let near = (1..=horizon).any(|k| {
             let reach = o.required[k] + settings.neighbourhood;
             dist2(lin.position(k), o.center(k)) < reach * reach
@@ -603,7 +608,16 @@ pub fn true_violation(problem: &PlanningProblem, t: &Trajectory, with_dynamics: 
                 .max(problem.bounds_min[a] - p[a])
                 .max(p[a] - problem.bounds_max[a]);
         }
-        for o in &problem.keepouts {
+    }
+    // A keep-out whose start bound exceeds the knots' reach from `p_0` has
+    // every knot outside it (the maximum does not depend on the order).
+    let reach = problem.reach_of(t);
+    for (j, o) in problem.keepouts.iter().enumerate() {
+        if reach.is_some_and(|(b, r)| b.min(j) > r + BOUND_SLACK) {
+            continue;
+        }
+        for k in 1..=problem.horizon {
+            let p = t.position(k);
             // Only a point inside a keep-out can raise `worst` above 0.
             if dist2(p, o.center(k)) < o.required[k] * o.required[k] {
                 worst = worst.max(o.required[k] - dist(p, o.center(k)));

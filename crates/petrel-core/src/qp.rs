@@ -364,7 +364,9 @@ impl GiProblem<'_> {
                 ws.rhs
                     .extend(ws.active.iter().map(|&j| self.m_entry(&self.rows[j], row)));
                 ws.r.clone_from(&ws.rhs);
-                ws.chol.solve(&mut ws.r);
+                ws.chol.forward(&mut ws.r);
+                ws.y.clone_from(&ws.r);
+                ws.chol.backward(&mut ws.r);
                 ws.z.copy_from_slice(&ws.hn);
                 for (rk, gk) in ws.r.iter().zip(ws.gn.chunks_exact(n)) {
                     for (zi, gi) in ws.z.iter_mut().zip(gk) {
@@ -391,7 +393,7 @@ impl GiProblem<'_> {
                 }
                 if t2 <= t1 {
                     // Full step: p joins the active set.
-                    if !ws.chol.push(&ws.rhs, diag) {
+                    if !ws.chol.push_forwarded(&ws.y, diag) {
                         return GiResult::new(u, GiStatus::IterationLimit, iterations);
                     }
                     ws.active.push(p);
@@ -429,6 +431,8 @@ pub struct GiWorkspace {
     hn: Vec<f64>,
     z: Vec<f64>,
     rhs: Vec<f64>,
+    /// `L^-1 rhs`, the new row of the factor when `p` joins.
+    y: Vec<f64>,
     r: Vec<f64>,
 }
 
@@ -570,9 +574,20 @@ impl IncrementalCholesky {
     }
 
     /// Adds the row/column `[col; diag]` of M; false when M stops being positive definite.
-    #[inline]
+    #[cfg(test)]
     fn push(&mut self, col: &[f64], diag: f64) -> bool {
+        let mut y = col.to_vec();
+        self.forward(&mut y);
+        self.push_forwarded(&y, diag)
+    }
+
+    /// [`push`](Self::push) given `y = L^-1 col` (the forward half of
+    /// `M x = col`, which the dual step has just computed for the
+    /// same column: the new row of `L` is `y`, its pivot `sqrt(diag - |y|^2)`).
+    #[inline]
+    fn push_forwarded(&mut self, y: &[f64], diag: f64) -> bool {
         let q = self.q;
+        debug_assert_eq!(y.len(), q);
         if q + 1 > self.stride {
             // More rows than planned: re-lay the buffer at a wider stride.
             let wider = (2 * self.stride).max(q + 1);
@@ -585,11 +600,7 @@ impl IncrementalCholesky {
         }
         let mut new_row = std::mem::take(&mut self.new_row);
         new_row.clear();
-        for i in 0..q {
-            let r = self.row(i);
-            let s = col[i] - r[..i].iter().zip(&new_row).map(|(a, b)| a * b).sum::<f64>();
-            new_row.push(s / r[i]);
-        }
+        new_row.extend_from_slice(y);
         let d = diag - new_row.iter().map(|x| x * x).sum::<f64>();
         if d <= 1e-13 * diag.abs().max(1e-300) {
             self.new_row = new_row;
@@ -649,16 +660,22 @@ impl IncrementalCholesky {
         true
     }
 
-    /// Solves `M x = b` in place: `L y = b` by rows, then `L' x = y` by
-    /// rows of `L` too (each solved entry taken out of the ones above it).
+    /// `L y = b` in place, by rows: the first half of solving `M x = b`
+    /// (then [`backward`](Self::backward)).
     #[inline]
-    fn solve(&self, b: &mut [f64]) {
-        let q = self.q;
-        for i in 0..q {
+    fn forward(&self, b: &mut [f64]) {
+        for i in 0..self.q {
             let r = self.row(i);
             let s = b[i] - r[..i].iter().zip(&b[..i]).map(|(x, y)| x * y).sum::<f64>();
             b[i] = s / r[i];
         }
+    }
+
+    /// `L' x = y` in place, by rows of `L` (each solved entry taken out of
+    /// the ones above it).
+    #[inline]
+    fn backward(&self, b: &mut [f64]) {
+        let q = self.q;
         for i in (0..q).rev() {
             let r = self.row(i);
             let x = b[i] / r[i];

@@ -6,7 +6,7 @@
 //! through the cumulative-sum dynamics `p_k = p_0 + dt sum_{i<k} u_i`.
 
 use crate::geometry::dist;
-use crate::problem::PlanningProblem;
+use crate::problem::{PlanningProblem, BOUND_SLACK};
 use crate::trajectory::Trajectory;
 
 /// `d(p) = |p - c| - required`.
@@ -24,13 +24,29 @@ const NEGLIGIBLE_EXPONENT: f64 = 40.0;
 /// allocating. With no obstacles `h` is `+inf` and the gradient zero.
 fn safety_into(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64, grad: &mut [f64]) -> f64 {
     grad.iter_mut().for_each(|g| *g = 0.0);
-    let m = problem.clearances(p, k).fold(f64::INFINITY, f64::min);
     if problem.keepouts.is_empty() {
         return f64::INFINITY;
     }
+    // Keep-out `j`'s clearance here is at least `bound(j)` (the start
+    // bounds, `problem.rs`): a keep-out whose bound cannot lower the
+    // minimum, or whose term the bound already makes negligible, is
+    // skipped without its distance; the result is the same.
+    let from_start = crate::geometry::dist(p, &problem.p0);
+    let bounds = problem.start_bounds().filter(|_| from_start.is_finite());
+    let bound = |j: usize| bounds.map_or(f64::NEG_INFINITY, |b| b.at(j, k) - from_start - BOUND_SLACK);
+    let mut m = f64::INFINITY;
+    for (j, o) in problem.keepouts.iter().enumerate() {
+        if bound(j) >= m {
+            continue;
+        }
+        m = m.min(dist(p, o.center(k)) - o.required[k]);
+    }
     // Stable log-sum-exp around the smallest clearance.
     let mut total = 0.0;
-    for o in &problem.keepouts {
+    for (j, o) in problem.keepouts.iter().enumerate() {
+        if kappa * (bound(j) - m) > NEGLIGIBLE_EXPONENT {
+            continue;
+        }
         let c = o.center(k);
         let r = dist(p, c);
         let x = kappa * (r - o.required[k] - m);
@@ -121,7 +137,11 @@ pub fn clf_value_and_gradient(problem: &PlanningProblem, p: &[f64], grad: &mut [
 
 /// `Phi_V(k)` for `k = 0..H-1`.
 pub fn clf_condition(problem: &PlanningProblem, controls: &[f64], alpha: f64) -> Vec<f64> {
-    let t = rollout(problem, controls);
+    clf_condition_along(problem, &rollout(problem, controls), alpha)
+}
+
+/// [`clf_condition`] of the rolled-out `t`.
+fn clf_condition_along(problem: &PlanningProblem, t: &Trajectory, alpha: f64) -> Vec<f64> {
     let v: Vec<f64> = (0..=t.horizon).map(|k| clf_value(problem, t.position(k))).collect();
     (0..t.horizon).map(|k| v[k + 1] - (1.0 - alpha) * v[k]).collect()
 }
@@ -169,8 +189,12 @@ fn cbf_gradient_from(problem: &PlanningProblem, grads: &[f64], gamma: f64, weigh
 
 /// `d/du sum_k w_k Phi_V(k)`.
 pub fn clf_gradient(problem: &PlanningProblem, controls: &[f64], alpha: f64, weights: &[f64]) -> Vec<f64> {
+    clf_gradient_along(problem, &rollout(problem, controls), alpha, weights)
+}
+
+/// [`clf_gradient`] of the rolled-out `t`.
+fn clf_gradient_along(problem: &PlanningProblem, t: &Trajectory, alpha: f64, weights: &[f64]) -> Vec<f64> {
     let dim = problem.dim;
-    let t = rollout(problem, controls);
     let mut gpos = vec![0.0; (t.horizon + 1) * dim];
     // dV/dp at every knot.
     let mut dv = vec![0.0; (t.horizon + 1) * dim];
@@ -219,13 +243,13 @@ pub fn guidance_terms(
         let grad = cbf_gradient_from(problem, &grads, gamma, &wc);
         (psi, grad)
     };
-    let phi = clf_condition(problem, controls, alpha);
+    let phi = clf_condition_along(problem, &t, alpha);
     let wl: Vec<f64> = phi.iter().map(|p| if *p > 0.0 { 1.0 } else { 0.0 }).collect();
     GuidanceTerms {
         cbf_violation: psi.iter().map(|p| p.min(0.0)).sum(),
         clf_violation: phi.iter().map(|p| p.max(0.0)).sum(),
         cbf_grad,
-        clf_grad: clf_gradient(problem, controls, alpha, &wl),
+        clf_grad: clf_gradient_along(problem, &t, alpha, &wl),
     }
 }
 
@@ -265,6 +289,7 @@ mod tests {
             bounds_max: vec![10.0; dim],
             keepouts,
             cost_to_go: None,
+            start: Default::default(),
         };
         let controls: Vec<f64> = (0..horizon * dim).map(|_| rng.random_range(-1.0..1.5)).collect();
         let weights: Vec<f64> = (0..horizon).map(|_| rng.random_range(-1.0..1.0)).collect();

@@ -41,7 +41,9 @@ fn problem(p0: Vec<f64>, goal: Vec<f64>, keepouts: Vec<Keepout>, horizon: usize,
         bounds_max: vec![10.0; dim],
         keepouts,
         cost_to_go: None,
+        start: Default::default(),
     }
+    .with_start_bounds()
 }
 
 /// Every true constraint of a trajectory the projection called safe.

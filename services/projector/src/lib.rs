@@ -122,7 +122,9 @@ mod tests {
                 required: vec![0.8; horizon + 1],
             }],
             cost_to_go: None,
-        };
+            start: Default::default(),
+        }
+        .with_start_bounds();
         let target = Trajectory::straight_line(&problem.p0, &problem.goal, horizon, 0.1, 1.0);
         (problem, target)
     }

@@ -18,10 +18,8 @@ use super::select::{select, Candidates};
 use super::settings::{DiffusionSettings, ProjectionMode, Selection};
 use crate::anytime;
 use crate::global_guide::{reach, subgoal, GeodesicGuide};
-use crate::planner::{
-    truncate_forecast, validate_observation, Observation, Plan, Planner, PlannerError, Stage, StageTimes,
-};
-use crate::problem::{MissionSpec, PlanningProblem, SharedCostToGo};
+use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
+use crate::problem::{MissionSpec, PlanningProblem};
 use crate::projection::{thread_pool, true_violation, ParallelProjector, ProjectionSettings, Projector};
 use crate::trajectory::Trajectory;
 use rand::SeedableRng;
@@ -431,32 +429,27 @@ impl Planner for DiffusionPlanner {
 
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
         let started = Instant::now();
-        validate_observation(mission, obs, self.settings.horizon)?;
         let model = self.model(mission.dim)?;
         let s = &self.settings;
-        let forecast = truncate_forecast(obs.forecast, s.horizon);
-        let mut problem = PlanningProblem::new(mission, obs.position, obs.goal, &forecast, &s.margins);
         // The model's condition: the goal, or with the global guide the
         // subgoal where the geodesic path leaves the horizon's reach (the
-        // CLF and the selection then follow the geodesic distance).
+        // CLF and the selection then follow the geodesic distance). The
+        // (cached) cost-to-go counts as guidance time; none (the straight
+        // line) with the euclidean guide, or for a while when the static
+        // tracks enclose the goal.
         let mut times = StageTimes::default();
         let builds = self.geodesic.builds;
-        // The (cached) cost-to-go counts as guidance time; none (the
-        // straight line) with the euclidean guide, or for a while when the
-        // static tracks enclose the goal.
-        let cost_to_go = if s.guide.is_geodesic() {
-            let geodesic = &mut self.geodesic;
-            geodesic.drift = s.margins.drift(mission);
-            times.time(Stage::Guidance, || geodesic.update(&s.guide, mission, obs))?
-        } else {
-            None
-        };
-        let target = match cost_to_go {
-            Some(c) => {
-                let sub = subgoal(&c, obs.position, reach(&s.guide, mission, s.horizon));
-                problem.cost_to_go = Some(SharedCostToGo(c));
-                sub
-            }
+        let problem = prepare_problem(
+            mission,
+            obs,
+            s.horizon,
+            &s.margins,
+            &s.guide,
+            &mut self.geodesic,
+            &mut times,
+        )?;
+        let target = match &problem.cost_to_go {
+            Some(c) => subgoal(&c.0, obs.position, reach(&s.guide, mission, s.horizon)),
             None => obs.goal.to_vec(),
         };
         let b = s.candidates;
