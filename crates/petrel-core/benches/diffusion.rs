@@ -10,12 +10,16 @@ fn bench(c: &mut Criterion) {
     std::env::set_var("RAYON_NUM_THREADS", "1");
     let model = load_model(2, None).expect("the shipped 2D model");
     let d = model.layout().len();
-    for b in [1usize, 8] {
+    // Batch 4: one thread's share of B = 8 on the planner's two threads.
+    for b in [1usize, 4, 8] {
         let x = vec![0.1f32; b * d];
         let cond = [0.8f32, 0.0].repeat(b);
         c.bench_function(&format!("denoiser/batch{b}"), |bn| {
             bn.iter(|| model.predict_eps(&x, 10, &cond, b).unwrap())
         });
+        if b == 4 {
+            continue;
+        }
         c.bench_function(&format!("denoiser_candle/batch{b}"), |bn| {
             bn.iter(|| model.predict_eps_candle(&x, 10, &cond, b).unwrap())
         });

@@ -4,13 +4,14 @@
 //! the sampler shards each batch over the ones alive. The projection is the
 //! core's structured projector, the one the sampler runs locally.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use petrel_core::projection::{ParallelProjector, Projector};
 use petrel_msgs::{keys, pb, ProjectJob};
 use petrel_service::{announce, Shutdown, Stats, ZContext};
-use std::sync::{Arc, Mutex};
-use std::time::Instant;
-use zenoh::Session;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::{Session, Wait};
 
 #[derive(Clone, Debug)]
 pub struct ProjectorConfig {
@@ -75,26 +76,50 @@ pub async fn run(session: Session, config: ProjectorConfig, shutdown: Shutdown) 
         stats.clone(),
     )
     .await?;
-    let projector = Arc::new(Mutex::new(ParallelProjector::new(config.threads)));
     tracing::info!("projector {} ready on {key}", config.id);
-    loop {
-        let query = tokio::select! {
-            _ = shutdown.wait() => break,
-            q = queryable.recv_async() => match q { Ok(q) => q, Err(_) => break },
+    // Requests are taken, projected and answered on one thread of their own,
+    // with no hop through the async runtime: every denoising step of a
+    // sampler waits on this path, and each hand-over between threads is a
+    // wake-up on the way (a `spawn_blocking` per request cost two).
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut worker = {
+        let (stop, stats, threads) = (stop.clone(), stats.clone(), config.threads);
+        tokio::task::spawn_blocking(move || serve_requests(queryable, key, threads, &stats, &stop))
+    };
+    // Until shutdown, or until the queryable closes under the loop.
+    tokio::select! {
+        _ = shutdown.wait() => {
+            stop.store(true, Ordering::Relaxed);
+            worker.await.context("the projection thread")?;
+        }
+        done = &mut worker => done.context("the projection thread")?,
+    }
+    Ok(())
+}
+
+/// The projection loop: until `stop`, answers every query of `queryable`.
+fn serve_requests(
+    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    key: String,
+    threads: usize,
+    stats: &Stats,
+    stop: &AtomicBool,
+) {
+    let mut projector = ParallelProjector::new(threads);
+    while !stop.load(Ordering::Relaxed) {
+        let query = match queryable.recv_timeout(Duration::from_millis(100)) {
+            Ok(Some(q)) => q,
+            Ok(None) => continue,
+            Err(_) => break,
         };
-        let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-        let (projector, stats2) = (projector.clone(), stats.clone());
-        // The projection is CPU work: off the async threads.
-        let reply = tokio::task::spawn_blocking(move || {
-            let mut p = projector.lock().unwrap_or_else(|e| e.into_inner());
-            answer(&mut p, &bytes, &stats2)
-        })
-        .await?;
-        if let Err(e) = query.reply(key.clone(), petrel_msgs::encode(&reply)).await {
+        let reply = match query.payload() {
+            Some(p) => answer(&mut projector, &p.to_bytes(), stats),
+            None => answer(&mut projector, &[], stats),
+        };
+        if let Err(e) = query.reply(key.clone(), petrel_msgs::encode(&reply)).wait() {
             tracing::warn!("could not send a projection reply: {e}");
         }
     }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -247,6 +247,10 @@ impl Projector for RemoteProjector {
                 .session
                 .get(keys::projector(id))
                 .payload(petrel_msgs::encode(&request))
+                // One replica answers each shard: its reply is handed over
+                // as it comes, not held for consolidation until the query's
+                // end is routed back.
+                .consolidation(zenoh::query::ConsolidationMode::None)
                 .timeout(self.deadline)
                 .wait();
             pending.push((id.clone(), range, sent));
