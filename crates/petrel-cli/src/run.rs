@@ -11,31 +11,6 @@ use petrel_sim::{write_report, Pace};
 use petrel_tracker::TrackerKind;
 use std::path::PathBuf;
 
-/// Where a remote projection batch's time went, per batch, from the
-/// sampler's statistics; None when no batch went to a replica.
-pub(crate) fn remote_breakdown(c: &std::collections::BTreeMap<String, f64>) -> Option<String> {
-    let n = c.get("remote_batches").copied().unwrap_or(0.0);
-    if n < 1.0 {
-        return None;
-    }
-    let per = |k: &str| c.get(k).copied().unwrap_or(0.0) / n;
-    let (batch, check, replica) = (per("remote_batch_ms"), per("remote_check_ms"), per("remote_replica_ms"));
-    let shards = per("remote_shards");
-    let rest = if (shards - 1.0).abs() < 1e-9 {
-        format!(
-            "the replica projected {replica:.2} ms of it, {:.2} ms went on the way and in the queues",
-            (batch - check - replica).max(0.0)
-        )
-    } else {
-        format!("{shards:.1} shards a batch, the replicas projected {replica:.2} ms (summed)")
-    };
-    Some(format!(
-        "remote projection, per batch ({n:.0} batches): {:.2} ms to build and send the requests, {:.2} ms waiting for the replies ({rest}), {check:.2} ms to decode and check them",
-        per("remote_send_ms"),
-        batch - check,
-    ))
-}
-
 #[derive(Args)]
 pub struct RunArgs {
     /// Scenario file (TOML).
@@ -192,7 +167,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         "time per control action through the services: median {:.1} ms, mean {:.1} ms, p95 {:.1} ms, p99 {:.1} ms, max {:.1} ms ({} projection replicas)",
         t.median, t.mean, t.p95, t.p99, t.max, a.projectors
     );
-    if let Some(line) = remote_breakdown(&flight.sampler) {
+    if let Some(line) = petrel_sampler::remote_breakdown(&flight.sampler) {
         println!("{line}");
     }
     let dir = a.report.clone().unwrap_or_else(|| {

@@ -138,28 +138,22 @@ fn roundtrip(c: &mut Criterion) {
     }
     hover.controls.iter_mut().for_each(|u| *u = 0.0);
     let one = vec![hover];
-    let keys = [
-        "remote_batches",
-        "remote_send_ms",
-        "remote_batch_ms",
-        "remote_replica_ms",
-        "remote_check_ms",
-    ];
-    let before: Vec<f64> = keys.iter().map(|k| stats.get(k)).collect();
+    let before = stats.counters();
     g.bench_function("zenoh_1_replica_trivial_candidate", |b| {
         b.iter(|| remote.project_batch(p, s, &one, &[None]).unwrap())
     });
-    // Where a trivial request's time goes, per request: building and
-    // sending it, waiting for the reply (the replica's projection inside),
-    // decoding and checking it.
-    let d: Vec<f64> = keys.iter().zip(&before).map(|(k, b)| stats.get(k) - b).collect();
-    eprintln!(
-        "trivial request, per request: send {:.3} ms, wait for the reply {:.3} ms (of which projecting {:.3} ms), decode and check {:.3} ms",
-        d[1] / d[0],
-        (d[2] - d[4]) / d[0],
-        d[3] / d[0],
-        d[4] / d[0]
-    );
+    // Where a trivial request's time went: the counters of its bench alone.
+    let only: std::collections::BTreeMap<String, f64> = stats
+        .counters()
+        .into_iter()
+        .map(|(k, v)| {
+            let b = before.get(&k).copied().unwrap_or(0.0);
+            (k, v - b)
+        })
+        .collect();
+    if let Some(line) = petrel_sampler::remote_breakdown(&only) {
+        eprintln!("trivial candidate: {line}");
+    }
     g.bench_function("in_process_trivial_candidate", |b| {
         b.iter(|| local1.project_batch(p, s, &one, &[None]).unwrap())
     });

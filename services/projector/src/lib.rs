@@ -112,10 +112,8 @@ fn serve_requests(
             Ok(None) => continue,
             Err(_) => break,
         };
-        let reply = match query.payload() {
-            Some(p) => answer(&mut projector, &p.to_bytes(), stats),
-            None => answer(&mut projector, &[], stats),
-        };
+        let bytes = query.payload().map(|p| p.to_bytes());
+        let reply = answer(&mut projector, bytes.as_deref().unwrap_or_default(), stats);
         if let Err(e) = query.reply(key.clone(), petrel_msgs::encode(&reply)).wait() {
             tracing::warn!("could not send a projection reply: {e}");
         }

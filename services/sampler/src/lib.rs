@@ -306,6 +306,32 @@ impl Projector for RemoteProjector {
     }
 }
 
+/// Where a remote projection batch's time went, per batch, from the
+/// sampler's statistics counters (`petrel run` prints it, the roundtrip bench
+/// of one kind of request); None when no batch went to a replica.
+pub fn remote_breakdown(c: &std::collections::BTreeMap<String, f64>) -> Option<String> {
+    let n = c.get("remote_batches").copied().unwrap_or(0.0);
+    if n < 1.0 {
+        return None;
+    }
+    let per = |k: &str| c.get(k).copied().unwrap_or(0.0) / n;
+    let (batch, check, replica) = (per("remote_batch_ms"), per("remote_check_ms"), per("remote_replica_ms"));
+    let shards = per("remote_shards");
+    let rest = if (shards - 1.0).abs() < 1e-9 {
+        format!(
+            "the replica projected {replica:.2} ms of it, {:.2} ms went on the way and in the queues",
+            (batch - check - replica).max(0.0)
+        )
+    } else {
+        format!("{shards:.1} shards a batch, the replicas projected {replica:.2} ms (summed)")
+    };
+    Some(format!(
+        "remote projection, per batch ({n:.0} batches): {:.2} ms to build and send the requests, {:.2} ms waiting for the replies ({rest}), {check:.2} ms to decode and check them",
+        per("remote_send_ms"),
+        batch - check,
+    ))
+}
+
 /// What the async side hands to the planning thread.
 enum Input {
     State(State),
