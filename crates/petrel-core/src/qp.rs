@@ -158,23 +158,31 @@ impl GiProblem<'_> {
         self.factor.horizon * self.dim
     }
 
-    /// `G^-1 v` for a full vector.
-    #[inline]
-    fn ginv_mul(&self, v: &[f64], out: &mut [f64]) {
+    /// `G^-1 v` for a full vector, axis by axis as a sum of the columns of
+    /// `G^-1` (its rows: it is symmetric) into `col`: contiguous
+    /// multiply-adds four wide, where a dot product per entry was one chain
+    /// of dependent additions over a strided `v` (measured, ~15 % of the
+    /// solver's time).
+    #[inline(always)]
+    fn ginv_mul(&self, v: &[f64], col: &mut Vec<f64>, out: &mut [f64]) {
         let (h, d) = (self.factor.horizon, self.dim);
         for ax in 0..d {
-            for r in 0..h {
-                let mut s = 0.0;
-                for c in 0..h {
-                    s += self.factor.ginv[r * h + c] * v[c * d + ax];
+            col.clear();
+            col.resize(h, 0.0);
+            for (c, g) in self.factor.ginv.chunks_exact(h).enumerate() {
+                let vc = v[c * d + ax];
+                for (o, gi) in col.iter_mut().zip(g) {
+                    *o += vc * gi;
                 }
-                out[r * d + ax] = s;
+            }
+            for (r, x) in col.iter().enumerate() {
+                out[r * d + ax] = *x;
             }
         }
     }
 
     /// `G^-1 n_row`.
-    #[inline]
+    #[inline(always)]
     fn ginv_row(&self, row: &GiRow, out: &mut [f64]) {
         let (h, d, dt) = (self.factor.horizon, self.dim, self.factor.dt);
         out.iter_mut().for_each(|x| *x = 0.0);
@@ -199,7 +207,7 @@ impl GiProblem<'_> {
     }
 
     /// `n_a' G^-1 n_b` from the factor's tables, in O(dim).
-    #[inline]
+    #[inline(always)]
     fn m_entry(&self, a: &GiRow, b: &GiRow) -> f64 {
         let (h, d, dt) = (self.factor.horizon, self.dim, self.factor.dt);
         match (a, b) {
@@ -222,7 +230,7 @@ impl GiProblem<'_> {
     }
 
     /// `n_row' v`.
-    #[inline]
+    #[inline(always)]
     fn dot_row(&self, row: &GiRow, v: &[f64]) -> f64 {
         let d = self.dim;
         match row {
@@ -240,7 +248,7 @@ impl GiProblem<'_> {
     }
 
     /// `cum[k] = sum_{i<k} u_i`, `(H+1) x dim`.
-    #[inline]
+    #[inline(always)]
     fn prefix_sums(&self, u: &[f64], cum: &mut Vec<f64>) {
         let (h, d) = (self.factor.horizon, self.dim);
         cum.clear();
@@ -254,7 +262,7 @@ impl GiProblem<'_> {
 
     /// Row `j`'s slack `n' u - b`, its position rows from the prefix sums
     /// `u_cum` of `u`.
-    #[inline]
+    #[inline(always)]
     fn slack(&self, j: usize, u: &[f64], u_cum: &[f64]) -> f64 {
         let (d, dt) = (self.dim, self.factor.dt);
         let v = match &self.rows[j] {
@@ -265,16 +273,19 @@ impl GiProblem<'_> {
     }
 
     /// Every row's slack `n' u - b`, using prefix sums of `u` (in `cum`).
-    #[inline]
+    #[inline(always)]
     fn slacks(&self, u: &[f64], cum: &mut Vec<f64>, out: &mut Vec<f64>) {
         self.prefix_sums(u, cum);
         out.clear();
         out.extend((0..self.rows.len()).map(|j| self.slack(j, u, cum)));
     }
 
-    /// The rows whose slack at `u` is at most `band` (violated ones
-    /// included), into `out`: at a linearisation point that solved the
-    /// previous QP, its active rows, a hint for [`GiProblem::solve_in`].
+    /// The rows whose slack at `u` is within `band` of zero, into `out`: at
+    /// a linearisation point that solved the previous QP, its active rows,
+    /// a hint for [`GiProblem::solve_in`], which starts with them held
+    /// with equality. Rows violated at `u` (a cold start's rollout cutting
+    /// through obstacles) are left out: they are no sign of the active set,
+    /// and the solver's first full scan finds them.
     pub fn tight_rows(&self, ws: &mut GiWorkspace, u: &[f64], band: f64, out: &mut Vec<usize>) {
         self.slacks(u, &mut ws.cum, &mut ws.slacks);
         out.clear();
@@ -282,7 +293,7 @@ impl GiProblem<'_> {
             ws.slacks
                 .iter()
                 .enumerate()
-                .filter(|(_, s)| **s <= band)
+                .filter(|(_, s)| s.abs() <= band)
                 .map(|(j, _)| j),
         );
     }
@@ -293,12 +304,13 @@ impl GiProblem<'_> {
     }
 
     /// The same iterations in `ws`'s buffers (no allocation once they have
-    /// grown to the problem's size, but for the returned `u`), taking the
-    /// violated rows of `hint` first. Any violated row may join the active
-    /// set next (the method ends at the one minimum whatever the order, the
-    /// QP being strictly convex): rows likely to be active, such as those
-    /// tight at the linearisation point, are found by scanning only them,
-    /// and the full scan over every row is paid once they all hold.
+    /// grown to the problem's size, but for the returned `u`), started from
+    /// the rows of `hint` held with equality (see `warm_start`) and taking
+    /// its violated rows first. Any violated row may join the active set
+    /// next (the method ends at the one minimum whatever the order, the QP
+    /// being strictly convex): rows likely to be active, such as those tight
+    /// at the linearisation point, are found by scanning only them, and the
+    /// full scan over every row is paid once they all hold.
     pub fn solve_in(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
@@ -331,22 +343,28 @@ impl GiProblem<'_> {
         ws.reset(n, self.rows.len());
         let mut u = vec![0.0; n];
         ws.neg_a.extend(self.a.iter().map(|x| -x));
-        self.ginv_mul(&ws.neg_a, &mut u);
+        self.ginv_mul(&ws.neg_a, &mut ws.col, &mut u);
+        if !hint.is_empty() {
+            self.warm_start(ws, hint, &mut u);
+        }
         let mut iterations = 0u32;
-        let mut hinting = !hint.is_empty();
+        // The rows scanned before the full scan: the hint, then the rows the
+        // last full scan found violated (adding one moves `u`, but most of
+        // the others stay violated: each full scan over every row, the
+        // solver's main cost at a few active rows, then serves several
+        // additions, and one more full scan proves that every row holds).
+        ws.focus.clear();
+        ws.focus.extend_from_slice(hint);
         loop {
-            let hinted = if hinting {
+            let mut next = None;
+            if !ws.focus.is_empty() {
                 self.prefix_sums(&u, &mut ws.cum);
-                let p = self.most_violated_of(hint, &u, &ws.cum, &ws.is_active);
-                hinting = p.is_some();
-                p
-            } else {
-                None
-            };
-            let next = hinted.or_else(|| {
+                next = self.most_violated_of(&ws.focus, &u, &ws.cum, &ws.is_active);
+            }
+            if next.is_none() {
                 self.slacks(&u, &mut ws.cum, &mut ws.slacks);
-                self.most_violated(&ws.slacks, &ws.is_active)
-            });
+                next = self.violated(&ws.slacks, &ws.is_active, &mut ws.focus);
+            }
             let Some(p) = next else {
                 return self.solved(u, &ws.active, iterations);
             };
@@ -427,6 +445,10 @@ pub struct GiWorkspace {
     gn: Vec<f64>,
     chol: IncrementalCholesky,
     slacks: Vec<f64>,
+    /// The rows scanned first (see `solve_body`).
+    focus: Vec<usize>,
+    /// One axis of `G^-1 v` (see `ginv_mul`).
+    col: Vec<f64>,
     cum: Vec<f64>,
     hn: Vec<f64>,
     z: Vec<f64>,
@@ -454,15 +476,94 @@ impl GiWorkspace {
 }
 
 impl GiProblem<'_> {
-    /// The most violated row that is not active, if one is violated beyond the tolerance.
-    #[inline]
-    fn most_violated(&self, slacks: &[f64], is_active: &[bool]) -> Option<usize> {
+    /// Starts the iterations from the rows of `hint` held with equality,
+    /// in one factorisation, instead of adding them one dual step at a time
+    /// (each of which pays `O(q n)` for the step direction). `u` holds the
+    /// unconstrained minimum `u0` on entry and the start on return.
+    ///
+    /// The dual method may start from any pair of an active set `A` and the
+    /// minimum `u` of the QP with the rows of `A` held with equality, if
+    /// their multipliers are non-negative (Goldfarb & Idnani's S-pair; the
+    /// empty set with `u0` is one): every later step keeps the pair so, and
+    /// the one minimum is reached whatever the start. The hint's rows join
+    /// while they are independent of those already in (a dependent one
+    /// would make `M = N' G^-1 N` singular); `lambda = M^-1 (b - N' u0)`;
+    /// while a multiplier is negative, the most negative row leaves and
+    /// `lambda` is solved again (at worst down to the empty set); then
+    /// `u = u0 + G^-1 N lambda`.
+    #[inline(always)]
+    fn warm_start(&self, ws: &mut GiWorkspace, hint: &[usize], u: &mut [f64]) {
+        let n = self.n();
+        for &j in hint {
+            if ws.is_active[j] {
+                continue;
+            }
+            let row = &self.rows[j];
+            ws.y.clear();
+            ws.y.extend(ws.active.iter().map(|&k| self.m_entry(&self.rows[k], row)));
+            ws.chol.forward(&mut ws.y);
+            if ws.chol.push_forwarded(&ws.y, self.m_entry(row, row)) {
+                ws.active.push(j);
+                ws.is_active[j] = true;
+            }
+        }
+        if ws.active.is_empty() {
+            return;
+        }
+        self.prefix_sums(u, &mut ws.cum);
+        loop {
+            // b_A - N_A' u0, then M^-1 of it.
+            ws.r.clear();
+            ws.r.extend(ws.active.iter().map(|&k| -self.slack(k, u, &ws.cum)));
+            ws.chol.forward(&mut ws.r);
+            ws.chol.backward(&mut ws.r);
+            let mut worst = None;
+            let mut most = 0.0;
+            for (k, l) in ws.r.iter().enumerate() {
+                if *l < most {
+                    most = *l;
+                    worst = Some(k);
+                }
+            }
+            let Some(k) = worst else { break };
+            ws.is_active[ws.active.remove(k)] = false;
+            if !ws.chol.remove(k) {
+                // A vanishing pivot: start cold instead.
+                for &k in &ws.active {
+                    ws.is_active[k] = false;
+                }
+                ws.active.clear();
+                ws.chol.reset(n.min(self.rows.len()));
+                return;
+            }
+            if ws.active.is_empty() {
+                return;
+            }
+        }
+        for (&j, &l) in ws.active.iter().zip(&ws.r) {
+            self.ginv_row(&self.rows[j], &mut ws.hn);
+            for (ui, hi) in u.iter_mut().zip(&ws.hn) {
+                *ui += l * hi;
+            }
+            ws.gn.extend_from_slice(&ws.hn);
+        }
+        ws.mult.clone_from(&ws.r);
+    }
+
+    /// The most violated row that is not active, if one is violated beyond
+    /// the tolerance; every such row into `violated`.
+    #[inline(always)]
+    fn violated(&self, slacks: &[f64], is_active: &[bool], violated: &mut Vec<usize>) -> Option<usize> {
+        violated.clear();
         let mut p = None;
         let mut worst = 0.0;
         for (i, s) in slacks.iter().enumerate() {
-            if *s < worst && !is_active[i] && *s < -violation_tolerance(self.b[i]) {
-                worst = *s;
-                p = Some(i);
+            if *s < 0.0 && !is_active[i] && *s < -violation_tolerance(self.b[i]) {
+                violated.push(i);
+                if *s < worst {
+                    worst = *s;
+                    p = Some(i);
+                }
             }
         }
         p
@@ -470,7 +571,7 @@ impl GiProblem<'_> {
 
     /// The most violated of the rows `among` that are not active, if one is
     /// violated beyond the tolerance; `cum` holds the prefix sums of `u`.
-    #[inline]
+    #[inline(always)]
     fn most_violated_of(&self, among: &[usize], u: &[f64], cum: &[f64], is_active: &[bool]) -> Option<usize> {
         let mut p = None;
         let mut worst = 0.0;
@@ -812,6 +913,7 @@ mod tests {
         };
         let mut ws = GiWorkspace::default();
         let mut hinted_active = 0;
+        let (mut plain_iterations, mut warm_iterations) = (0, 0);
         for trial in 0..40 {
             let (h, dim) = if trial % 2 == 0 { (12, 2) } else { (7, 3) };
             let f = Factor::new(h, 0.1, 1.0, 0.1);
@@ -845,9 +947,13 @@ mod tests {
             let loose: Vec<usize> = (0..rows.len()).filter(|j| !tight.contains(j)).collect();
             hinted_active += tight.len();
             let mixed: Vec<usize> = tight.iter().chain(loose.iter().step_by(3)).copied().collect();
-            for hint in [&tight, &mixed, &loose] {
+            plain_iterations += plain.iterations;
+            for (which, hint) in [&tight, &mixed, &loose].into_iter().enumerate() {
                 let r = qp.solve_in(&mut ws, hint, 2000);
                 assert_eq!(r.status, GiStatus::Solved, "trial {trial}");
+                if which == 0 {
+                    warm_iterations += r.iterations;
+                }
                 for (x, y) in r.u.iter().zip(&plain.u) {
                     assert!((x - y).abs() < 1e-8, "trial {trial}: {x} vs {y}");
                 }
@@ -855,6 +961,12 @@ mod tests {
         }
         // The QPs have active rows for the hints to find.
         assert!(hinted_active > 40, "{hinted_active}");
+        // Started from the rows tight at the minimum, the solves take
+        // (nearly) no dual step: the warm start holds them all at once.
+        assert!(
+            4 * warm_iterations < plain_iterations,
+            "{warm_iterations} dual steps warm against {plain_iterations} plain"
+        );
     }
 
     #[test]
@@ -893,6 +1005,16 @@ mod tests {
         let plain = qp.solve_in_portable(&mut w2, &[], 1000);
         assert_eq!(fast.status, GiStatus::Solved);
         assert!(fast.iterations > 3, "{}", fast.iterations);
+        assert_eq!(fast.iterations, plain.iterations);
+        assert_eq!(fast.u, plain.u);
+        // Warm-started from part of the active set and a few other rows.
+        let mut hint = Vec::new();
+        qp.tight_rows(&mut w1, &fast.u, 1e-9, &mut hint);
+        hint.truncate(hint.len() / 2);
+        hint.extend([0, 3, 70]);
+        let fast = qp.solve_in(&mut w1, &hint, 1000);
+        let plain = qp.solve_in_portable(&mut w2, &hint, 1000);
+        assert_eq!(fast.status, GiStatus::Solved);
         assert_eq!(fast.iterations, plain.iterations);
         assert_eq!(fast.u, plain.u);
     }
