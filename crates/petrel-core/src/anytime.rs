@@ -3,6 +3,17 @@
 //! fallback work and returns the best plan found so far, flagged), and the
 //! evasive fallback when no candidate is feasible.
 //!
+//! The first fallback is the backup: the previous plan shifted one step on
+//! to a hold (its controls from the second on, then zero), rolled out from
+//! the measured position. Where the world moved as forecast, a feasible
+//! plan's backup is feasible again — the recursive feasibility of MPC — so
+//! a call cut short by its deadline (a slow or loaded machine) flies on
+//! along a plan that keeps the margins rather than on the least-violating
+//! one. It is judged as it is against the new forecast, with the margins;
+//! if it violates (the forecast or the measured position moved), it is
+//! projected from itself, and it is the plan only if its projection is
+//! feasible.
+//!
 //! Braking to a hover is not safe among moving obstacles: an obstacle on a
 //! collision course keeps coming. The evasive fallback builds a target that
 //! backs away along the barrier's gradient — from each knot, the control of
@@ -30,8 +41,11 @@ pub struct AnytimeSettings {
     /// (`inf`: none). Past it the planner stops refining and returns the best
     /// plan so far; what is already running finishes its current QP.
     pub deadline_fraction: f64,
-    /// Try the evasive fallback when no candidate is feasible.
+    /// Try the fallbacks when no candidate is feasible.
     pub evasive: bool,
+    /// Of the fallbacks, try the backup (the previous plan shifted to a
+    /// hold) before the evasive plan.
+    pub backup: bool,
     /// The evasive fallback's own deadline, as a fraction of the control
     /// period from the call's start (at least `deadline_fraction`): it runs
     /// after the candidates, often past their deadline, and it is the plan
@@ -49,6 +63,7 @@ impl Default for AnytimeSettings {
         AnytimeSettings {
             deadline_fraction: 0.6,
             evasive: true,
+            backup: true,
             evasion_deadline_fraction: 0.85,
             evasion_scale: 0.3,
         }
@@ -167,23 +182,63 @@ pub fn least_violating(problem: &PlanningProblem, plans: &[Trajectory], tol: f64
         .unwrap_or(0)
 }
 
-/// The evasive fallback when none of `plans` is feasible: the projection of
-/// the evasive target if feasible (`(it, true)`), else the least violating
-/// of it and `plans` (`(that, false)`).
+/// What a fallback flies.
+#[derive(Clone, Debug)]
+pub struct Fallback {
+    pub trajectory: Trajectory,
+    /// Feasible (with the margins).
+    pub safe: bool,
+    /// It is the backup (the previous plan shifted to a hold).
+    pub backup: bool,
+}
+
+/// The fallbacks when none of `plans` is feasible (see the module docs), in
+/// turn: the backup of `previous` (the plan flown last, if any) as it is,
+/// then projected from itself; the projection of the evasive target; else
+/// the least violating of all these and `plans`, unsafe.
 pub fn evade(
     problem: &PlanningProblem,
     settings: &ProjectionSettings,
     scale: f64,
     projector: &mut dyn Projector,
     plans: &[Trajectory],
-) -> (Trajectory, bool) {
+    previous: Option<&Trajectory>,
+) -> Fallback {
+    let tol = settings.feasibility_tolerance;
+    let mut all = plans.to_vec();
+    if let Some(previous) = previous.filter(|p| p.dim == problem.dim && p.horizon == problem.horizon) {
+        let backup = previous.shifted_to_hold(&problem.p0);
+        if true_violation(problem, &backup, true) <= tol {
+            return Fallback {
+                trajectory: backup,
+                safe: true,
+                backup: true,
+            };
+        }
+        let report = projector.project(problem, settings, &backup, Some(&backup));
+        if report.safe {
+            return Fallback {
+                trajectory: report.trajectory,
+                safe: true,
+                backup: true,
+            };
+        }
+        all.push(report.trajectory);
+    }
     let target = evasive_target(problem, scale);
     let report = projector.project(problem, settings, &target, None);
     if report.safe {
-        return (report.trajectory, true);
+        return Fallback {
+            trajectory: report.trajectory,
+            safe: true,
+            backup: false,
+        };
     }
-    let mut all = plans.to_vec();
     all.push(report.trajectory);
-    let i = least_violating(problem, &all, settings.feasibility_tolerance);
-    (all.swap_remove(i), false)
+    let i = least_violating(problem, &all, tol);
+    Fallback {
+        trajectory: all.swap_remove(i),
+        safe: false,
+        backup: false,
+    }
 }

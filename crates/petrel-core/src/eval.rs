@@ -126,13 +126,16 @@ pub struct TrialSummary {
     /// with fewer than two commands (absent from older results).
     #[serde(default)]
     pub smoothness: Option<f64>,
-    /// Planner calls that stopped refining at their deadline, and that fell
-    /// back on the evasive plan (counted by `petrel eval`; null from the
-    /// services, whose plans do not say, and in older results).
+    /// Planner calls that stopped refining at their deadline, that found no
+    /// feasible candidate (the fallbacks: the backup, the evasive plan) and,
+    /// of those, that flew the backup (counted by `petrel eval`; null from
+    /// the services, whose plans do not say, and in older results).
     #[serde(default)]
     pub deadline_plans: Option<usize>,
     #[serde(default)]
     pub evasive_plans: Option<usize>,
+    #[serde(default)]
+    pub backup_plans: Option<usize>,
     /// Planner calls that (re)built the global guide's cost-to-go (counted
     /// by `petrel eval`; null from the services and in older results).
     #[serde(default)]
@@ -324,9 +327,9 @@ pub struct TrialRecorder {
     times: Vec<f64>,
     unsafe_plans: usize,
     record_plans: bool,
-    /// Deadline, evasive and guide-building calls, when the planner's
-    /// flags are known.
-    flags: Option<(usize, usize, usize)>,
+    /// Deadline, fallback, backup and guide-building calls, when the
+    /// planner's flags are known.
+    flags: Option<[usize; 4]>,
 }
 
 impl TrialRecorder {
@@ -457,13 +460,16 @@ impl TrialRecorder {
         }
     }
 
-    /// The last planner call's flags: stopped at its deadline, evasive,
-    /// (re)built the global guide.
+    /// The last planner call's flags: stopped at its deadline, fell back
+    /// (evasive), flew the backup, (re)built the global guide.
     pub fn flags(&mut self, plan: &Plan) {
-        let f = self.flags.get_or_insert((0, 0, 0));
-        f.0 += plan.at_deadline as usize;
-        f.1 += plan.evasive as usize;
-        f.2 += plan.guide_built as usize;
+        let f = self.flags.get_or_insert([0; 4]);
+        for (n, flag) in f
+            .iter_mut()
+            .zip([plan.at_deadline, plan.evasive, plan.backup, plan.guide_built])
+        {
+            *n += flag as usize;
+        }
     }
 
     /// The commands executed over the next period, in order (two when one
@@ -576,9 +582,10 @@ impl TrialRecorder {
                 path_length: Some(self.path_length),
                 time_to_goal: goal_reached.then_some(self.steps as f64 * self.scenario.dt),
                 smoothness,
-                deadline_plans: self.flags.map(|f| f.0),
-                evasive_plans: self.flags.map(|f| f.1),
-                guide_builds: self.flags.map(|f| f.2),
+                deadline_plans: self.flags.map(|f| f[0]),
+                evasive_plans: self.flags.map(|f| f[1]),
+                backup_plans: self.flags.map(|f| f[2]),
+                guide_builds: self.flags.map(|f| f[3]),
                 stage_ms: self.flags.map(|_| StageTimes::medians(&self.log.stage_times)),
             },
             log: self.log,
@@ -927,6 +934,7 @@ mod tests {
             smoothness: Some(0.1),
             deadline_plans: None,
             evasive_plans: None,
+            backup_plans: None,
             guide_builds: None,
             stage_ms: None,
         }

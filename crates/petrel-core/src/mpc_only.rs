@@ -130,17 +130,19 @@ impl Planner for MpcOnly {
         let (mut trajectory, mut safe) = (report.trajectory, report.safe);
         let mut candidates = vec![trajectory.clone()];
         let evasive = !safe && self.settings.anytime.evasive;
+        let mut backup = false;
         if evasive {
             let (scale, projector) = (self.settings.anytime.evasion_scale, self.projector.as_mut());
             let evasion = ProjectionSettings {
                 deadline: self.settings.anytime.evasion_deadline(started, mission.dt),
                 ..settings.clone()
             };
-            let (t, ok) = times.time(Stage::Projection, || {
-                anytime::evade(&problem, &evasion, scale, projector, &candidates)
+            let previous = self.previous.as_ref().filter(|_| self.settings.anytime.backup);
+            let f = times.time(Stage::Projection, || {
+                anytime::evade(&problem, &evasion, scale, projector, &candidates, previous)
             });
-            candidates.push(t.clone());
-            (trajectory, safe) = (t, ok);
+            candidates.push(f.trajectory.clone());
+            (trajectory, safe, backup) = (f.trajectory, f.safe, f.backup);
         }
         self.previous = Some(trajectory.clone());
         Ok(Plan {
@@ -151,6 +153,7 @@ impl Planner for MpcOnly {
             times,
             at_deadline: settings.past_deadline(),
             evasive,
+            backup,
             guide_built: self.geodesic.builds != builds,
         })
     }

@@ -386,6 +386,7 @@ impl Planner for SamplingMpc {
             times,
             at_deadline: false,
             evasive: false,
+            backup: false,
             guide_built: self.geodesic.builds != builds,
         })
     }

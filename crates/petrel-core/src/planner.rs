@@ -88,8 +88,12 @@ pub struct Plan {
     /// The call stopped refining at its deadline (`anytime.rs`): this is
     /// the best plan found by then.
     pub at_deadline: bool,
-    /// No candidate was feasible: this is the evasive fallback's plan.
+    /// No candidate was feasible: this is a fallback's plan (the backup's
+    /// or the evasive one's, [`crate::anytime::evade`]).
     pub evasive: bool,
+    /// Of those, the backup: the previous plan shifted to a hold, feasible
+    /// as it was or after its projection.
+    pub backup: bool,
     /// The global guide's cost-to-go was (re)built for this call.
     pub guide_built: bool,
 }

@@ -77,6 +77,18 @@ impl Trajectory {
         Trajectory::from_controls(p0, controls, self.dt)
     }
 
+    /// The plan one control step later ending in a hold: drop the first
+    /// control, stop at the last knot (a zero control), and roll out from
+    /// `p0`. A feasible plan's hold-shift is feasible again where the world
+    /// moved as forecast and `p0` is where the plan said (the backup of
+    /// [`crate::anytime::evade`]); a hold, unlike a repeated control, does
+    /// not run the last knot on into what it was heading for.
+    pub fn shifted_to_hold(&self, p0: &[f64]) -> Self {
+        let mut controls = self.controls[self.dim..].to_vec();
+        controls.resize(self.controls.len(), 0.0);
+        Trajectory::from_controls(p0, controls, self.dt)
+    }
+
     /// Largest `|p_{k+1} - p_k - dt u_k|` over steps and axes.
     pub fn dynamics_residual(&self) -> f64 {
         let d = self.dim;

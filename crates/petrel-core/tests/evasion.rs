@@ -13,7 +13,7 @@ use petrel_core::mpc_only::{MpcOnly, MpcOnlySettings};
 use petrel_core::planner::{Observation, Planner, StageTimes};
 use petrel_core::prediction::{ObstaclePredictor, TrackerSettings};
 use petrel_core::problem::{MarginSettings, MissionSpec, PlanningProblem};
-use petrel_core::projection::{ProjectionSettings, StructuredProjector};
+use petrel_core::projection::{true_violation, ProjectionSettings, StructuredProjector};
 use petrel_core::scenario::Scenario;
 use petrel_core::sim::Simulator;
 use petrel_core::trajectory::Trajectory;
@@ -132,6 +132,11 @@ fn a_planner_with_no_feasible_hover_evades_and_the_edge_keeps_the_margin() {
 
 /// A drone at the origin with an obstacle closing in from +x over the horizon.
 fn closing_problem() -> PlanningProblem {
+    closing_problem_at(0, &[0.0, 0.0])
+}
+
+/// The same world `steps` control periods later, the drone at `p0`.
+fn closing_problem_at(steps: usize, p0: &[f64]) -> PlanningProblem {
     let mission = MissionSpec {
         dim: 2,
         dt: 0.1,
@@ -147,7 +152,7 @@ fn closing_problem() -> PlanningProblem {
     };
     let h = 16;
     // From 1.6 m away at 0.6 m/s toward the drone: the hover breaks at knot ~10.
-    let centers: Vec<f64> = (0..=h).flat_map(|k| [1.6 - 0.06 * k as f64, 0.0]).collect();
+    let centers: Vec<f64> = (0..=h).flat_map(|k| [1.6 - 0.06 * (k + steps) as f64, 0.0]).collect();
     let forecast = petrel_core::prediction::ObstacleForecast {
         dim: 2,
         horizon: h,
@@ -159,13 +164,7 @@ fn closing_problem() -> PlanningProblem {
             sigma: vec![0.0; h + 1],
         }],
     };
-    PlanningProblem::new(
-        &mission,
-        &[0.0, 0.0],
-        &[0.0, 0.0],
-        &forecast,
-        &MarginSettings::default(),
-    )
+    PlanningProblem::new(&mission, p0, &[0.0, 0.0], &forecast, &MarginSettings::default())
 }
 
 #[test]
@@ -180,14 +179,16 @@ fn the_evasive_target_backs_away_along_the_barrier_within_the_bound() {
     assert!(t.control(0)[0] < -0.5, "{:?}", t.control(0));
     assert_eq!(first_violated_knot(&p, &t, 1e-6), p.horizon + 1);
     let mut projector = StructuredProjector::new();
-    let (plan, safe) = evade(
+    let f = evade(
         &p,
         &ProjectionSettings::default(),
         0.3,
         &mut projector,
         std::slice::from_ref(&hover),
+        None,
     );
-    assert!(safe, "the projected evasion is feasible");
+    assert!(f.safe && !f.backup, "the projected evasion is feasible");
+    let plan = f.trajectory;
     assert_eq!(first_violated_knot(&p, &plan, 1e-6), p.horizon + 1);
     // Least violating: the plan that breaks later wins.
     assert_eq!(least_violating(&p, &[hover, plan], 1e-6), 1);
@@ -219,4 +220,56 @@ fn the_evasive_fallback_has_a_later_deadline_of_its_own() {
     };
     let err = bad.validate().unwrap_err().to_string();
     assert!(err.contains("evasion_deadline_fraction"), "{err}");
+}
+
+/// The backup: one period after a feasible plan, with the world as
+/// forecast and the drone where the plan said, the plan shifted to a hold is
+/// feasible as it is and flown without a QP; when the obstacle comes on
+/// faster than forecast it is not, and what the fallback then calls safe is
+/// feasible in the new world (checked by the true constraints).
+#[test]
+fn the_fallback_flies_the_previous_plan_shifted_to_a_hold_while_it_keeps_the_margins() {
+    let settings = ProjectionSettings::default();
+    let p = closing_problem();
+    let mut projector = StructuredProjector::new();
+    let first = evade(&p, &settings, 0.3, &mut projector, &[], None);
+    assert!(first.safe && !first.backup);
+    let plan = first.trajectory;
+
+    // One period on, as forecast: the backup as it is.
+    let next = closing_problem_at(1, plan.position(1));
+    let hover = Trajectory::from_controls(&next.p0, vec![0.0; next.horizon * 2], next.dt);
+    let f = evade(
+        &next,
+        &settings,
+        0.3,
+        &mut projector,
+        std::slice::from_ref(&hover),
+        Some(&plan),
+    );
+    assert!(f.safe && f.backup, "{f:?}");
+    assert_eq!(f.trajectory, plan.shifted_to_hold(&next.p0));
+    assert!(true_violation(&next, &f.trajectory, true) <= settings.feasibility_tolerance);
+    // It holds at the last knot: the last control is zero.
+    assert!(f.trajectory.control(next.horizon - 1).iter().all(|u| *u == 0.0));
+
+    // Twenty periods on with the drone where the plan had it after one (it
+    // lagged): the obstacle is 1.14 m nearer than the plan allowed for.
+    let late = closing_problem_at(20, plan.position(1));
+    let backup = plan.shifted_to_hold(&late.p0);
+    let broken = true_violation(&late, &backup, true);
+    assert!(
+        broken > settings.feasibility_tolerance,
+        "the stale backup must break: {broken}"
+    );
+    let f = evade(&late, &settings, 0.3, &mut projector, &[], Some(&plan));
+    if f.safe {
+        assert!(true_violation(&late, &f.trajectory, true) <= settings.feasibility_tolerance);
+    }
+    assert_ne!(f.trajectory, backup, "the broken backup is never flown as it is");
+
+    // A previous plan of another horizon is no backup.
+    let short = Trajectory::from_controls(&next.p0, vec![0.0; 8 * 2], next.dt);
+    let f = evade(&next, &settings, 0.3, &mut projector, &[], Some(&short));
+    assert!(!f.backup);
 }

@@ -512,18 +512,26 @@ impl Planner for DiffusionPlanner {
         let mut candidates = candidates;
         // No feasible candidate: the evasive fallback (the presets that project).
         let evasive = !safe && s.anytime.evasive && s.projection_mode != ProjectionMode::None;
+        let mut backup = false;
         if evasive {
             let settings = ProjectionSettings {
                 deadline: s.anytime.evasion_deadline(started, mission.dt),
                 ..s.projection.clone()
             };
             let projector = self.projector.as_mut();
-            let (t, ok) = times.time(Stage::Projection, || {
-                anytime::evade(&problem, &settings, s.anytime.evasion_scale, projector, &candidates)
+            let previous = self.previous.as_ref().filter(|_| s.anytime.backup);
+            let f = times.time(Stage::Projection, || {
+                anytime::evade(
+                    &problem,
+                    &settings,
+                    s.anytime.evasion_scale,
+                    projector,
+                    &candidates,
+                    previous,
+                )
             });
-            candidates.push(t.clone());
-            trajectory = t;
-            safe = ok;
+            candidates.push(f.trajectory.clone());
+            (trajectory, safe, backup) = (f.trajectory, f.safe, f.backup);
         }
         at_deadline |= anytime::past(deadline);
         self.previous = Some(trajectory.clone());
@@ -535,6 +543,7 @@ impl Planner for DiffusionPlanner {
             times,
             at_deadline,
             evasive,
+            backup,
             guide_built: self.geodesic.builds != builds,
         })
     }
