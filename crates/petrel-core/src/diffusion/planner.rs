@@ -91,6 +91,14 @@ pub struct DiffusionPlanner {
     /// the local projector's. Each candidate's numbers are the same whichever
     /// thread computes them.
     pool: Option<Arc<rayon::ThreadPool>>,
+    /// The pool a planning call runs on (the local projector's, also when
+    /// it has one thread; else the denoiser's): its phases — the denoiser's
+    /// shares, the guidance, the projections, three fork-joins a denoising
+    /// step — then start from one of the pool's own threads, which takes
+    /// its share at once, instead of from the caller's thread, which would
+    /// hand each phase over and sleep until it is done (two thread wake-ups
+    /// a phase).
+    home: Option<Arc<rayon::ThreadPool>>,
     rng: ChaCha8Rng,
     previous: Option<Trajectory>,
     /// The cached cost-to-go of the global guide (`guide.kind = "geodesic"`).
@@ -105,12 +113,8 @@ impl DiffusionPlanner {
         settings.validate()?;
         let pool = thread_pool(settings.projection_threads);
         let projector = Box::new(ParallelProjector::on_pool(pool.clone()));
-        Self::build(
-            name,
-            settings,
-            projector,
-            (pool.current_num_threads() > 1).then_some(pool),
-        )
+        let split = (pool.current_num_threads() > 1).then(|| pool.clone());
+        Self::build(name, settings, projector, split, Some(pool))
     }
 
     /// The planner with another projector (the services' remote one); the
@@ -122,7 +126,8 @@ impl DiffusionPlanner {
     ) -> Result<Self, PlannerError> {
         settings.validate()?;
         let pool = (settings.projection_threads > 1).then(|| thread_pool(settings.projection_threads));
-        Self::build(name, settings, projector, pool)
+        let home = pool.clone();
+        Self::build(name, settings, projector, pool, home)
     }
 
     fn build(
@@ -130,6 +135,7 @@ impl DiffusionPlanner {
         settings: DiffusionSettings,
         projector: Box<dyn Projector>,
         pool: Option<Arc<rayon::ThreadPool>>,
+        home: Option<Arc<rayon::ThreadPool>>,
     ) -> Result<Self, PlannerError> {
         Ok(DiffusionPlanner {
             name: name.to_string(),
@@ -139,6 +145,7 @@ impl DiffusionPlanner {
             models: [None, None],
             projector,
             pool,
+            home,
             rng: ChaCha8Rng::seed_from_u64(0),
             previous: None,
             geodesic: GeodesicGuide::default(),
@@ -428,6 +435,16 @@ impl Planner for DiffusionPlanner {
     }
 
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
+        match self.home.clone() {
+            Some(home) => home.install(|| self.plan_on_pool(mission, obs)),
+            None => self.plan_on_pool(mission, obs),
+        }
+    }
+}
+
+impl DiffusionPlanner {
+    /// One planning call ([`Planner::plan`]), on a thread of `home`.
+    fn plan_on_pool(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
         let started = Instant::now();
         let model = self.model(mission.dim)?;
         let s = &self.settings;
