@@ -372,3 +372,65 @@ fn diffusion_settings_are_validated_with_the_field_named() {
         .expect("theta = 1.5 was accepted");
     assert!(e.to_string().contains("`threshold` = 1.5"), "{e}");
 }
+
+/// A projector that notes which pool thread (if any) each batch is asked
+/// from, and projects it with the structured projector.
+struct Where {
+    inner: petrel_core::projection::StructuredProjector,
+    asked_from: std::sync::Arc<std::sync::Mutex<Vec<Option<usize>>>>,
+}
+
+impl petrel_core::projection::Projector for Where {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &petrel_core::trajectory::Trajectory,
+        warm: Option<&petrel_core::trajectory::Trajectory>,
+    ) -> petrel_core::projection::ProjectionReport {
+        self.asked_from.lock().unwrap().push(rayon::current_thread_index());
+        self.inner.project(problem, settings, target, warm)
+    }
+}
+
+#[test]
+fn a_planning_call_runs_on_the_planners_pool() {
+    // With two threads the call runs inside the planner's pool, so each
+    // phase of a denoising step (here: each projection batch) starts on a
+    // pool thread, not on the caller's (which would hand every phase over
+    // and sleep until it is done); with one thread and another projector
+    // there is no pool and the caller's thread plans.
+    let model = Arc::new(load_model(2, None).expect("the shipped model"));
+    for threads in [2, 1] {
+        let mut settings = preset("dsafempc").unwrap();
+        settings.projection_threads = threads;
+        let asked_from = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let projector = Box::new(Where {
+            inner: petrel_core::projection::StructuredProjector::new(),
+            asked_from: asked_from.clone(),
+        });
+        let mut planner = DiffusionPlanner::with_projector("dsafempc", settings, projector).unwrap();
+        planner.set_model(model.clone());
+        planner.reset(2);
+        let f = forecast(2, vec![2.6, 5.05], 32);
+        let obs = Observation {
+            time: 0.0,
+            position: &[1.0, 5.0],
+            goal: &[9.0, 5.0],
+            forecast: &f,
+        };
+        let plan = planner.plan(&mission(2), &obs).unwrap();
+        assert!(plan.safe);
+        let seen = asked_from.lock().unwrap().clone();
+        assert!(!seen.is_empty());
+        assert_eq!(rayon::current_thread_index(), None, "the test itself is not on a pool");
+        if threads == 2 {
+            assert!(
+                seen.iter().all(|t| t.is_some()),
+                "asked from outside the pool: {seen:?}"
+            );
+        } else {
+            assert!(seen.iter().all(|t| t.is_none()), "{seen:?}");
+        }
+    }
+}
