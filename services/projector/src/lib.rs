@@ -5,7 +5,7 @@
 //! core's structured projector, the one the sampler runs locally.
 
 use anyhow::{Context, Result};
-use petrel_core::projection::{ParallelProjector, Projector};
+use petrel_core::projection::{thread_pool, ParallelProjector, Projector};
 use petrel_msgs::{keys, pb, ProjectJob};
 use petrel_service::{announce, Shutdown, Stats, ZContext};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -105,19 +105,26 @@ fn serve_requests(
     stats: &Stats,
     stop: &AtomicBool,
 ) {
-    let mut projector = ParallelProjector::new(threads);
-    while !stop.load(Ordering::Relaxed) {
-        let query = match queryable.recv_timeout(Duration::from_millis(100)) {
-            Ok(Some(q)) => q,
-            Ok(None) => continue,
-            Err(_) => break,
-        };
-        let bytes = query.payload().map(|p| p.to_bytes());
-        let reply = answer(&mut projector, bytes.as_deref().unwrap_or_default(), stats);
-        if let Err(e) = query.reply(key.clone(), petrel_msgs::encode(&reply)).wait() {
-            tracing::warn!("could not send a projection reply: {e}");
+    // The loop runs on one of the projector's own pool threads: a batch's
+    // projections then start there, and the other threads join in, instead
+    // of this thread handing each batch to the pool and sleeping until it
+    // is done (two wake-ups a batch, as the planner's call had).
+    let pool = thread_pool(threads);
+    let mut projector = ParallelProjector::on_pool(pool.clone());
+    pool.install(move || {
+        while !stop.load(Ordering::Relaxed) {
+            let query = match queryable.recv_timeout(Duration::from_millis(100)) {
+                Ok(Some(q)) => q,
+                Ok(None) => continue,
+                Err(_) => break,
+            };
+            let bytes = query.payload().map(|p| p.to_bytes());
+            let reply = answer(&mut projector, bytes.as_deref().unwrap_or_default(), stats);
+            if let Err(e) = query.reply(key.clone(), petrel_msgs::encode(&reply)).wait() {
+                tracing::warn!("could not send a projection reply: {e}");
+            }
         }
-    }
+    })
 }
 
 #[cfg(test)]
