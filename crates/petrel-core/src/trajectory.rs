@@ -70,11 +70,7 @@ impl Trajectory {
     /// The plan one control step later: drop the first control, repeat the
     /// last one, and roll out from `p0` (the newly measured position).
     pub fn shifted(&self, p0: &[f64]) -> Self {
-        let dim = self.dim;
-        let mut controls = self.controls[dim..].to_vec();
-        let last = self.controls[(self.horizon - 1) * dim..].to_vec();
-        controls.extend_from_slice(&last);
-        Trajectory::from_controls(p0, controls, self.dt)
+        self.shifted_then(p0, self.control(self.horizon - 1))
     }
 
     /// The plan one control step later ending in a hold: drop the first
@@ -84,8 +80,14 @@ impl Trajectory {
     /// [`crate::anytime::evade`]); a hold, unlike a repeated control, does
     /// not run the last knot on into what it was heading for.
     pub fn shifted_to_hold(&self, p0: &[f64]) -> Self {
-        let mut controls = self.controls[self.dim..].to_vec();
-        controls.resize(self.controls.len(), 0.0);
+        self.shifted_then(p0, &vec![0.0; self.dim])
+    }
+
+    /// The controls from the second on, then `last`, rolled out from `p0`.
+    fn shifted_then(&self, p0: &[f64], last: &[f64]) -> Self {
+        let mut controls = Vec::with_capacity(self.controls.len());
+        controls.extend_from_slice(&self.controls[self.dim..]);
+        controls.extend_from_slice(last);
         Trajectory::from_controls(p0, controls, self.dt)
     }
 
