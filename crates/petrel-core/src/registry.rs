@@ -228,10 +228,15 @@ pub fn work_per_action(name: &str, config: &PlannerConfig) -> Result<String, Pla
         let steps = (1..=s.steps)
             .filter(|i| s.projection_mode.acts_at(*i, s.threshold_step()))
             .count();
-        let scp = match s.intermediate_scp_iterations {
+        let mut scp = match s.intermediate_scp_iterations {
             Some(n) if steps > 1 => format!("SCP ≤ {n}, the last ≤ {}", s.projection.scp_iterations),
             _ => format!("SCP ≤ {}", s.projection.scp_iterations),
         };
+        match s.intermediate_convergence_tolerance {
+            Some(t) if steps > 1 && t >= 1e3 => scp.push_str(", the intermediate ones stop when feasible"),
+            Some(t) if steps > 1 => scp.push_str(&format!(", the intermediate ones converged at {t} m")),
+            _ => {}
+        }
         let fed = if s.feed_back_projection || steps == 0 {
             ""
         } else {

@@ -352,6 +352,13 @@ fn diffusion_settings_are_validated_with_the_field_named() {
     .unwrap_err();
     assert_eq!((e.field.as_str(), e.value.as_str()), ("gamma", "0"));
     let e = DiffusionSettings {
+        intermediate_convergence_tolerance: Some(f64::NAN),
+        ..d.clone()
+    }
+    .validate()
+    .unwrap_err();
+    assert_eq!(e.field, "intermediate_convergence_tolerance");
+    let e = DiffusionSettings {
         projection: ProjectionSettings {
             control_weight: 0.0,
             ..ProjectionSettings::default()
@@ -433,4 +440,77 @@ fn a_planning_call_runs_on_the_planners_pool() {
             assert!(seen.iter().all(|t| t.is_none()), "{seen:?}");
         }
     }
+}
+
+/// A projector that notes the convergence tolerance each projection is
+/// asked with and the SCP iterations it ran.
+struct Tolerances {
+    inner: petrel_core::projection::StructuredProjector,
+    seen: std::sync::Arc<std::sync::Mutex<Vec<(f64, u32, bool)>>>,
+}
+
+impl petrel_core::projection::Projector for Tolerances {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &petrel_core::trajectory::Trajectory,
+        warm: Option<&petrel_core::trajectory::Trajectory>,
+    ) -> petrel_core::projection::ProjectionReport {
+        let r = self.inner.project(problem, settings, target, warm);
+        let entry = (settings.convergence_tolerance, r.scp_iterations, r.safe);
+        self.seen.lock().unwrap().push(entry);
+        r
+    }
+}
+
+#[test]
+fn the_intermediate_convergence_tolerance_stops_early_steps_and_not_the_flown_one() {
+    // With a tolerance larger than the workspace, every projection before
+    // the last denoising step stops at its first feasible iterate; the last
+    // step's (flown) projection keeps the default tolerance. Fewer SCP
+    // iterations in all, and the plan is feasible.
+    let model = Arc::new(load_model(2, None).expect("the shipped model"));
+    let mut iterations = Vec::new();
+    use petrel_core::diffusion::settings::STOP_WHEN_FEASIBLE;
+    assert_eq!(
+        preset("dsafempc").unwrap().intermediate_convergence_tolerance,
+        Some(STOP_WHEN_FEASIBLE)
+    );
+    assert_eq!(preset("dpcc-r").unwrap().intermediate_convergence_tolerance, None);
+    for tolerance in [None, Some(STOP_WHEN_FEASIBLE)] {
+        let mut settings = preset("dsafempc").unwrap();
+        settings.projection_threads = 1;
+        settings.anytime.deadline_fraction = f64::INFINITY;
+        settings.intermediate_convergence_tolerance = tolerance;
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let projector = Box::new(Tolerances {
+            inner: petrel_core::projection::StructuredProjector::new(),
+            seen: seen.clone(),
+        });
+        let mut planner = DiffusionPlanner::with_projector("dsafempc", settings.clone(), projector).unwrap();
+        planner.set_model(model.clone());
+        planner.reset(3);
+        let f = forecast(2, vec![2.6, 5.05], 32);
+        let obs = Observation {
+            time: 0.0,
+            position: &[1.0, 5.0],
+            goal: &[9.0, 5.0],
+            forecast: &f,
+        };
+        let plan = planner.plan(&mission(2), &obs).unwrap();
+        assert!(plan.safe);
+        let seen = seen.lock().unwrap().clone();
+        let b = settings.candidates;
+        assert_eq!(seen.len(), b * settings.steps);
+        let (early, last) = seen.split_at(seen.len() - b);
+        let default = ProjectionSettings::default().convergence_tolerance;
+        assert!(early.iter().all(|e| e.0 == tolerance.unwrap_or(default)), "{early:?}");
+        assert!(last.iter().all(|e| e.0 == default), "{last:?}");
+        iterations.push(early.iter().map(|e| e.1).sum::<u32>());
+    }
+    assert!(
+        iterations[1] < iterations[0],
+        "SCP iterations before the last step: {iterations:?}"
+    );
 }

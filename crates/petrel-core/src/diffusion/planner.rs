@@ -363,6 +363,10 @@ impl ReverseProcess<'_> {
                     Some(n) if i > 1 => n,
                     _ => s.projection.scp_iterations,
                 },
+                convergence_tolerance: match s.intermediate_convergence_tolerance {
+                    Some(t) if i > 1 => t,
+                    _ => s.projection.convergence_tolerance,
+                },
                 deadline: *deadline,
                 ..s.projection.clone()
             };

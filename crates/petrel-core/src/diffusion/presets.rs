@@ -35,10 +35,14 @@ pub fn preset(name: &str) -> Option<DiffusionSettings> {
         None => (name, false),
     };
     let d = DiffusionSettings::default();
+    // The baselines run SCP to convergence at every projection, as DPCC's
+    // code does; D-SafeMPC stops its intermediate ones at the first
+    // feasible iterate (`intermediate_convergence_tolerance`).
     let no_guidance = DiffusionSettings {
         guidance: Guidance::None,
         selection: Selection::First,
         project_clean_estimate: false,
+        intermediate_convergence_tolerance: None,
         ..d.clone()
     };
     let mut s = match base {

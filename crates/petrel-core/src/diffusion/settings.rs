@@ -84,6 +84,11 @@ impl Default for CostWeights {
     }
 }
 
+/// An [`DiffusionSettings::intermediate_convergence_tolerance`] that stops
+/// each projection before the last denoising step at its first feasible
+/// iterate (any move counts as converged).
+pub const STOP_WHEN_FEASIBLE: f64 = f64::MAX;
+
 /// Every setting of a diffusion planner, with the paper-faithful defaults of
 /// D-SafeMPC.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -133,6 +138,23 @@ pub struct DiffusionSettings {
     /// judged on the true constraints; the last step's projection, whose
     /// trajectory is flown, always runs the full SCP.
     pub intermediate_scp_iterations: Option<usize>,
+    /// SCP's convergence tolerance (m) at the denoising steps before the
+    /// last (unset: `projection.convergence_tolerance`). SCP stops at the
+    /// first feasible iterate that moved less than this from its
+    /// linearisation point; a tolerance larger than the workspace stops each
+    /// intermediate projection at its first feasible iterate. An infeasible
+    /// iterate still re-linearises, up to the iteration limit, and the last
+    /// step's projection, whose trajectory is flown, keeps the full SCP.
+    ///
+    /// D-SafeMPC's default is [`STOP_WHEN_FEASIBLE`]: an intermediate
+    /// projection is there to hand the next denoising step a sample that
+    /// meets the dynamics and the constraints, and the next step moves the
+    /// target by more than SCP's last refinements would (issue 15: half the
+    /// call on `static`; at 10 x 4 no goal, violation or clearance lost on
+    /// eleven scenarios, nor with the global guide on the four traps,
+    /// `docs/results/perf-15/feasible-stop/`).
+    /// The DPCC baselines keep SCP to convergence at every step (unset).
+    pub intermediate_convergence_tolerance: Option<f64>,
     /// Threads the candidates' projections are spread over.
     pub projection_threads: usize,
     pub selection: Selection,
@@ -173,6 +195,7 @@ impl Default for DiffusionSettings {
             feed_back_projection: true,
             projection: ProjectionSettings::default(),
             intermediate_scp_iterations: None,
+            intermediate_convergence_tolerance: Some(STOP_WHEN_FEASIBLE),
             projection_threads: 2,
             selection: Selection::FeasibleLowestCost,
             cost: CostWeights::default(),
@@ -223,6 +246,9 @@ impl DiffusionSettings {
             "a number in [0, 1]",
         )?;
         self.projection.validate().map_err(|e| e.within("projection"))?;
+        if let Some(t) = self.intermediate_convergence_tolerance {
+            non_negative("intermediate_convergence_tolerance", t)?;
+        }
         check(
             self.projection_threads > 0,
             "projection_threads",
