@@ -1,5 +1,5 @@
 //! One denoiser call (batch 1 and B = 8; the inference pass and candle's) and one guided step (eq. 1 on the
-//! eight candidates' clean estimates), on the shipped 2D model.
+//! eight candidates' clean estimates), on the shipped 2D model, and on the 100 spheres of a platform deck in 3D.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use petrel_core::diffusion::planner::load_model;
@@ -72,6 +72,55 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // Under the platform deck of scenarios/own/deck-3d.toml (3D): 80 spheres
+    // overhead in a 10 x 8 grid, four legs of five, the drone beside the
+    // first leg on the line to the goal: most of the deck is within the
+    // log-sum-exp's reach of every knot.
+    let mut deck: Vec<[f64; 3]> = (0..80)
+        .map(|j| [1.0 + 0.9 * (j / 8) as f64, 1.35 + 0.9 * (j % 8) as f64, 6.0])
+        .collect();
+    for (x, y) in [(3.5, 5.0), (6.5, 5.0), (2.0, 2.0), (8.0, 8.0)] {
+        deck.extend((0..5).map(|i| [x, y, 0.5 + 1.1 * i as f64]));
+    }
+    let problem = PlanningProblem {
+        dim: 3,
+        horizon: h,
+        dt: 0.1,
+        u_max: 1.0,
+        p0: vec![2.4, 5.0, 4.2],
+        goal: vec![9.2, 5.0, 4.2],
+        bounds_min: vec![0.0; 3],
+        bounds_max: vec![10.0, 10.0, 7.0],
+        keepouts: deck
+            .iter()
+            .map(|c| Keepout {
+                centers: (0..=h).flat_map(|_| *c).collect(),
+                required: vec![0.9; h + 1],
+            })
+            .collect(),
+        cost_to_go: None,
+        start: Default::default(),
+    }
+    .with_start_bounds();
+    let controls: Vec<Vec<f64>> = (0..8)
+        .map(|k| {
+            (0..h * 3)
+                .map(|i| match i % 3 {
+                    0 => 0.9,
+                    1 => 0.1 * (k as f64 - 3.5),
+                    _ => 0.02 * k as f64,
+                })
+                .collect()
+        })
+        .collect();
+    c.bench_function("guided_step/cbf_clf_8_candidates_deck100_3d", |bn| {
+        bn.iter(|| {
+            controls
+                .iter()
+                .map(|u| guidance_terms(&problem, u, 0.2, 0.05, 10.0).cbf_violation)
+                .sum::<f64>()
+        })
+    });
 }
 
 criterion_group!(benches, bench);

@@ -189,45 +189,78 @@ pub const BOUND_SLACK: f64 = 1e-9;
 pub struct StartBounds {
     p0: Vec<f64>,
     knots: usize,
+    /// Keep-outs.
+    n: usize,
+    /// The bounds knot by knot: `per_knot[k * n + j]`.
     per_knot: Vec<f64>,
     min: Vec<f64>,
+    /// The keep-outs' centres and required distances knot by knot, copied
+    /// from the keep-outs (`centers[(k * n + j) * dim ..]`,
+    /// `required[k * n + j]`): the CBF guidance reads one knot's keep-outs
+    /// from one contiguous run instead of one allocation per keep-out.
+    centers: Vec<f64>,
+    required: Vec<f64>,
 }
 
 impl StartBounds {
     /// The bounds of `problem`'s keep-outs from its `p0`.
     pub fn of(problem: &PlanningProblem) -> Self {
         let knots = problem.horizon + 1;
-        let mut per_knot = Vec::with_capacity(problem.keepouts.len() * knots);
-        let mut min = Vec::with_capacity(problem.keepouts.len());
-        for o in &problem.keepouts {
+        let n = problem.keepouts.len();
+        let mut per_knot = vec![0.0; n * knots];
+        let mut required = vec![0.0; n * knots];
+        let mut centers = Vec::with_capacity(n * knots * problem.p0.len());
+        let mut min = Vec::with_capacity(n);
+        for (j, o) in problem.keepouts.iter().enumerate() {
             let mut m = f64::INFINITY;
             for k in 0..knots {
                 let c = crate::geometry::dist(&problem.p0, o.center(k)) - o.required[k];
-                per_knot.push(c);
+                per_knot[k * n + j] = c;
+                required[k * n + j] = o.required[k];
                 if k > 0 {
                     m = m.min(c);
                 }
             }
             min.push(m);
         }
+        for k in 0..knots {
+            for o in &problem.keepouts {
+                centers.extend_from_slice(o.center(k));
+            }
+        }
         StartBounds {
             p0: problem.p0.clone(),
             knots,
+            n,
             per_knot,
             min,
+            centers,
+            required,
         }
     }
 
     /// The bound of keep-out `j` at knot `k`.
     #[inline]
     pub fn at(&self, j: usize, k: usize) -> f64 {
-        self.per_knot[j * self.knots + k]
+        self.per_knot[k * self.n + j]
     }
 
     /// The smallest bound of keep-out `j` over the knots `1..=H`.
     #[inline]
     pub fn min(&self, j: usize) -> f64 {
         self.min[j]
+    }
+
+    /// Knot `k`'s bounds, required distances and centres (`dim` each), in
+    /// the keep-outs' order.
+    #[inline]
+    pub fn knot(&self, k: usize) -> (&[f64], &[f64], &[f64]) {
+        let (n, dim) = (self.n, self.p0.len());
+        (
+            &self.per_knot[k * n..(k + 1) * n],
+            &self.required[k * n..(k + 1) * n],
+            &self.centers[k * n * dim..(k + 1) * n * dim],
+        )
     }
 }
 
@@ -271,8 +304,10 @@ impl PlanningProblem {
     pub fn start_bounds(&self) -> Option<&StartBounds> {
         let b = &self.start;
         (b.knots == self.horizon + 1
-            && b.min.len() == self.keepouts.len()
-            && b.per_knot.len() == b.knots * b.min.len()
+            && b.n == self.keepouts.len()
+            && b.min.len() == b.n
+            && b.per_knot.len() == b.knots * b.n
+            && b.centers.len() == b.per_knot.len() * self.p0.len()
             && b.p0 == self.p0)
             .then_some(b)
     }

@@ -27,29 +27,69 @@ fn safety_into(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64, grad:
     if problem.keepouts.is_empty() {
         return f64::INFINITY;
     }
-    // Keep-out `j`'s clearance here is at least `bound(j)` (the start
-    // bounds, `problem.rs`): a keep-out whose bound cannot lower the
+    // Keep-out `j`'s clearance here is at least its start bound less
+    // `|p - p0|` (`problem.rs`): a keep-out whose bound cannot lower the
     // minimum, or whose term the bound already makes negligible, is
-    // skipped without its distance; the result is the same.
+    // skipped without its distance; the result is the same. With the
+    // bounds, the knot's keep-outs are read from the bounds' contiguous copy
+    // of them (the same numbers).
     let from_start = crate::geometry::dist(p, &problem.p0);
-    let bounds = problem.start_bounds().filter(|_| from_start.is_finite());
-    let bound = |j: usize| bounds.map_or(f64::NEG_INFINITY, |b| b.at(j, k) - from_start - BOUND_SLACK);
+    match problem.start_bounds().filter(|_| from_start.is_finite()) {
+        Some(b) => {
+            let (bounds, required, centers) = b.knot(k);
+            let dim = problem.dim;
+            log_sum_exp_into(
+                bounds.len(),
+                |j| bounds[j] - from_start - BOUND_SLACK,
+                |j| (&centers[j * dim..(j + 1) * dim], required[j]),
+                p,
+                kappa,
+                grad,
+            )
+        }
+        None => log_sum_exp_into(
+            problem.keepouts.len(),
+            |_| f64::NEG_INFINITY,
+            |j| {
+                let o = &problem.keepouts[j];
+                (o.center(k), o.required[k])
+            },
+            p,
+            kappa,
+            grad,
+        ),
+    }
+}
+
+/// The stable log-sum-exp of [`safety_into`] over `n` keep-outs, each
+/// given by its lower bound on the clearance at `p` and its centre and
+/// required distance, with its gradient added into `grad` (zeroed).
+#[inline(always)]
+fn log_sum_exp_into<'a>(
+    n: usize,
+    bound: impl Fn(usize) -> f64,
+    keepout: impl Fn(usize) -> (&'a [f64], f64),
+    p: &[f64],
+    kappa: f64,
+    grad: &mut [f64],
+) -> f64 {
     let mut m = f64::INFINITY;
-    for (j, o) in problem.keepouts.iter().enumerate() {
+    for j in 0..n {
         if bound(j) >= m {
             continue;
         }
-        m = m.min(dist(p, o.center(k)) - o.required[k]);
+        let (c, required) = keepout(j);
+        m = m.min(dist(p, c) - required);
     }
     // Stable log-sum-exp around the smallest clearance.
     let mut total = 0.0;
-    for (j, o) in problem.keepouts.iter().enumerate() {
+    for j in 0..n {
         if kappa * (bound(j) - m) > NEGLIGIBLE_EXPONENT {
             continue;
         }
-        let c = o.center(k);
+        let (c, required) = keepout(j);
         let r = dist(p, c);
-        let x = kappa * (r - o.required[k] - m);
+        let x = kappa * (r - required - m);
         if x > NEGLIGIBLE_EXPONENT {
             continue;
         }
