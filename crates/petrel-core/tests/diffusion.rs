@@ -380,14 +380,53 @@ fn diffusion_settings_are_validated_with_the_field_named() {
     assert!(e.to_string().contains("`threshold` = 1.5"), "{e}");
 }
 
-/// A projector that notes which pool thread (if any) each batch is asked
-/// from, and projects it with the structured projector.
-struct Where {
-    inner: petrel_core::projection::StructuredProjector,
-    asked_from: std::sync::Arc<std::sync::Mutex<Vec<Option<usize>>>>,
+/// One `dsafempc` plan through `projector`, seeded by `seed`, from (1, 5)
+/// to (9, 5) past a disc forecast at (2.6, 5.05).
+fn plan_beside_a_disc(
+    settings: DiffusionSettings,
+    projector: Box<dyn petrel_core::projection::Projector>,
+    model: &Arc<DiffusionModel>,
+    seed: u64,
+) -> petrel_core::planner::Plan {
+    let mut planner = DiffusionPlanner::with_projector("dsafempc", settings, projector).unwrap();
+    planner.set_model(model.clone());
+    planner.reset(seed);
+    let f = forecast(2, vec![2.6, 5.05], 32);
+    let obs = Observation {
+        time: 0.0,
+        position: &[1.0, 5.0],
+        goal: &[9.0, 5.0],
+        forecast: &f,
+    };
+    planner.plan(&mission(2), &obs).unwrap()
 }
 
-impl petrel_core::projection::Projector for Where {
+/// A projector that projects with the structured projector and notes
+/// something of each projection (`note` runs on the thread that projects).
+struct Noting<T> {
+    inner: petrel_core::projection::StructuredProjector,
+    seen: std::sync::Arc<std::sync::Mutex<Vec<T>>>,
+    note: fn(&ProjectionSettings, &petrel_core::projection::ProjectionReport) -> T,
+}
+
+impl<T> Noting<T> {
+    fn new(
+        note: fn(&ProjectionSettings, &petrel_core::projection::ProjectionReport) -> T,
+    ) -> (Box<Self>, std::sync::Arc<std::sync::Mutex<Vec<T>>>) {
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let inner = petrel_core::projection::StructuredProjector::new();
+        (
+            Box::new(Noting {
+                inner,
+                seen: seen.clone(),
+                note,
+            }),
+            seen,
+        )
+    }
+}
+
+impl<T: Send> petrel_core::projection::Projector for Noting<T> {
     fn project(
         &mut self,
         problem: &PlanningProblem,
@@ -395,8 +434,10 @@ impl petrel_core::projection::Projector for Where {
         target: &petrel_core::trajectory::Trajectory,
         warm: Option<&petrel_core::trajectory::Trajectory>,
     ) -> petrel_core::projection::ProjectionReport {
-        self.asked_from.lock().unwrap().push(rayon::current_thread_index());
-        self.inner.project(problem, settings, target, warm)
+        let r = self.inner.project(problem, settings, target, warm);
+        let entry = (self.note)(settings, &r);
+        self.seen.lock().unwrap().push(entry);
+        r
     }
 }
 
@@ -411,23 +452,9 @@ fn a_planning_call_runs_on_the_planners_pool() {
     for threads in [2, 1] {
         let mut settings = preset("dsafempc").unwrap();
         settings.projection_threads = threads;
-        let asked_from = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let projector = Box::new(Where {
-            inner: petrel_core::projection::StructuredProjector::new(),
-            asked_from: asked_from.clone(),
-        });
-        let mut planner = DiffusionPlanner::with_projector("dsafempc", settings, projector).unwrap();
-        planner.set_model(model.clone());
-        planner.reset(2);
-        let f = forecast(2, vec![2.6, 5.05], 32);
-        let obs = Observation {
-            time: 0.0,
-            position: &[1.0, 5.0],
-            goal: &[9.0, 5.0],
-            forecast: &f,
-        };
-        let plan = planner.plan(&mission(2), &obs).unwrap();
-        assert!(plan.safe);
+        // Which pool thread (if any) each batch is asked from.
+        let (projector, asked_from) = Noting::new(|_, _| rayon::current_thread_index());
+        assert!(plan_beside_a_disc(settings, projector, &model, 2).safe);
         let seen = asked_from.lock().unwrap().clone();
         assert!(!seen.is_empty());
         assert_eq!(rayon::current_thread_index(), None, "the test itself is not on a pool");
@@ -439,28 +466,6 @@ fn a_planning_call_runs_on_the_planners_pool() {
         } else {
             assert!(seen.iter().all(|t| t.is_none()), "{seen:?}");
         }
-    }
-}
-
-/// A projector that notes the convergence tolerance each projection is
-/// asked with and the SCP iterations it ran.
-struct Tolerances {
-    inner: petrel_core::projection::StructuredProjector,
-    seen: std::sync::Arc<std::sync::Mutex<Vec<(f64, u32, bool)>>>,
-}
-
-impl petrel_core::projection::Projector for Tolerances {
-    fn project(
-        &mut self,
-        problem: &PlanningProblem,
-        settings: &ProjectionSettings,
-        target: &petrel_core::trajectory::Trajectory,
-        warm: Option<&petrel_core::trajectory::Trajectory>,
-    ) -> petrel_core::projection::ProjectionReport {
-        let r = self.inner.project(problem, settings, target, warm);
-        let entry = (settings.convergence_tolerance, r.scp_iterations, r.safe);
-        self.seen.lock().unwrap().push(entry);
-        r
     }
 }
 
@@ -483,23 +488,9 @@ fn the_intermediate_convergence_tolerance_stops_early_steps_and_not_the_flown_on
         settings.projection_threads = 1;
         settings.anytime.deadline_fraction = f64::INFINITY;
         settings.intermediate_convergence_tolerance = tolerance;
-        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let projector = Box::new(Tolerances {
-            inner: petrel_core::projection::StructuredProjector::new(),
-            seen: seen.clone(),
-        });
-        let mut planner = DiffusionPlanner::with_projector("dsafempc", settings.clone(), projector).unwrap();
-        planner.set_model(model.clone());
-        planner.reset(3);
-        let f = forecast(2, vec![2.6, 5.05], 32);
-        let obs = Observation {
-            time: 0.0,
-            position: &[1.0, 5.0],
-            goal: &[9.0, 5.0],
-            forecast: &f,
-        };
-        let plan = planner.plan(&mission(2), &obs).unwrap();
-        assert!(plan.safe);
+        // The tolerance each projection is asked with, its SCP iterations.
+        let (projector, seen) = Noting::new(|s, r| (s.convergence_tolerance, r.scp_iterations));
+        assert!(plan_beside_a_disc(settings.clone(), projector, &model, 3).safe);
         let seen = seen.lock().unwrap().clone();
         let b = settings.candidates;
         assert_eq!(seen.len(), b * settings.steps);

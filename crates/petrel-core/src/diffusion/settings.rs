@@ -149,8 +149,8 @@ pub struct DiffusionSettings {
     /// D-SafeMPC's default is [`STOP_WHEN_FEASIBLE`]: an intermediate
     /// projection is there to hand the next denoising step a sample that
     /// meets the dynamics and the constraints, and the next step moves the
-    /// target by more than SCP's last refinements would (issue 15: half the
-    /// call on `static`; at 10 x 4 no goal, violation or clearance lost on
+    /// target by more than SCP's last refinements would (issue 15: 0.67-0.78x
+    /// the call on `static`; at 10 x 4 no goal, violation or clearance lost on
     /// eleven scenarios, nor with the global guide on the four traps,
     /// `docs/results/perf-15/feasible-stop/`).
     /// The DPCC baselines keep SCP to convergence at every step (unset).
