@@ -56,6 +56,46 @@ unsafe fn tile_fma<const R: usize>(wt: &[f32], xs: &[&[f32]; R], n_in: usize) ->
     out
 }
 
+/// [`tile_fma`] for two neighbouring tiles (`wt0`, `wt1`) at once: `2 R`
+/// accumulators, so that at the planner's batch share of 4 rows eight
+/// independent fused multiply-adds are in flight (the two FMA ports' four
+/// cycles of latency), each input entry broadcast once for both tiles. Each
+/// sum adds the same products in the same order as [`tile_fma`].
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA; `wt0` and `wt1` hold `xs[r].len() * LANES`
+/// weights each.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn tile_pair_fma<const R: usize>(
+    wt0: &[f32],
+    wt1: &[f32],
+    xs: &[&[f32]; R],
+    n_in: usize,
+) -> ([[f32; LANES]; R], [[f32; LANES]; R]) {
+    use std::arch::x86_64::*;
+    debug_assert!(wt0.len() == n_in * LANES && wt1.len() == n_in * LANES && xs.iter().all(|x| x.len() == n_in));
+    let mut acc0 = [_mm256_setzero_ps(); R];
+    let mut acc1 = [_mm256_setzero_ps(); R];
+    let (w0, w1) = (wt0.as_ptr(), wt1.as_ptr());
+    for i in 0..n_in {
+        let a = _mm256_loadu_ps(w0.add(i * LANES));
+        let b = _mm256_loadu_ps(w1.add(i * LANES));
+        for r in 0..R {
+            let xv = _mm256_set1_ps(*xs[r].get_unchecked(i));
+            acc0[r] = _mm256_fmadd_ps(xv, a, acc0[r]);
+            acc1[r] = _mm256_fmadd_ps(xv, b, acc1[r]);
+        }
+    }
+    let mut out0 = [[0.0f32; LANES]; R];
+    let mut out1 = [[0.0f32; LANES]; R];
+    for r in 0..R {
+        _mm256_storeu_ps(out0[r].as_mut_ptr(), acc0[r]);
+        _mm256_storeu_ps(out1[r].as_mut_ptr(), acc1[r]);
+    }
+    (out0, out1)
+}
+
 /// `y = W x + b`, `W` row-major `[out, in]` as candle's `Linear`, kept
 /// packed for the batched product: tiles of [`LANES`] outputs, each
 /// `[in, LANES]` (the last tile padded with zero rows).
@@ -106,7 +146,24 @@ impl Dense {
     fn tile<const R: usize, const FMA: bool>(&self, x: &[f32], r0: usize, out: &mut [f32]) {
         let (n_in, n_out) = (self.n_in, self.n_out);
         let xs: [&[f32]; R] = std::array::from_fn(|r| &x[(r0 + r) * n_in..(r0 + r + 1) * n_in]);
-        for (t, wt) in self.packed.chunks_exact(n_in * LANES).enumerate() {
+        let tile = |t: usize| &self.packed[t * n_in * LANES..(t + 1) * n_in * LANES];
+        let tiles = self.packed.len() / (n_in * LANES);
+        let mut t = 0;
+        // Two tiles at a time where their 2 R accumulators fit the sixteen
+        // AVX registers beside the two weight rows and the broadcast.
+        #[cfg(target_arch = "x86_64")]
+        if FMA && R <= 6 {
+            while t + 1 < tiles {
+                // SAFETY: FMA is true only on the path `forward` takes after
+                // detecting AVX2 and FMA; each tile holds `n_in * LANES`.
+                let (a0, a1) = unsafe { tile_pair_fma::<R>(tile(t), tile(t + 1), &xs, n_in) };
+                self.store::<R>(&a0, t, r0, out);
+                self.store::<R>(&a1, t + 1, r0, out);
+                t += 2;
+            }
+        }
+        for t in t..tiles {
+            let wt = tile(t);
             let acc = if FMA {
                 #[cfg(target_arch = "x86_64")]
                 {
@@ -119,13 +176,20 @@ impl Dense {
             } else {
                 tile_plain::<R>(wt, &xs)
             };
-            let j0 = t * LANES;
-            let width = LANES.min(n_out - j0);
-            for (r, a) in acc.iter().enumerate() {
-                let o = &mut out[(r0 + r) * n_out + j0..(r0 + r) * n_out + j0 + width];
-                for l in 0..width {
-                    o[l] = a[l] + self.b[j0 + l];
-                }
+            self.store::<R>(&acc, t, r0, out);
+        }
+    }
+
+    /// Tile `t`'s sums of rows `r0..r0 + R`, plus the bias, into `out`.
+    #[inline(always)]
+    fn store<const R: usize>(&self, acc: &[[f32; LANES]; R], t: usize, r0: usize, out: &mut [f32]) {
+        let n_out = self.n_out;
+        let j0 = t * LANES;
+        let width = LANES.min(n_out - j0);
+        for (r, a) in acc.iter().enumerate() {
+            let o = &mut out[(r0 + r) * n_out + j0..(r0 + r) * n_out + j0 + width];
+            for l in 0..width {
+                o[l] = a[l] + self.b[j0 + l];
             }
         }
     }
@@ -389,6 +453,32 @@ mod tests {
             let w = if x >= 20.0 { x } else { want(x) };
             assert!((m - w).abs() <= 1e-6 * (1.0 + w.abs()), "mish({x}) = {m}, want {w}");
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn two_tiles_at_once_sum_as_one_tile_at_a_time_to_the_bit() {
+        if !(std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")) {
+            return;
+        }
+        let n_in = 37;
+        let w: Vec<f32> = (0..2 * n_in * LANES)
+            .map(|i| ((i * 7919) % 997) as f32 / 311.0 - 1.6)
+            .collect();
+        let rows: Vec<Vec<f32>> = (0..4)
+            .map(|r| (0..n_in).map(|i| ((r * 31 + i) as f32 * 0.71).sin()).collect())
+            .collect();
+        let xs: [&[f32]; 4] = std::array::from_fn(|r| rows[r].as_slice());
+        let (w0, w1) = w.split_at(n_in * LANES);
+        // SAFETY: AVX2 and FMA detected above; each tile holds n_in * LANES.
+        let (pair, one, two) = unsafe {
+            (
+                tile_pair_fma::<4>(w0, w1, &xs, n_in),
+                tile_fma::<4>(w0, &xs, n_in),
+                tile_fma::<4>(w1, &xs, n_in),
+            )
+        };
+        assert_eq!(pair, (one, two));
     }
 
     #[test]
