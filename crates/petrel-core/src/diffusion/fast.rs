@@ -144,7 +144,7 @@ impl Dense {
 
     #[inline(always)]
     fn tile<const R: usize, const FMA: bool>(&self, x: &[f32], r0: usize, out: &mut [f32]) {
-        let (n_in, n_out) = (self.n_in, self.n_out);
+        let n_in = self.n_in;
         let xs: [&[f32]; R] = std::array::from_fn(|r| &x[(r0 + r) * n_in..(r0 + r + 1) * n_in]);
         let tile = |t: usize| &self.packed[t * n_in * LANES..(t + 1) * n_in * LANES];
         let tiles = self.packed.len() / (n_in * LANES);
