@@ -15,10 +15,17 @@ pub fn clearance(p: &[f64], center: &[f64], required: f64) -> f64 {
 }
 
 /// Keep-outs whose clearance exceeds the smallest by more than this many
-/// `1/kappa` weigh `exp(-40) < 2^-57` of the nearest one in the log-sum-exp:
-/// below the resolution of a sum that already holds a 1, so they are left
-/// out of `h` and its gradient (with 100 obstacles, most of them are).
-const NEGLIGIBLE_EXPONENT: f64 = 40.0;
+/// `1/kappa` weigh less than `exp(-20) < 2.1e-9` of the nearest one in the
+/// log-sum-exp, and are left out of `h` and its gradient. Leaving `n` of
+/// them out raises `h` by less than `n 2.1e-9 / kappa` (2e-8 m for 100
+/// keep-outs at `kappa = 10`) and moves its gradient by less than
+/// `n 2.1e-9` of its length: below what the guided sample, stored in f32
+/// (6e-8), keeps of a guidance step. `h` stays a lower bound on the
+/// smallest clearance. Under a structure this is most of its primitives:
+/// on the 100 spheres of a platform deck, half of those within the old
+/// `exp(-40)` (measured: `guided_step/cbf_clf_8_candidates_deck100_3d`
+/// 346-436 -> 208-354 µs).
+const NEGLIGIBLE_EXPONENT: f64 = 20.0;
 
 /// `h(p, k)`, its gradient with respect to `p` written into `grad`, without
 /// allocating. With no obstacles `h` is `+inf` and the gradient zero.
