@@ -239,12 +239,6 @@ impl StartBounds {
         }
     }
 
-    /// The bound of keep-out `j` at knot `k`.
-    #[inline]
-    pub fn at(&self, j: usize, k: usize) -> f64 {
-        self.per_knot[k * self.n + j]
-    }
-
     /// The smallest bound of keep-out `j` over the knots `1..=H`.
     #[inline]
     pub fn min(&self, j: usize) -> f64 {

@@ -151,8 +151,9 @@ pub struct DiffusionSettings {
     /// meets the dynamics and the constraints, and the next step moves the
     /// target by more than SCP's last refinements would (issue 15: 0.67-0.78x
     /// the call on `static`; at 10 x 4 no goal, violation or clearance lost on
-    /// eleven scenarios, nor with the global guide on the four traps,
-    /// `docs/results/perf-15/feasible-stop/`).
+    /// eleven scenarios, nor with the global guide on the four traps, at the
+    /// default deadline; with the deadline off it times out on `own/tower-3d`
+    /// in 37 of 40 trials against 35 converged, `docs/results/perf-15/feasible-stop/`).
     /// The DPCC baselines keep SCP to convergence at every step (unset).
     pub intermediate_convergence_tolerance: Option<f64>,
     /// Threads the candidates' projections are spread over.
