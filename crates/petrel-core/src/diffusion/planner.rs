@@ -179,6 +179,25 @@ impl DiffusionPlanner {
     }
 }
 
+/// `f` on a batch of `b` rows, split into one share of rows per pool thread
+/// (`f(first row, rows)`), the shares' results in row order; on the calling
+/// thread alone without a pool of several threads.
+fn split_rows<T: Send>(pool: Option<&rayon::ThreadPool>, b: usize, f: impl Fn(usize, usize) -> T + Sync) -> Vec<T> {
+    let Some(pool) = pool.filter(|p| b >= 2 && p.current_num_threads() > 1) else {
+        return vec![f(0, b)];
+    };
+    let rows = b.div_ceil(pool.current_num_threads());
+    let shares: Vec<(usize, usize)> = (0..b).step_by(rows).map(|r| (r, rows.min(b - r))).collect();
+    let mut parts: Vec<Option<T>> = (0..shares.len()).map(|_| None).collect();
+    let f = &f;
+    pool.scope(|scope| {
+        for (slot, &(r, n)) in parts.iter_mut().zip(&shares) {
+            scope.spawn(move |_| *slot = Some(f(r, n)));
+        }
+    });
+    parts.into_iter().map(|p| p.expect("every share is computed")).collect()
+}
+
 /// The denoiser on a batch, split into one share of rows per pool thread
 /// (the network treats rows independently, so the result is the same).
 fn predict_eps_split(
@@ -189,23 +208,13 @@ fn predict_eps_split(
     cond: &[f32],
     b: usize,
 ) -> candle_core::Result<Vec<f32>> {
-    let Some(pool) = pool.filter(|p| b >= 2 && p.current_num_threads() > 1) else {
-        return model.predict_eps(x, i, cond, b);
-    };
     let (d, c) = (model.layout().len(), model.layout().cond_len());
-    let rows = b.div_ceil(pool.current_num_threads());
-    let shares: Vec<(usize, usize)> = (0..b).step_by(rows).map(|r| (r, rows.min(b - r))).collect();
-    let mut parts: Vec<Option<candle_core::Result<Vec<f32>>>> = (0..shares.len()).map(|_| None).collect();
-    pool.scope(|scope| {
-        for (slot, &(r, n)) in parts.iter_mut().zip(&shares) {
-            scope.spawn(move |_| {
-                *slot = Some(model.predict_eps(&x[r * d..(r + n) * d], i, &cond[r * c..(r + n) * c], n));
-            });
-        }
+    let parts = split_rows(pool, b, |r, n| {
+        model.predict_eps(&x[r * d..(r + n) * d], i, &cond[r * c..(r + n) * c], n)
     });
     let mut eps = Vec::with_capacity(b * d);
     for part in parts {
-        eps.extend(part.expect("every share is computed")?);
+        eps.extend(part?);
     }
     Ok(eps)
 }
@@ -260,16 +269,12 @@ impl ReverseProcess<'_> {
     /// Reverse step `i`: predict, guide, project, re-noise. Returns whether it projected.
     fn step(&mut self, i: usize) -> Result<bool, PlannerError> {
         let step = ReverseStep::new(self.schedule, i);
-        let (eps, x0) = self.predict(&step)?;
         let guide = self.guidance.filter(|g| g.acts_at(i));
         let project = self.s.projection_mode.acts_at(i, self.s.threshold_step());
         if self.s.project_clean_estimate {
             // D-SafeMPC: guide and project the clean estimate, then put the
             // projection back through the sampler's update.
-            let mut tau = self.times.time(Stage::Guidance, || self.codec.decode_batch(&x0));
-            if let Some(g) = guide {
-                self.guide(g, &mut tau, &step);
-            }
+            let (eps, x0, mut tau) = self.predict_and_guide(&step, guide)?;
             if project && self.s.feed_back_projection {
                 self.project(i, &mut tau)?;
             } else if project {
@@ -284,7 +289,7 @@ impl ReverseProcess<'_> {
             self.renoise(&step);
         } else {
             // DPCC's order: sample x_{i-1} around the (guided) mean, then project it.
-            let mut x0 = x0;
+            let (eps, mut x0) = self.predict(&step)?;
             if let Some(g) = guide.filter(|g| g.input() == GuidanceInput::CleanEstimate) {
                 self.guide_in_world(g, &mut x0, &step);
             }
@@ -317,6 +322,56 @@ impl ReverseProcess<'_> {
             let x0 = step.x0_estimate(x, &eps, CLIP_X0);
             Ok((eps, x0))
         })
+    }
+
+    /// Predict, then guide (D-SafeMPC's order): the predicted noise, the
+    /// clean estimate of every candidate, and each candidate decoded into
+    /// the world and guided by `guide`. Each pool thread guides the
+    /// candidates of its own share of the denoiser's rows right after
+    /// computing them, with no second fork-join between the two phases: the
+    /// numbers are those of [`Self::predict`] followed by [`Self::guide`]
+    /// (each row and each candidate is computed alone). Of the phase's wall
+    /// time, the slowest share's denoiser time counts as denoising and the
+    /// rest as guidance.
+    #[allow(clippy::type_complexity)]
+    fn predict_and_guide(
+        &mut self,
+        step: &ReverseStep,
+        guide: Option<&dyn Guide>,
+    ) -> Result<(Vec<f32>, Vec<f32>, Vec<Trajectory>), PlannerError> {
+        let (model, x, cond, codec, problem) = (self.model, &self.x, &self.cond, &self.codec, self.problem);
+        let (d, c) = (model.layout().len(), model.layout().cond_len());
+        let started = Instant::now();
+        let parts = split_rows(self.pool, self.s.candidates, |r, n| {
+            let share = Instant::now();
+            let xs = &x[r * d..(r + n) * d];
+            let eps = model.predict_eps(xs, step.i, &cond[r * c..(r + n) * c], n)?;
+            let x0 = step.x0_estimate(xs, &eps, CLIP_X0);
+            let denoised = share.elapsed();
+            let mut tau = codec.decode_batch(&x0);
+            if let Some(g) = guide {
+                tau.iter_mut().for_each(|t| g.guide(problem, t, step));
+            }
+            Ok((eps, x0, tau, denoised))
+        });
+        let wall = started.elapsed();
+        let (b, mut denoised) = (self.s.candidates, std::time::Duration::ZERO);
+        let (mut eps, mut x0, mut tau) = (
+            Vec::with_capacity(b * d),
+            Vec::with_capacity(b * d),
+            Vec::with_capacity(b),
+        );
+        for part in parts {
+            let (e, x, t, dn) = part.map_err(|e: candle_core::Error| PlannerError::Model(e.to_string()))?;
+            eps.extend(e);
+            x0.extend(x);
+            tau.extend(t);
+            denoised = denoised.max(dn);
+        }
+        let denoised = denoised.min(wall);
+        self.times.denoise += denoised.as_secs_f64() * 1e3;
+        self.times.guidance += (wall - denoised).as_secs_f64() * 1e3;
+        Ok((eps, x0, tau))
     }
 
     /// Guide: the guidance of every candidate (over the pool's threads: each
