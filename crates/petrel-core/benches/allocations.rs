@@ -7,14 +7,16 @@
 //! times. Run: `cargo bench -p petrel-core --bench allocations`.
 
 use petrel_core::planner::{Observation, Planner};
-use petrel_core::prediction::{ObstacleForecast, PredictedObstacle};
 use petrel_core::problem::{MarginSettings, MissionSpec, PlanningProblem};
 use petrel_core::projection::{ProjectionSettings, Projector, StructuredProjector};
 use petrel_core::registry::{self, PlannerConfig};
-use petrel_core::scenario::{ObstacleKind, Scenario};
 use petrel_core::trajectory::Trajectory;
 use std::alloc::{GlobalAlloc, Layout, System};
+
+#[path = "support/static_scenario.rs"]
+mod support;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use support::{forecast, scenario};
 
 struct Counting;
 
@@ -50,34 +52,6 @@ fn counted<R>(f: impl FnOnce() -> R) -> (R, u64, u64) {
     let (a, b) = (ALLOCATIONS.load(Relaxed), BYTES.load(Relaxed));
     let r = f();
     (r, ALLOCATIONS.load(Relaxed) - a, BYTES.load(Relaxed) - b)
-}
-
-fn scenario() -> Scenario {
-    Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/static.toml")).expect("scenarios/static.toml")
-}
-
-/// The scenario's static obstacles as a forecast over `h` steps, known exactly.
-fn forecast(s: &Scenario, h: usize) -> ObstacleForecast {
-    let obstacles = s
-        .obstacles
-        .iter()
-        .enumerate()
-        .filter_map(|(id, o)| match &o.kind {
-            ObstacleKind::Static { center } => Some(PredictedObstacle {
-                id,
-                radius: o.radius,
-                centers: (0..=h).flat_map(|_| center.clone()).collect(),
-                sigma: vec![0.0; h + 1],
-            }),
-            _ => None,
-        })
-        .collect();
-    ObstacleForecast {
-        dim: s.dim,
-        horizon: h,
-        dt: s.dt,
-        obstacles,
-    }
 }
 
 fn median(mut v: Vec<u64>) -> u64 {

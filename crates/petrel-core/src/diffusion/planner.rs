@@ -92,9 +92,10 @@ pub struct DiffusionPlanner {
     /// thread computes them.
     pool: Option<Arc<rayon::ThreadPool>>,
     /// The pool a planning call runs on (the local projector's, also when
-    /// it has one thread; else the denoiser's): its phases — the denoiser's
-    /// shares, the guidance, the projections, three fork-joins a denoising
-    /// step — then start from one of the pool's own threads, which takes
+    /// it has one thread; else the denoiser's): its phases — for D-SafeMPC
+    /// the denoiser's shares with their candidates' guidance, then the
+    /// projections, two fork-joins a denoising step — then start from one
+    /// of the pool's own threads, which takes
     /// its share at once, instead of from the caller's thread, which would
     /// hand each phase over and sleep until it is done (two thread wake-ups
     /// a phase).
@@ -240,7 +241,10 @@ struct ProjectionRecord {
 /// One planning call's reverse process: the planner's parts it uses, the
 /// problem in the world, the codec of this step's frame, and the batch.
 /// `StageTimes::guidance` also holds the frame conversions, the sampler's
-/// update and the noise: everything but the network and the QPs.
+/// update and the noise: everything but the network (and the clean
+/// estimate) and the QPs; in D-SafeMPC's fused phase also the wait for a
+/// share's thread and the imbalance between the shares
+/// ([`ReverseProcess::predict_and_guide`]).
 struct ReverseProcess<'a> {
     s: &'a DiffusionSettings,
     schedule: &'a CosineSchedule,
@@ -331,8 +335,9 @@ impl ReverseProcess<'_> {
     /// computing them, with no second fork-join between the two phases: the
     /// numbers are those of [`Self::predict`] followed by [`Self::guide`]
     /// (each row and each candidate is computed alone). Of the phase's wall
-    /// time, the slowest share's denoiser time counts as denoising and the
-    /// rest as guidance.
+    /// time, the longest denoiser time among the shares counts as
+    /// denoising and the rest — the guidance, a share's wait for its
+    /// thread, the imbalance between the shares, the joining — as guidance.
     #[allow(clippy::type_complexity)]
     fn predict_and_guide(
         &mut self,
@@ -354,7 +359,6 @@ impl ReverseProcess<'_> {
             }
             Ok((eps, x0, tau, denoised))
         });
-        let wall = started.elapsed();
         let (b, mut denoised) = (self.s.candidates, std::time::Duration::ZERO);
         let (mut eps, mut x0, mut tau) = (
             Vec::with_capacity(b * d),
@@ -368,6 +372,7 @@ impl ReverseProcess<'_> {
             tau.extend(t);
             denoised = denoised.max(dn);
         }
+        let wall = started.elapsed();
         let denoised = denoised.min(wall);
         self.times.denoise += denoised.as_secs_f64() * 1e3;
         self.times.guidance += (wall - denoised).as_secs_f64() * 1e3;
