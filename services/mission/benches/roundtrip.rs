@@ -2,7 +2,9 @@
 //! projected in-process. The batches are real: recorded from D-SafeMPC's
 //! reverse process on the static scenario (B = 8, H = 32). The remote path is
 //! the sampler's own (`RemoteProjector`: encode, query, project on a replica,
-//! reply, decode, verify), through an in-process router on loopback TCP.
+//! reply, decode, verify), through an in-process router on loopback TCP;
+//! and, as the floor under any transport, a request's bytes echoed by
+//! another thread over one loopback TCP connection.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use petrel_core::diffusion::planner::DiffusionPlanner;
@@ -14,6 +16,8 @@ use petrel_core::scenario::Scenario;
 use petrel_core::trajectory::Trajectory;
 use petrel_mission::Services;
 use petrel_sampler::RemoteProjector;
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -157,6 +161,29 @@ fn roundtrip(c: &mut Criterion) {
     g.bench_function("in_process_trivial_candidate", |b| {
         b.iter(|| local1.project_batch(p, s, &one, &[None]).unwrap())
     });
+    // The floor under any transport on this machine: the bytes of a real
+    // request (the first recorded batch of 8) to another thread and back
+    // over one loopback TCP connection, no zenoh and no router (one hop
+    // each way, where a query through the router takes two).
+    let (_, _, t, w) = &batches[0];
+    let request = petrel_msgs::encode(&petrel_msgs::project_request(
+        petrel_msgs::header("d1", 1, 0.0),
+        p,
+        s,
+        t,
+        w,
+    ));
+    let (mut client, echo) = loopback_echo(request.len());
+    let mut back = vec![0u8; request.len()];
+    g.bench_function("tcp_loopback_echo_of_a_request", |b| {
+        b.iter(|| {
+            client.write_all(&request).unwrap();
+            client.read_exact(&mut back).unwrap();
+        })
+    });
+    drop(client);
+    echo.join().unwrap();
+    eprintln!("a request of 8 candidates is {} bytes", request.len());
     g.finish();
     eprintln!(
         "{} batches per iteration; fallbacks {}",
@@ -165,6 +192,25 @@ fn roundtrip(c: &mut Criterion) {
     );
     drop(remote);
     rt.block_on(services.shutdown()).unwrap();
+}
+
+/// A connected loopback TCP pair: the client end, and a thread that
+/// echoes every `n` bytes it reads until the client closes.
+fn loopback_echo(n: usize) -> (TcpStream, std::thread::JoinHandle<()>) {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let client = TcpStream::connect(listener.local_addr().unwrap()).unwrap();
+    client.set_nodelay(true).unwrap();
+    let (mut server, _) = listener.accept().unwrap();
+    server.set_nodelay(true).unwrap();
+    let echo = std::thread::spawn(move || {
+        let mut buf = vec![0u8; n];
+        while server.read_exact(&mut buf).is_ok() {
+            if server.write_all(&buf).is_err() {
+                break;
+            }
+        }
+    });
+    (client, echo)
 }
 
 criterion_group!(benches, roundtrip);
