@@ -329,3 +329,75 @@ async fn the_edge_moves_a_hovering_drone_out_of_an_orbiting_obstacles_way() {
     assert!(stat(&edge, "commands:no_plan") > 0.0);
     within(30, "stopping", services.shutdown()).await.unwrap();
 }
+
+/// One projection through `remote` off the async runtime's threads; whether
+/// a replica took it (else the sampler projected it locally).
+async fn projected_remotely(remote: &mut petrel_sampler::RemoteProjector, stats: &petrel_service::Stats) -> bool {
+    use petrel_core::projection::{ProjectionSettings, Projector};
+    let s = scenario("static");
+    let mission = petrel_core::problem::MissionSpec::from(&s);
+    let none = petrel_core::prediction::ObstacleForecast {
+        dim: 2,
+        horizon: 32,
+        dt: s.dt,
+        obstacles: vec![],
+    };
+    let problem = petrel_core::problem::PlanningProblem::new(
+        &mission,
+        &s.task.start,
+        &s.task.goal,
+        &none,
+        &petrel_core::problem::MarginSettings::default(),
+    );
+    let target = petrel_core::trajectory::Trajectory::straight_line(&s.task.start, &s.task.goal, 32, s.dt, 1.0);
+    let before = stats.get("remote_shards");
+    let reports = tokio::task::block_in_place(|| {
+        remote.project_batch(&problem, &ProjectionSettings::default(), &[target], &[None])
+    })
+    .unwrap();
+    assert!(reports[0].safe, "{:?}", reports[0].status);
+    stats.get("remote_shards") > before
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_samplers_queries_reach_a_replica_over_its_direct_link() {
+    // With direct links (the default) the sampler's session is connected to
+    // the replica's own port: its queries still reach the replica with the
+    // router gone. Through the router alone (direct links off) they do not,
+    // and the shard is projected locally.
+    for direct in [true, false] {
+        let mut services = within(30, "starting", Services::new(None)).await.unwrap();
+        services.direct_projection = direct;
+        within(30, "starting a replica", services.start_projector("0"))
+            .await
+            .unwrap();
+        let session = within(30, "the sampler's session", services.sampler_session(true))
+            .await
+            .unwrap();
+        let stats = petrel_service::Stats::default();
+        let mut remote =
+            petrel_sampler::RemoteProjector::new(&session, "d1", Duration::from_millis(500), 1, stats.clone()).unwrap();
+        within(10, "the replica's liveliness", async {
+            while stats.get("projectors") < 1.0 {
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        })
+        .await;
+        assert!(
+            projected_remotely(&mut remote, &stats).await,
+            "direct {direct}: no replica took the shard"
+        );
+        services.stop_router().await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let remote_now = projected_remotely(&mut remote, &stats).await;
+        assert_eq!(
+            remote_now,
+            direct,
+            "direct {direct}: with the router down the replica took the shard: {remote_now} ({:?})",
+            stats.counters()
+        );
+        drop(remote);
+        let _ = session.close().await;
+        within(30, "stopping", services.shutdown()).await.unwrap();
+    }
+}

@@ -168,6 +168,11 @@ pub struct Services {
     pub samplers: Vec<(String, SamplerStatsHandle)>,
     /// The edge's vehicle link, when the mission flies one.
     pub mavlink: Option<MavlinkConfig>,
+    /// Whether the samplers reach the projection replicas over direct
+    /// links (on by default; see [`Services::start_projector_with`]).
+    pub direct_projection: bool,
+    /// The loopback endpoint each running replica listens on, by service name.
+    replica_endpoints: Vec<(String, String)>,
 }
 
 /// A router session listening on `endpoint`.
@@ -205,6 +210,8 @@ impl Services {
             running: Vec::new(),
             samplers: Vec::new(),
             mavlink: None,
+            direct_projection: true,
+            replica_endpoints: Vec::new(),
         })
     }
 
@@ -242,6 +249,16 @@ impl Services {
         Fut: std::future::Future<Output = Result<()>> + Send + 'static,
     {
         let session = self.session().await?;
+        self.spawn_on(name, session, f);
+        Ok(())
+    }
+
+    /// Starts `f` on `session`.
+    fn spawn_on<F, Fut>(&mut self, name: &str, session: Session, f: F)
+    where
+        F: FnOnce(Session, Shutdown) -> Fut,
+        Fut: std::future::Future<Output = Result<()>> + Send + 'static,
+    {
         let (trigger, shutdown) = Shutdown::new();
         let task = tokio::spawn(f(session.clone(), shutdown));
         self.running.push(Running {
@@ -250,25 +267,55 @@ impl Services {
             session,
             task,
         });
-        Ok(())
+    }
+
+    /// A peer session on the router that listens on a free loopback port,
+    /// connected to `others` too; with its endpoint.
+    async fn peer_session(&self, others: &[String]) -> Result<(Session, String)> {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+        let mut connect = vec![self.endpoint.clone()];
+        connect.extend(others.iter().cloned());
+        let session = open(&ZenohArgs {
+            mode: Some(Mode::Peer),
+            connect,
+            listen: vec![endpoint.clone()],
+            ..ZenohArgs::default()
+        })
+        .await
+        .context("while opening a peer session")?;
+        Ok((session, endpoint))
     }
 
     /// Takes a running service out (to stop or kill it).
     pub fn take(&mut self, name: &str) -> Option<Running> {
+        self.replica_endpoints.retain(|(n, _)| n != name);
         let i = self.running.iter().position(|r| r.name == name)?;
         Some(self.running.remove(i))
     }
 
     /// Starts projection replica `id` with `threads` projection threads.
+    /// With [`Services::direct_projection`] the replica is a peer of the
+    /// router listening on a loopback port of its own, and the samplers
+    /// started after it connect to that port: their queries, one each
+    /// denoising step, go straight to it instead of through the router
+    /// (two loopback hops instead of four; measured 0.21-0.26 ms on the way
+    /// against 0.33-0.50 through the router). Everything else, the replica's
+    /// liveliness included, is still seen through the router.
     pub async fn start_projector_with(&mut self, id: &str, threads: usize) -> Result<()> {
         let config = ProjectorConfig {
             id: id.to_string(),
             threads: threads.max(1),
         };
-        self.spawn(&format!("projector-{id}"), |s, stop| {
-            petrel_projector::run(s, config, stop)
-        })
-        .await
+        let name = format!("projector-{id}");
+        let session = if self.direct_projection {
+            let (session, endpoint) = self.peer_session(&[]).await?;
+            self.replica_endpoints.push((name.clone(), endpoint));
+            session
+        } else {
+            self.session().await?
+        };
+        self.spawn_on(&name, session, |s, stop| petrel_projector::run(s, config, stop));
+        Ok(())
     }
 
     /// Starts projection replica `id` with one thread.
@@ -338,6 +385,18 @@ impl Services {
         self.start_sampler_named(m, &name("sampler"), &id).await
     }
 
+    /// A sampler's session: with remote projection and direct links, a peer
+    /// of the router connected to every running replica's own port
+    /// ([`Services::start_projector_with`]); else a client of the router.
+    pub async fn sampler_session(&self, remote_projection: bool) -> Result<Session> {
+        let replicas: Vec<String> = self.replica_endpoints.iter().map(|(_, e)| e.clone()).collect();
+        if remote_projection && self.direct_projection && !replicas.is_empty() {
+            Ok(self.peer_session(&replicas).await?.0)
+        } else {
+            self.session().await
+        }
+    }
+
     /// Starts the sampler for `m` (again, after a `restart-sampler` fault):
     /// it finds the projectors by their liveliness and waits for a goal.
     pub async fn start_sampler(&mut self, m: &MissionConfig) -> Result<()> {
@@ -355,8 +414,10 @@ impl Services {
         let handle = SamplerStatsHandle::default();
         self.samplers.retain(|(n, _)| n != &d);
         self.samplers.push((d, handle.clone()));
-        self.spawn(name, |s, stop| petrel_sampler::run_with(s, sampler, stop, handle))
-            .await?;
+        let session = self.sampler_session(sampler.remote_projection).await?;
+        self.spawn_on(name, session, |s, stop| {
+            petrel_sampler::run_with(s, sampler, stop, handle)
+        });
         Ok(())
     }
 
