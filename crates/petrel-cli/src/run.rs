@@ -29,6 +29,12 @@ pub struct RunArgs {
     /// Projection replicas (0: the sampler projects locally).
     #[arg(long, default_value_t = 1)]
     projectors: usize,
+    /// Send the sampler's projection requests through the router only. By
+    /// default each replica listens on a loopback port of its own and the
+    /// sampler connects to it: one query a denoising step, two hops instead
+    /// of four.
+    #[arg(long)]
+    projection_via_router: bool,
     /// associate: association by position, births, deaths, circle fits (the
     /// deployed tracker, `petrel eval`'s default); ids: one Kalman filter per
     /// detection id (the simulator's ids are true; `petrel eval --tracker ids`).
@@ -111,6 +117,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let mut m = MissionConfig::new(scenario.clone(), &a.planner, a.seed, a.trial);
     m.planner_config = planner_config;
     m.projectors = a.projectors;
+    m.direct_projection = !a.projection_via_router;
     m.tracker = a.tracker;
     m.pace = a.pace;
     m.edge.stale_after = a.stale_after;

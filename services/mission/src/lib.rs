@@ -40,6 +40,9 @@ pub struct MissionConfig {
     pub trial: u64,
     /// Projection replicas to start (0: the sampler projects locally).
     pub projectors: usize,
+    /// The sampler reaches the replicas over direct links (the default),
+    /// or only through the router ([`Services::direct_projection`]).
+    pub direct_projection: bool,
     pub tracker: TrackerKind,
     pub pace: Pace,
     pub edge: EdgeSettings,
@@ -94,6 +97,7 @@ impl MissionConfig {
             seed,
             trial,
             projectors: 1,
+            direct_projection: true,
             // The deployed tracker, as `petrel eval`'s default.
             tracker: TrackerKind::Associate,
             pace: Pace::Lockstep,
@@ -527,6 +531,7 @@ pub struct Flight {
 /// last one did, so it has every message of the mission.
 pub async fn fly_recorded(m: &MissionConfig) -> Result<Flight> {
     let mut services = Services::new(m.router.clone()).await?;
+    services.direct_projection = m.direct_projection;
     let (recorder, recorder_session) = match &m.record {
         Some(path) => {
             let session = services.session().await?;
@@ -776,6 +781,7 @@ pub async fn fly_fleet(f: &FleetMission) -> Result<FleetFlight> {
         })
         .collect();
     let mut services = Services::new(m.router.clone()).await?;
+    services.direct_projection = m.direct_projection;
     let peers = PeerSettings {
         radius: m.scenario.robot.radius,
         ..PeerSettings::default()
