@@ -153,6 +153,15 @@ pub enum ProjectionError {
     InvalidInput(String),
 }
 
+/// A batch handed to [`Projector::submit_batch`]: projected already (a
+/// local projector), or on its way (a remote one's requests), to be waited
+/// for by [`Projector::wait_batch`] of the same projector.
+pub enum Submitted {
+    Done(Vec<ProjectionReport>),
+    /// What the projector needs to collect the batch, its own type.
+    Pending(Box<dyn std::any::Any + Send>),
+}
+
 /// Anything that projects candidates: the local Clarabel projector, or a
 /// remote one over the bus (services).
 pub trait Projector: Send {
@@ -180,6 +189,54 @@ pub trait Projector: Send {
             .enumerate()
             .map(|(i, t)| self.project(problem, settings, t, warms.get(i).and_then(|w| w.as_ref())))
             .collect())
+    }
+
+    /// Starts projecting a batch and returns before it is done where the
+    /// projector can (a remote one: its requests are sent, and the caller
+    /// may work while the replicas project); a local projector projects it
+    /// here. The same reports as [`Self::project_batch`], collected by
+    /// [`Self::wait_batch`] with the same arguments.
+    fn submit_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
+    ) -> Result<Submitted, ProjectionError> {
+        self.project_batch(problem, settings, targets, warms)
+            .map(Submitted::Done)
+    }
+
+    /// The reports of a batch this projector's [`Self::submit_batch`]
+    /// started, given the same arguments.
+    fn wait_batch(
+        &mut self,
+        _problem: &PlanningProblem,
+        _settings: &ProjectionSettings,
+        _targets: &[Trajectory],
+        _warms: &[Option<Trajectory>],
+        pending: Box<dyn std::any::Any + Send>,
+    ) -> Result<Vec<ProjectionReport>, ProjectionError> {
+        drop(pending);
+        Err(ProjectionError::InvalidInput(
+            "this projector sends no batch off, so it has none to wait for".into(),
+        ))
+    }
+}
+
+/// The reports of a submitted batch: at once when it is done, else from
+/// the projector that started it.
+pub fn collect_batch(
+    projector: &mut dyn Projector,
+    problem: &PlanningProblem,
+    settings: &ProjectionSettings,
+    targets: &[Trajectory],
+    warms: &[Option<Trajectory>],
+    submitted: Submitted,
+) -> Result<Vec<ProjectionReport>, ProjectionError> {
+    match submitted {
+        Submitted::Done(reports) => Ok(reports),
+        Submitted::Pending(p) => projector.wait_batch(problem, settings, targets, warms, p),
     }
 }
 

@@ -505,3 +505,134 @@ fn the_intermediate_convergence_tolerance_stops_early_steps_and_not_the_flown_on
         "SCP iterations before the last step: {iterations:?}"
     );
 }
+
+/// A projector that sends each batch off like a remote one: `submit_batch`
+/// only notes it, `wait_batch` projects it (the structured projector) and
+/// notes that; `log` is the order of the events, `+n` a batch of n sent,
+/// `-n` one of n collected.
+struct Deferring {
+    inner: petrel_core::projection::StructuredProjector,
+    log: std::sync::Arc<std::sync::Mutex<Vec<i64>>>,
+}
+
+impl petrel_core::projection::Projector for Deferring {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &petrel_core::trajectory::Trajectory,
+        warm: Option<&petrel_core::trajectory::Trajectory>,
+    ) -> petrel_core::projection::ProjectionReport {
+        self.inner.project(problem, settings, target, warm)
+    }
+
+    fn submit_batch(
+        &mut self,
+        _problem: &PlanningProblem,
+        _settings: &ProjectionSettings,
+        targets: &[petrel_core::trajectory::Trajectory],
+        _warms: &[Option<petrel_core::trajectory::Trajectory>],
+    ) -> Result<petrel_core::projection::Submitted, petrel_core::projection::ProjectionError> {
+        self.log.lock().unwrap().push(targets.len() as i64);
+        Ok(petrel_core::projection::Submitted::Pending(Box::new(targets.len())))
+    }
+
+    fn wait_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[petrel_core::trajectory::Trajectory],
+        warms: &[Option<petrel_core::trajectory::Trajectory>],
+        pending: Box<dyn std::any::Any + Send>,
+    ) -> Result<Vec<petrel_core::projection::ProjectionReport>, petrel_core::projection::ProjectionError> {
+        let n = *pending.downcast::<usize>().expect("a batch of this projector");
+        assert_eq!(n, targets.len(), "collected with the targets it was sent with");
+        self.log.lock().unwrap().push(-(n as i64));
+        self.project_batch(problem, settings, targets, warms)
+    }
+}
+
+#[test]
+fn lanes_keep_a_batch_in_flight_and_change_no_number() {
+    // D-SafeMPC's candidates in 1, 2 or 3 lanes, through a projector that
+    // collects each batch only when asked: the same candidates and plan to
+    // the bit over a few replanning steps, in 2D and 3D; with several lanes
+    // each lane's batch is sent before the previous lane's is collected (as
+    // many batches in flight as lanes), with one there is never more than
+    // one. The local projector (which projects at once) gives the same.
+    for dim in [2, 3] {
+        let model = Arc::new(load_model(dim, None).expect("the shipped model"));
+        let g: Vec<f64> = (0..dim).map(|a| if a == 0 { 9.0 } else { 5.0 }).collect();
+        let c: Vec<f64> = (0..dim).map(|a| if a == 0 { 2.6 } else { 5.05 }).collect();
+        let f = forecast(dim, c, 32);
+        let m = mission(dim);
+        let mut plans = Vec::new();
+        for (lanes, deferring) in [(1, true), (2, true), (3, true), (2, false)] {
+            let mut settings = preset("dsafempc").unwrap();
+            settings.lanes = lanes;
+            settings.projection_threads = 2;
+            settings.anytime.deadline_fraction = f64::INFINITY;
+            let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+            let mut planner = if deferring {
+                let projector = Box::new(Deferring {
+                    inner: petrel_core::projection::StructuredProjector::new(),
+                    log: log.clone(),
+                });
+                DiffusionPlanner::with_projector("dsafempc", settings.clone(), projector).unwrap()
+            } else {
+                DiffusionPlanner::new("dsafempc", settings.clone()).unwrap()
+            };
+            planner.set_model(model.clone());
+            planner.reset(5);
+            let mut these = Vec::new();
+            for step in 0..3 {
+                let p: Vec<f64> = (0..dim)
+                    .map(|a| if a == 0 { 1.0 + 0.1 * step as f64 } else { 5.0 })
+                    .collect();
+                let obs = Observation {
+                    time: 0.1 * step as f64,
+                    position: &p,
+                    goal: &g,
+                    forecast: &f,
+                };
+                let plan = planner.plan(&m, &obs).unwrap();
+                these.push((plan.candidates, plan.trajectory, plan.safe));
+            }
+            if deferring {
+                let log = log.lock().unwrap().clone();
+                let (mut in_flight, mut most) = (0i64, 0i64);
+                for e in &log {
+                    in_flight += e.signum();
+                    most = most.max(in_flight);
+                }
+                assert_eq!(in_flight, 0, "{dim}D, {lanes} lanes: every batch collected");
+                assert_eq!(most, lanes as i64, "{dim}D, {lanes} lanes: batches in flight at once");
+                let sent: i64 = log.iter().filter(|e| **e > 0).sum();
+                assert_eq!(
+                    sent as usize,
+                    3 * settings.steps * settings.candidates,
+                    "{dim}D, {lanes} lanes"
+                );
+            }
+            plans.push((lanes, deferring, these));
+        }
+        let (_, _, first) = &plans[0];
+        for (lanes, deferring, these) in &plans[1..] {
+            assert!(
+                these == first,
+                "{dim}D: {lanes} lanes (deferring {deferring}) plan otherwise than 1"
+            );
+        }
+    }
+}
+
+#[test]
+fn lanes_outside_one_to_the_candidates_are_refused_by_name() {
+    for lanes in [0, 9] {
+        let mut settings = preset("dsafempc").unwrap();
+        settings.lanes = lanes;
+        let e = DiffusionPlanner::new("dsafempc", settings).err().expect("refused");
+        let e = e.to_string();
+        assert!(e.contains("lanes") && e.contains(&lanes.to_string()), "{e}");
+    }
+}

@@ -18,7 +18,8 @@ use petrel_core::planner::{Observation, Planner};
 use petrel_core::prediction::ObstacleForecast;
 use petrel_core::problem::{MissionSpec, PlanningProblem};
 use petrel_core::projection::{
-    true_violation, ParallelProjector, ProjectionError, ProjectionReport, ProjectionSettings, Projector,
+    collect_batch, true_violation, ParallelProjector, ProjectionError, ProjectionReport, ProjectionSettings, Projector,
+    Submitted,
 };
 use petrel_core::registry::{self, PlannerConfig};
 use petrel_core::trajectory::Trajectory;
@@ -218,11 +219,27 @@ impl Projector for RemoteProjector {
         targets: &[Trajectory],
         warms: &[Option<Trajectory>],
     ) -> Result<Vec<ProjectionReport>, ProjectionError> {
+        let submitted = self.submit_batch(problem, settings, targets, warms)?;
+        collect_batch(self, problem, settings, targets, warms, submitted)
+    }
+
+    /// The requests of a batch's shards sent, one per live replica; the
+    /// batch is local (done here) when none is alive.
+    fn submit_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
+    ) -> Result<Submitted, ProjectionError> {
         let replicas = self.replicas();
         let n = targets.len();
         if replicas.is_empty() || n == 0 {
             self.stats.add("local_batches", 1.0);
-            return self.local.project_batch(problem, settings, targets, warms);
+            return self
+                .local
+                .project_batch(problem, settings, targets, warms)
+                .map(Submitted::Done);
         }
         let shards = replicas.len().min(n);
         let chunk = n.div_ceil(shards);
@@ -252,7 +269,8 @@ impl Projector for RemoteProjector {
                 // end is routed back.
                 .consolidation(zenoh::query::ConsolidationMode::None)
                 .timeout(self.deadline)
-                .wait();
+                .wait()
+                .map_err(|e| e.to_string());
             pending.push((id.clone(), range, sent));
         }
         // Where a remote batch's time goes (`petrel run` prints it): the
@@ -262,11 +280,48 @@ impl Projector for RemoteProjector {
         self.stats.add("remote_batches", 1.0);
         self.stats
             .add("remote_send_ms", (sent_at - started).as_secs_f64() * 1e3);
+        Ok(Submitted::Pending(Box::new(InFlight {
+            n,
+            until,
+            sent_at,
+            pending,
+        })))
+    }
+
+    /// The shards' replies, checked; a shard that does not come back in
+    /// time, or comes back wrong, is projected here (and its replica left
+    /// out for a second).
+    fn wait_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
+        pending: Box<dyn std::any::Any + Send>,
+    ) -> Result<Vec<ProjectionReport>, ProjectionError> {
+        let Ok(flight) = pending.downcast::<InFlight>() else {
+            return Err(ProjectionError::InvalidInput(
+                "a batch this remote projector did not send".into(),
+            ));
+        };
+        let InFlight {
+            n,
+            until,
+            sent_at,
+            pending,
+        } = *flight;
+        if n != targets.len() {
+            return Err(ProjectionError::InvalidInput(format!(
+                "{} targets to collect a batch of {n} with",
+                targets.len()
+            )));
+        }
+        let waiting = Instant::now();
         let mut out: Vec<Option<ProjectionReport>> = vec![None; n];
         for (id, range, sent) in pending {
             let got = match &sent {
                 Ok(replies) => self.receive(replies, until, problem, settings, range.len()),
-                Err(e) => Err(ShardError::NotSent(e.to_string())),
+                Err(e) => Err(ShardError::NotSent(e.clone())),
             };
             match got {
                 Ok(reports) => {
@@ -293,6 +348,8 @@ impl Projector for RemoteProjector {
             }
         }
         self.stats.add("remote_batch_ms", sent_at.elapsed().as_secs_f64() * 1e3);
+        self.stats
+            .add("remote_blocked_ms", waiting.elapsed().as_secs_f64() * 1e3);
         // Targets past the shards (none, by construction) are projected here.
         for (k, slot) in out.iter_mut().enumerate() {
             if slot.is_none() {
@@ -304,6 +361,20 @@ impl Projector for RemoteProjector {
         }
         Ok(out.into_iter().map(|r| r.expect("every slot filled")).collect())
     }
+}
+
+/// A remote batch on its way: each shard's replica, rows and reply channel
+/// (or why its request could not be sent).
+struct InFlight {
+    n: usize,
+    until: Instant,
+    sent_at: Instant,
+    #[allow(clippy::type_complexity)]
+    pending: Vec<(
+        String,
+        std::ops::Range<usize>,
+        Result<zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>, String>,
+    )>,
 }
 
 /// Where a remote projection batch's time went, per batch, from the
@@ -325,10 +396,14 @@ pub fn remote_breakdown(c: &std::collections::BTreeMap<String, f64>) -> Option<S
     } else {
         format!("{shards:.1} shards a batch, the replicas projected {replica:.2} ms (summed)")
     };
+    // With several lanes the planner works on another lane while a batch
+    // is on its way: of the batch's time, only this much held it up.
+    let blocked = per("remote_blocked_ms");
     Some(format!(
-        "remote projection, per batch ({n:.0} batches): {:.2} ms to build and send the requests, {:.2} ms waiting for the replies ({rest}), {check:.2} ms to decode and check them",
+        "remote projection, per batch ({n:.0} batches): {:.2} ms to build and send the requests, {:.2} ms until the replies were in ({rest}; the planner blocked {:.2} ms of it), {check:.2} ms to decode and check them",
         per("remote_send_ms"),
         batch - check,
+        (blocked - check).max(0.0),
     ))
 }
 

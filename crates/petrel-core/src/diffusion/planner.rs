@@ -20,11 +20,14 @@ use crate::anytime;
 use crate::global_guide::{reach, subgoal, GeodesicGuide};
 use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
 use crate::problem::{MissionSpec, PlanningProblem};
-use crate::projection::{thread_pool, true_violation, ParallelProjector, ProjectionSettings, Projector};
+use crate::projection::{
+    collect_batch, thread_pool, true_violation, ParallelProjector, ProjectionSettings, Projector, Submitted,
+};
 use crate::trajectory::Trajectory;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+use std::ops::Range;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
@@ -230,6 +233,34 @@ fn add_noise(x: &mut [f32], sigma: f64, rng: &mut ChaCha8Rng) {
     }
 }
 
+/// `b` candidates in `n` lanes of consecutive rows, as even as can be.
+fn lanes(b: usize, n: usize) -> Vec<Range<usize>> {
+    let n = n.clamp(1, b.max(1));
+    (0..n)
+        .map(|l| l * b / n..(l + 1) * b / n)
+        .filter(|r| !r.is_empty())
+        .collect()
+}
+
+/// Projections handed to the projector, with what they were handed over
+/// with (a remote projector's fallback projects the same again).
+struct Pending {
+    submitted: Submitted,
+    settings: ProjectionSettings,
+    warms: Vec<Option<Trajectory>>,
+}
+
+/// A lane's denoising step begun ([`ReverseProcess::begin`]), to be ended.
+struct Begun {
+    i: usize,
+    rows: Range<usize>,
+    eps: Vec<f32>,
+    x0: Vec<f32>,
+    /// The guided candidates, the projections' targets.
+    tau: Vec<Trajectory>,
+    projection: Option<Pending>,
+}
+
 /// What the projections said of each candidate over the reverse process.
 struct ProjectionRecord {
     distance: Vec<f64>,
@@ -265,53 +296,140 @@ struct ReverseProcess<'a> {
 }
 
 impl ReverseProcess<'_> {
-    /// Whether every candidate has a projection to fall back on.
-    fn has_projections(&self) -> bool {
-        self.record.last.iter().all(|p| p.is_some())
+    /// Whether every candidate of `rows` has a projection to fall back on.
+    fn has_projections(&self, rows: Range<usize>) -> bool {
+        self.record.last[rows].iter().all(|p| p.is_some())
     }
 
-    /// Reverse step `i`: predict, guide, project, re-noise. Returns whether it projected.
+    /// The rows of the sample vectors of the candidates `rows`.
+    fn values(&self, rows: &Range<usize>) -> Range<usize> {
+        let d = self.model.layout().len();
+        rows.start * d..rows.end * d
+    }
+
+    /// The reverse process in D-SafeMPC's order (the clean estimate guided,
+    /// projected and put back through the sampler's update), the candidates
+    /// in `lanes` of consecutive rows: each lane's step is begun (denoised,
+    /// guided, its projections handed to the projector) before the previous
+    /// lane's is ended (its projections collected, the update, the noise), so
+    /// that a remote projector works on one lane while the planner computes
+    /// the next. With one lane it is the plain loop; with any number every
+    /// candidate gets the same numbers, the noise drawn in the same order
+    /// (lane by lane, step by step). Anytime: past the deadline, a lane whose
+    /// candidates all have a projection stops at its last one. Returns, per
+    /// candidate, whether its last step projected, and whether a lane stopped
+    /// at the deadline.
+    fn run_lanes(&mut self, lanes: &[Range<usize>]) -> Result<(Vec<bool>, bool), PlannerError> {
+        let k = self.s.steps;
+        let mut begun = Vec::with_capacity(lanes.len());
+        for rows in lanes {
+            begun.push(Some(self.begin(k, rows.clone())?));
+        }
+        let mut projected_last = vec![false; self.s.candidates];
+        let mut at_deadline = false;
+        for i in (1..=k).rev() {
+            for (lane, rows) in begun.iter_mut().zip(lanes) {
+                let Some(b) = lane.take() else { continue };
+                let last = self.end(b)?;
+                projected_last[rows.clone()].fill(last);
+                if i == 1 {
+                    continue;
+                }
+                if anytime::past(self.deadline) && self.has_projections(rows.clone()) {
+                    at_deadline = true;
+                    projected_last[rows.clone()].fill(true);
+                    continue;
+                }
+                *lane = Some(self.begin(i - 1, rows.clone())?);
+            }
+        }
+        Ok((projected_last, at_deadline))
+    }
+
+    /// D-SafeMPC's step `i` for the candidates `rows`, up to its projections
+    /// handed to the projector: predict, guide, submit.
+    fn begin(&mut self, i: usize, rows: Range<usize>) -> Result<Begun, PlannerError> {
+        let step = ReverseStep::new(self.schedule, i);
+        let guide = self.guidance.filter(|g| g.acts_at(i));
+        let project = self.s.projection_mode.acts_at(i, self.s.threshold_step());
+        let (eps, x0, tau) = self.predict_and_guide(&step, guide, rows.clone())?;
+        let projection = if project {
+            Some(self.submit(i, &tau, rows.clone())?)
+        } else {
+            None
+        };
+        Ok(Begun {
+            i,
+            rows,
+            eps,
+            x0,
+            tau,
+            projection,
+        })
+    }
+
+    /// The rest of a begun step: the projections collected (fed back, or
+    /// for the ablation only recorded), the sampler's update from the
+    /// projected clean estimate, the noise. Returns whether it was the last
+    /// step and projected.
+    fn end(&mut self, begun: Begun) -> Result<bool, PlannerError> {
+        let Begun {
+            i,
+            rows,
+            eps,
+            x0,
+            mut tau,
+            projection,
+        } = begun;
+        let projected = projection.is_some();
+        if let Some(p) = projection {
+            if self.s.feed_back_projection {
+                self.complete(&mut tau, rows.clone(), p)?;
+            } else {
+                // The ablation: the projections recorded, the step continued
+                // from the guided sample.
+                self.complete(&mut tau.clone(), rows.clone(), p)?;
+            }
+        }
+        let step = ReverseStep::new(self.schedule, i);
+        let values = self.values(&rows);
+        self.times.time(Stage::Guidance, || {
+            let mut x0 = x0;
+            self.codec.encode_batch(&tau, &mut x0, true);
+            let next = self.s.sampler.update(&step, &self.x[values.clone()], &eps, &x0);
+            self.x[values.clone()].copy_from_slice(&next);
+        });
+        self.renoise(&step, values);
+        Ok(projected && i == 1)
+    }
+
+    /// DPCC's reverse step `i`: predict, guide, re-noise, project. Returns
+    /// whether it was the last step and projected.
     fn step(&mut self, i: usize) -> Result<bool, PlannerError> {
         let step = ReverseStep::new(self.schedule, i);
         let guide = self.guidance.filter(|g| g.acts_at(i));
         let project = self.s.projection_mode.acts_at(i, self.s.threshold_step());
-        if self.s.project_clean_estimate {
-            // D-SafeMPC: guide and project the clean estimate, then put the
-            // projection back through the sampler's update.
-            let (eps, x0, mut tau) = self.predict_and_guide(&step, guide)?;
-            if project && self.s.feed_back_projection {
-                self.project(i, &mut tau)?;
-            } else if project {
-                // The ablation: project a copy, continue from the sample.
-                self.project(i, &mut tau.clone())?;
-            }
-            self.times.time(Stage::Guidance, || {
-                let mut x0 = x0;
-                self.codec.encode_batch(&tau, &mut x0, true);
-                self.x = self.s.sampler.update(&step, &self.x, &eps, &x0);
-            });
-            self.renoise(&step);
-        } else {
-            // DPCC's order: sample x_{i-1} around the (guided) mean, then project it.
-            let (eps, mut x0) = self.predict(&step)?;
-            if let Some(g) = guide.filter(|g| g.input() == GuidanceInput::CleanEstimate) {
-                self.guide_in_world(g, &mut x0, &step);
-            }
-            let mut mean = self
-                .times
-                .time(Stage::Guidance, || self.s.sampler.update(&step, &self.x, &eps, &x0));
-            if let Some(g) = guide.filter(|g| g.input() == GuidanceInput::Target) {
-                self.guide_in_world(g, &mut mean, &step);
-            }
-            self.x = mean;
-            self.renoise(&step);
-            if project {
-                let mut tau = self.times.time(Stage::Guidance, || self.codec.decode_batch(&self.x));
-                self.project(i, &mut tau)?;
-                if self.s.feed_back_projection {
-                    self.times
-                        .time(Stage::Guidance, || self.codec.encode_batch(&tau, &mut self.x, true));
-                }
+        // Sample x_{i-1} around the (guided) mean, then project it.
+        let (eps, mut x0) = self.predict(&step)?;
+        if let Some(g) = guide.filter(|g| g.input() == GuidanceInput::CleanEstimate) {
+            self.guide_in_world(g, &mut x0, &step);
+        }
+        let mut mean = self
+            .times
+            .time(Stage::Guidance, || self.s.sampler.update(&step, &self.x, &eps, &x0));
+        if let Some(g) = guide.filter(|g| g.input() == GuidanceInput::Target) {
+            self.guide_in_world(g, &mut mean, &step);
+        }
+        self.x = mean;
+        self.renoise(&step, 0..self.x.len());
+        if project {
+            let mut tau = self.times.time(Stage::Guidance, || self.codec.decode_batch(&self.x));
+            let rows = 0..tau.len();
+            let p = self.submit(i, &tau, rows.clone())?;
+            self.complete(&mut tau, rows, p)?;
+            if self.s.feed_back_projection {
+                self.times
+                    .time(Stage::Guidance, || self.codec.encode_batch(&tau, &mut self.x, true));
             }
         }
         Ok(project && i == 1)
@@ -329,7 +447,7 @@ impl ReverseProcess<'_> {
     }
 
     /// Predict, then guide (D-SafeMPC's order): the predicted noise, the
-    /// clean estimate of every candidate, and each candidate decoded into
+    /// clean estimate of every candidate of `rows`, and each decoded into
     /// the world and guided by `guide`. Each pool thread guides the
     /// candidates of its own share of the denoiser's rows right after
     /// computing them, with no second fork-join between the two phases: the
@@ -343,11 +461,14 @@ impl ReverseProcess<'_> {
         &mut self,
         step: &ReverseStep,
         guide: Option<&dyn Guide>,
+        rows: Range<usize>,
     ) -> Result<(Vec<f32>, Vec<f32>, Vec<Trajectory>), PlannerError> {
-        let (model, x, cond, codec, problem) = (self.model, &self.x, &self.cond, &self.codec, self.problem);
+        let (model, codec, problem) = (self.model, &self.codec, self.problem);
         let (d, c) = (model.layout().len(), model.layout().cond_len());
+        let x = &self.x[rows.start * d..rows.end * d];
+        let cond = &self.cond[rows.start * c..rows.end * c];
         let started = Instant::now();
-        let parts = split_rows(self.pool, self.s.candidates, |r, n| {
+        let parts = split_rows(self.pool, rows.len(), |r, n| {
             let share = Instant::now();
             let xs = &x[r * d..(r + n) * d];
             let eps = model.predict_eps(xs, step.i, &cond[r * c..(r + n) * c], n)?;
@@ -359,7 +480,7 @@ impl ReverseProcess<'_> {
             }
             Ok((eps, x0, tau, denoised))
         });
-        let (b, mut denoised) = (self.s.candidates, std::time::Duration::ZERO);
+        let (b, mut denoised) = (rows.len(), std::time::Duration::ZERO);
         let (mut eps, mut x0, mut tau) = (
             Vec::with_capacity(b * d),
             Vec::with_capacity(b * d),
@@ -404,57 +525,74 @@ impl ReverseProcess<'_> {
             .time(Stage::Guidance, || self.codec.encode_batch(&tau, x, false));
     }
 
-    /// Project: the projection (eq. 2) of every candidate. Each candidate is
-    /// linearised at its previous projection (feasible, so its first QP is
-    /// too); the first time at the rollout of the guided trajectory's
-    /// controls (the guided trajectory is the QP's target).
-    fn project(&mut self, i: usize, tau: &mut [Trajectory]) -> Result<(), PlannerError> {
-        let (s, problem, projector, record, deadline) = (
-            self.s,
-            self.problem,
-            &mut *self.projector,
-            &mut self.record,
-            &self.deadline,
-        );
+    /// The projection settings of step `i` (the intermediate steps' own
+    /// SCP limits), under the call's deadline.
+    fn step_settings(&self, i: usize) -> ProjectionSettings {
+        let s = self.s;
+        ProjectionSettings {
+            scp_iterations: match s.intermediate_scp_iterations {
+                Some(n) if i > 1 => n,
+                _ => s.projection.scp_iterations,
+            },
+            convergence_tolerance: match s.intermediate_convergence_tolerance {
+                Some(t) if i > 1 => t,
+                _ => s.projection.convergence_tolerance,
+            },
+            deadline: self.deadline,
+            ..s.projection.clone()
+        }
+    }
+
+    /// Project, first half: the projections (eq. 2) of the candidates `rows`
+    /// (`tau`) handed to the projector. Each candidate is linearised at its
+    /// previous projection (feasible, so its first QP is too); the first
+    /// time at the rollout of the guided trajectory's controls (the guided
+    /// trajectory is the QP's target).
+    fn submit(&mut self, i: usize, tau: &[Trajectory], rows: Range<usize>) -> Result<Pending, PlannerError> {
+        let settings = self.step_settings(i);
+        let warms: Vec<Option<Trajectory>> = self.record.last[rows].iter_mut().map(|p| p.take()).collect();
+        let (problem, projector) = (self.problem, &mut *self.projector);
+        let submitted = self.times.time(Stage::Projection, || {
+            projector.submit_batch(problem, &settings, tau, &warms)
+        })?;
+        Ok(Pending {
+            submitted,
+            settings,
+            warms,
+        })
+    }
+
+    /// Project, second half: the projections of `rows` collected, recorded,
+    /// and put in `tau` (the targets they were submitted with).
+    fn complete(&mut self, tau: &mut [Trajectory], rows: Range<usize>, p: Pending) -> Result<(), PlannerError> {
+        let (problem, projector, record) = (self.problem, &mut *self.projector, &mut self.record);
         self.times.time(Stage::Projection, || {
-            let warms: Vec<Option<Trajectory>> = record.last.iter_mut().map(|p| p.take()).collect();
-            let settings = &ProjectionSettings {
-                scp_iterations: match s.intermediate_scp_iterations {
-                    Some(n) if i > 1 => n,
-                    _ => s.projection.scp_iterations,
-                },
-                convergence_tolerance: match s.intermediate_convergence_tolerance {
-                    Some(t) if i > 1 => t,
-                    _ => s.projection.convergence_tolerance,
-                },
-                deadline: *deadline,
-                ..s.projection.clone()
-            };
-            let reports = projector.project_batch(problem, settings, tau, &warms)?;
-            for (c, r) in reports.into_iter().enumerate() {
+            let reports = collect_batch(projector, problem, &p.settings, tau, &p.warms, p.submitted)?;
+            for ((c, slot), r) in rows.zip(tau.iter_mut()).zip(reports) {
                 record.distance[c] += r.distance;
                 record.safe[c] = r.safe;
                 record.last[c] = Some(r.trajectory.clone());
-                tau[c] = r.trajectory;
+                *slot = r.trajectory;
             }
             Ok(())
         })
     }
 
     /// Re-noise: `x_{i-1} = update + sigma_i z`, the current position in-painted.
-    fn renoise(&mut self, step: &ReverseStep) {
+    /// Of the sample vectors' `values` (whole candidates).
+    fn renoise(&mut self, step: &ReverseStep, values: Range<usize>) {
         let sigma = self.s.sampler.noise_std(step, self.s.noise_scale);
         self.times.time(Stage::Guidance, || {
-            add_noise(&mut self.x, sigma, self.rng);
-            self.codec.inpaint_batch(&mut self.x);
+            add_noise(&mut self.x[values.clone()], sigma, self.rng);
+            self.codec.inpaint_batch(&mut self.x[values]);
         });
     }
 
     /// The candidates in the world after the last step, and which are safe:
-    /// the last projection when the last step projected; otherwise the
-    /// decoded sample with `p_0` the measured position, judged by what flying
-    /// its controls does.
-    fn finish(self, projected_last: bool, position: &[f64]) -> (Vec<Trajectory>, ProjectionRecord, StageTimes) {
+    /// the last projection of each whose last step projected
+    /// (`projected_last`); otherwise the decoded sample with `p_0` the
+    /// measured position, judged by what flying its controls does.
+    fn finish(self, projected_last: &[bool], position: &[f64]) -> (Vec<Trajectory>, ProjectionRecord, StageTimes) {
         let ReverseProcess {
             s,
             problem,
@@ -467,7 +605,7 @@ impl ReverseProcess<'_> {
         let candidates = times.time(Stage::Selection, || {
             let mut candidates = codec.decode_batch(&x);
             for (c, t) in candidates.iter_mut().enumerate() {
-                if projected_last {
+                if projected_last[c] {
                     if let Some(p) = record.last[c].take() {
                         *t = p;
                     }
@@ -562,21 +700,26 @@ impl DiffusionPlanner {
             times,
             deadline: s.anytime.deadline(started, mission.dt),
         };
-        let mut projected_last = false;
-        let mut at_deadline = false;
-        for i in (1..=s.steps).rev() {
-            // Anytime: past the deadline, once every candidate has a
-            // projection (the planners that project), stop and select among
-            // the last projections.
-            if anytime::past(run.deadline) && run.has_projections() {
-                at_deadline = true;
-                projected_last = true;
-                break;
+        let (projected_last, mut at_deadline) = if s.project_clean_estimate {
+            run.run_lanes(&lanes(b, s.lanes))?
+        } else {
+            let mut projected_last = false;
+            let mut at_deadline = false;
+            for i in (1..=s.steps).rev() {
+                // Anytime: past the deadline, once every candidate has a
+                // projection (the planners that project), stop and select
+                // among the last projections.
+                if anytime::past(run.deadline) && run.has_projections(0..b) {
+                    at_deadline = true;
+                    projected_last = true;
+                    break;
+                }
+                projected_last = run.step(i)?;
             }
-            projected_last = run.step(i)?;
-        }
+            (vec![projected_last; b], at_deadline)
+        };
         let deadline = run.deadline;
-        let (candidates, record, mut times) = run.finish(projected_last, obs.position);
+        let (candidates, record, mut times) = run.finish(&projected_last, obs.position);
         let chosen = times.time(Stage::Selection, || {
             let previous = (s.selection == Selection::ClosestToPrevious)
                 .then(|| self.previous.as_ref().map(|p| p.shifted(obs.position)))

@@ -158,6 +158,19 @@ pub struct DiffusionSettings {
     pub intermediate_convergence_tolerance: Option<f64>,
     /// Threads the candidates' projections are spread over.
     pub projection_threads: usize,
+    /// Batches in flight at each denoising step (D-SafeMPC's order): the
+    /// candidates are split into this many lanes of consecutive rows, and
+    /// each lane's projections are handed to the projector before the next
+    /// lane is denoised, so that a remote projector works on one lane while
+    /// the planner denoises and guides the other. Every candidate gets the
+    /// same numbers for any count (each is computed on its own, the noise in
+    /// the same order). 1, the default: a local projector gains nothing from
+    /// it, and on one 2-core machine the services' replica did not either
+    /// (`petrel run` on `static`, 1 replica: 18.4-19.5 ms a step with 2
+    /// lanes against 13.5-16.0 with 1; the replica, zenoh and the planner
+    /// share the cores, so a hidden wait is taken by their work,
+    /// `docs/results/perf-15/lanes/`). Meant for replicas on other machines.
+    pub lanes: usize,
     pub selection: Selection,
     pub cost: CostWeights,
     pub margins: MarginSettings,
@@ -198,6 +211,7 @@ impl Default for DiffusionSettings {
             intermediate_scp_iterations: None,
             intermediate_convergence_tolerance: Some(STOP_WHEN_FEASIBLE),
             projection_threads: 2,
+            lanes: 1,
             selection: Selection::FeasibleLowestCost,
             cost: CostWeights::default(),
             margins: MarginSettings::default(),
@@ -255,6 +269,12 @@ impl DiffusionSettings {
             "projection_threads",
             self.projection_threads,
             "at least 1",
+        )?;
+        check(
+            (1..=self.candidates).contains(&self.lanes),
+            "lanes",
+            self.lanes,
+            "between 1 and the number of candidates",
         )?;
         non_negative("cost.goal", self.cost.goal)?;
         non_negative("cost.projection", self.cost.projection)?;
