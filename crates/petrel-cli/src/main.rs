@@ -262,10 +262,27 @@ fn is_input_error(e: &anyhow::Error) -> bool {
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// zenoh's runtimes (its own thread pools: rx 2 threads, tx, app, acc and
+/// net 1 each, shared by every session of the process) all handed over to
+/// its application runtime, one thread: set for this process when
+/// `ZENOH_RUNTIME` is not set. In-process missions (`petrel run`) hold a
+/// replica's session and the sampler's in one process, so every query and
+/// reply crossed several of those threads, each hand-over a wake-up on the
+/// same two cores: `petrel run -s scenarios/static.toml -p dsafempc` with
+/// 1 replica took 0.72-0.92x the time per action of zenoh's default
+/// layout (median 0.81x), alternated over ten rounds
+/// (`docs/results/perf-15/zenoh-threads/`).
+const ZENOH_RUNTIME_ONE_THREAD: &str =
+    "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app))";
+
 fn main() -> ExitCode {
     // Unset, candle re-reads /proc/cpuinfo on every matmul (DESIGN §5).
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    // Before any thread starts, as the one above (zenoh reads it once).
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_ONE_THREAD);
     }
     let cli = Cli::parse();
     let result = match cli.command {
