@@ -309,11 +309,28 @@ fn plans_do_not_depend_on_the_thread_count() {
                 p
             })
             .collect();
-        let g: Vec<f64> = (0..dim).map(|a| if a == 0 { 9.0 } else { 5.0 }).collect();
-        let c: Vec<f64> = (0..dim).map(|a| if a == 0 { 2.6 } else { 5.05 }).collect();
-        let f = forecast(dim, c, 32);
-        let m = mission(dim);
-        for step in 0..3 {
+        let a = three_replans(&mut planners[0], dim);
+        let b = three_replans(&mut planners[1], dim);
+        for (step, (a, b)) in a.iter().zip(&b).enumerate() {
+            assert_eq!(
+                a.candidates, b.candidates,
+                "{name} {dim}D step {step}: candidates differ"
+            );
+            assert_eq!(a.trajectory, b.trajectory, "{name} {dim}D step {step}: plans differ");
+            assert_eq!(a.command, b.command);
+        }
+    }
+}
+
+/// Three plans of `planner` from (1, 5, 5) to (9, 5, 5) past a disc (a
+/// sphere) forecast at (2.6, 5.05, 5.05), 0.1 m further at each.
+fn three_replans(planner: &mut DiffusionPlanner, dim: usize) -> Vec<petrel_core::planner::Plan> {
+    let g: Vec<f64> = (0..dim).map(|a| if a == 0 { 9.0 } else { 5.0 }).collect();
+    let c: Vec<f64> = (0..dim).map(|a| if a == 0 { 2.6 } else { 5.05 }).collect();
+    let f = forecast(dim, c, 32);
+    let m = mission(dim);
+    (0..3)
+        .map(|step| {
             let p: Vec<f64> = (0..dim)
                 .map(|a| if a == 0 { 1.0 + 0.1 * step as f64 } else { 5.0 })
                 .collect();
@@ -323,16 +340,9 @@ fn plans_do_not_depend_on_the_thread_count() {
                 goal: &g,
                 forecast: &f,
             };
-            let a = planners[0].plan(&m, &obs).unwrap();
-            let b = planners[1].plan(&m, &obs).unwrap();
-            assert_eq!(
-                a.candidates, b.candidates,
-                "{name} {dim}D step {step}: candidates differ"
-            );
-            assert_eq!(a.trajectory, b.trajectory, "{name} {dim}D step {step}: plans differ");
-            assert_eq!(a.command, b.command);
-        }
-    }
+            planner.plan(&m, &obs).unwrap()
+        })
+        .collect()
 }
 
 #[test]
@@ -562,10 +572,6 @@ fn lanes_keep_a_batch_in_flight_and_change_no_number() {
     // one. The local projector (which projects at once) gives the same.
     for dim in [2, 3] {
         let model = Arc::new(load_model(dim, None).expect("the shipped model"));
-        let g: Vec<f64> = (0..dim).map(|a| if a == 0 { 9.0 } else { 5.0 }).collect();
-        let c: Vec<f64> = (0..dim).map(|a| if a == 0 { 2.6 } else { 5.05 }).collect();
-        let f = forecast(dim, c, 32);
-        let m = mission(dim);
         let mut plans = Vec::new();
         for (lanes, deferring) in [(1, true), (2, true), (3, true), (2, false)] {
             let mut settings = preset("dsafempc").unwrap();
@@ -584,20 +590,10 @@ fn lanes_keep_a_batch_in_flight_and_change_no_number() {
             };
             planner.set_model(model.clone());
             planner.reset(5);
-            let mut these = Vec::new();
-            for step in 0..3 {
-                let p: Vec<f64> = (0..dim)
-                    .map(|a| if a == 0 { 1.0 + 0.1 * step as f64 } else { 5.0 })
-                    .collect();
-                let obs = Observation {
-                    time: 0.1 * step as f64,
-                    position: &p,
-                    goal: &g,
-                    forecast: &f,
-                };
-                let plan = planner.plan(&m, &obs).unwrap();
-                these.push((plan.candidates, plan.trajectory, plan.safe));
-            }
+            let these: Vec<_> = three_replans(&mut planner, dim)
+                .into_iter()
+                .map(|p| (p.candidates, p.trajectory, p.safe))
+                .collect();
             if deferring {
                 let log = log.lock().unwrap().clone();
                 let (mut in_flight, mut most) = (0i64, 0i64);
