@@ -55,6 +55,11 @@ enum Command {
     /// bench` process per point; scaling.json with peak memory, scaling.png).
     Scaling(scaling::ScalingArgs),
     /// Fly a mission through the services (relay, tracker, projectors, sampler, edge, simulator) in one process.
+    ///
+    /// zenoh's own runtimes run on one thread in this process unless
+    /// ZENOH_RUNTIME is set (zenoh's RON syntax, e.g. '(rx: (worker_threads:
+    /// 2))' for its default): the services' sessions share them, and fewer
+    /// threads mean fewer hand-overs a query.
     Run(run::RunArgs),
     /// Fleets of growing size on one bus (`petrel run --drones N` for each
     /// N and replica count): plans per second, p99 time per action and
