@@ -22,10 +22,16 @@ fn first_difference(a: &[Vec<f64>], b: &[Vec<f64>], tol: f64) -> Option<usize> {
 async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
     // The anytime deadline is wall time: off on both sides, so that a loaded
     // machine cannot make one side stop early and not the other.
-    let config: registry::PlannerConfig =
-        toml::from_str("[mpc-only.anytime]\ndeadline_fraction = inf\n[dsafempc.anytime]\ndeadline_fraction = inf")
-            .unwrap();
-    for planner_name in ["mpc-only", "dsafempc"] {
+    // `dsafempc-lanes`: the candidates in two lanes, each lane's batch in
+    // flight to the replica while the sampler denoises the other; it flies
+    // as `dsafempc` itself does.
+    let config: registry::PlannerConfig = toml::from_str(
+        "[mpc-only.anytime]\ndeadline_fraction = inf\n[dsafempc.anytime]\ndeadline_fraction = inf\n\
+         [dsafempc-lanes]\nbase = \"dsafempc\"\nlanes = 2\n[dsafempc-lanes.anytime]\ndeadline_fraction = inf",
+    )
+    .unwrap();
+    let mut one_lane = None;
+    for planner_name in ["mpc-only", "dsafempc", "dsafempc-lanes"] {
         let sc = scenario("dynamic-1");
         let mut p = registry::build(planner_name, &config).unwrap();
         let local = run_trial(&sc, p.as_mut(), 0, 0, &TrialOptions::default()).unwrap();
@@ -43,6 +49,18 @@ async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
         assert_eq!(local.summary.steps, bus.summary.steps);
         assert_eq!(local.summary.goal_reached, bus.summary.goal_reached);
         assert!(bus.summary.goal_reached && !bus.summary.collision);
+        match planner_name {
+            "dsafempc" => one_lane = Some(local.log.commands),
+            "dsafempc-lanes" => {
+                let one = one_lane.as_ref().expect("dsafempc flew first");
+                assert_eq!(
+                    first_difference(one, &bus.log.commands, 1e-6),
+                    None,
+                    "two lanes through the services fly otherwise than one"
+                );
+            }
+            _ => {}
+        }
     }
 }
 
