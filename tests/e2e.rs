@@ -3,7 +3,7 @@
 
 use petrel_core::eval::{run_trial, TrialOptions};
 use petrel_core::registry;
-use petrel_mission::{fly, sim_config, MissionConfig, Services};
+use petrel_mission::{fly_recorded, sim_config, MissionConfig, Services};
 use petrel_msgs::{keys, pb};
 use petrel_service::Shutdown;
 use petrel_sim::{self as sim, Pace};
@@ -37,7 +37,16 @@ async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
         let local = run_trial(&sc, p.as_mut(), 0, 0, &TrialOptions::default()).unwrap();
         let mut m = MissionConfig::new(sc.clone(), planner_name, 0, 0);
         m.planner_config = config.clone();
-        let bus = within(120, "the mission", fly(&m)).await.expect("the mission flies");
+        let flight = within(120, "the mission", fly_recorded(&m))
+            .await
+            .expect("the mission flies");
+        let bus = flight.result;
+        if planner_name != "mpc-only" {
+            // The batches went to the replica, none fell back to the sampler.
+            let count = |k: &str| flight.sampler.get(k).copied().unwrap_or(0.0);
+            assert!(count("remote_shards") > 0.0, "{planner_name}: {:?}", flight.sampler);
+            assert_eq!(count("fallback_shards"), 0.0, "{planner_name}: {:?}", flight.sampler);
+        }
         let k = first_difference(&local.log.commands, &bus.log.commands, 1e-6);
         if let Some(k) = k {
             panic!(

@@ -632,3 +632,58 @@ fn lanes_outside_one_to_the_candidates_are_refused_by_name() {
         assert!(e.contains("lanes") && e.contains(&lanes.to_string()), "{e}");
     }
 }
+
+/// A projector that loses the last report of every batch.
+struct Short(petrel_core::projection::StructuredProjector);
+
+impl petrel_core::projection::Projector for Short {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &petrel_core::trajectory::Trajectory,
+        warm: Option<&petrel_core::trajectory::Trajectory>,
+    ) -> petrel_core::projection::ProjectionReport {
+        self.0.project(problem, settings, target, warm)
+    }
+
+    fn project_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[petrel_core::trajectory::Trajectory],
+        warms: &[Option<petrel_core::trajectory::Trajectory>],
+    ) -> Result<Vec<petrel_core::projection::ProjectionReport>, petrel_core::projection::ProjectionError> {
+        let mut reports: Vec<_> = targets
+            .iter()
+            .zip(warms)
+            .map(|(t, w)| self.0.project(problem, settings, t, w.as_ref()))
+            .collect();
+        reports.pop();
+        Ok(reports)
+    }
+}
+
+#[test]
+fn a_projector_that_loses_a_report_fails_the_call_instead_of_flying_it() {
+    // A candidate without its report would keep an earlier step's verdict:
+    // the call is refused, naming the counts.
+    let model = Arc::new(load_model(2, None).expect("the shipped model"));
+    for name in ["dsafempc", "dpcc-r"] {
+        let mut settings = preset(name).unwrap();
+        settings.anytime.deadline_fraction = f64::INFINITY;
+        let projector = Box::new(Short(petrel_core::projection::StructuredProjector::new()));
+        let mut planner = DiffusionPlanner::with_projector(name, settings, projector).unwrap();
+        planner.set_model(model.clone());
+        planner.reset(1);
+        let f = forecast(2, vec![2.6, 5.05], 32);
+        let obs = Observation {
+            time: 0.0,
+            position: &[1.0, 5.0],
+            goal: &[9.0, 5.0],
+            forecast: &f,
+        };
+        let e = planner.plan(&mission(2), &obs).err().expect("refused").to_string();
+        assert!(e.contains("7 projections for 8 candidates"), "{name}: {e}");
+    }
+}

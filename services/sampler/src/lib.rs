@@ -390,7 +390,7 @@ pub fn remote_breakdown(c: &std::collections::BTreeMap<String, f64>) -> Option<S
     let shards = per("remote_shards");
     let rest = if (shards - 1.0).abs() < 1e-9 {
         format!(
-            "the replica projected {replica:.2} ms of it, {:.2} ms went on the way and in the queues",
+            "the replica projected {replica:.2} ms of it, {:.2} ms went on the way, in the queues or waiting to be taken",
             (batch - check - replica).max(0.0)
         )
     } else {
@@ -400,7 +400,7 @@ pub fn remote_breakdown(c: &std::collections::BTreeMap<String, f64>) -> Option<S
     // is on its way: of the batch's time, only this much held it up.
     let blocked = per("remote_blocked_ms");
     Some(format!(
-        "remote projection, per batch ({n:.0} batches): {:.2} ms to build and send the requests, {:.2} ms until the replies were in ({rest}; the planner blocked {:.2} ms of it), {check:.2} ms to decode and check them",
+        "remote projection, per batch ({n:.0} batches): {:.2} ms to build and send the requests, {:.2} ms from then until the replies were taken ({rest}; the planner blocked {:.2} ms of it, the rest it worked on another lane), {check:.2} ms to decode and check them",
         per("remote_send_ms"),
         batch - check,
         (blocked - check).max(0.0),

@@ -21,7 +21,8 @@ use crate::global_guide::{reach, subgoal, GeodesicGuide};
 use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
 use crate::problem::{MissionSpec, PlanningProblem};
 use crate::projection::{
-    collect_batch, thread_pool, true_violation, ParallelProjector, ProjectionSettings, Projector, Submitted,
+    collect_batch, thread_pool, true_violation, ParallelProjector, ProjectionError, ProjectionSettings, Projector,
+    Submitted,
 };
 use crate::trajectory::Trajectory;
 use rand::SeedableRng;
@@ -313,10 +314,12 @@ impl ReverseProcess<'_> {
     /// guided, its projections handed to the projector) before the previous
     /// lane's is ended (its projections collected, the update, the noise), so
     /// that a remote projector works on one lane while the planner computes
-    /// the next. With one lane it is the plain loop; with any number every
-    /// candidate gets the same numbers, the noise drawn in the same order
-    /// (lane by lane, step by step). Anytime: past the deadline, a lane whose
-    /// candidates all have a projection stops at its last one. Returns, per
+    /// the next. With one lane it is the plain loop; with any number and the
+    /// deadline off every candidate gets the same numbers, the noise drawn
+    /// in the same order (lane by lane, step by step). Anytime: past the
+    /// deadline, a lane whose candidates all have a projection stops at its
+    /// last one (so lanes may stop at different steps, and the noise of the
+    /// lanes after a stopped one is drawn from a shifted stream). Returns, per
     /// candidate, whether its last step projected, and whether a lane stopped
     /// at the deadline.
     fn run_lanes(&mut self, lanes: &[Range<usize>]) -> Result<(Vec<bool>, bool), PlannerError> {
@@ -568,6 +571,16 @@ impl ReverseProcess<'_> {
         let (problem, projector, record) = (self.problem, &mut *self.projector, &mut self.record);
         self.times.time(Stage::Projection, || {
             let reports = collect_batch(projector, problem, &p.settings, tau, &p.warms, p.submitted)?;
+            if reports.len() != tau.len() {
+                // A candidate without its report would keep an older step's
+                // verdict: refuse the call rather than fly it.
+                return Err(ProjectionError::InvalidInput(format!(
+                    "{} projections for {} candidates",
+                    reports.len(),
+                    tau.len()
+                ))
+                .into());
+            }
             for ((c, slot), r) in rows.zip(tau.iter_mut()).zip(reports) {
                 record.distance[c] += r.distance;
                 record.safe[c] = r.safe;

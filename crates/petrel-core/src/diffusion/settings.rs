@@ -162,9 +162,12 @@ pub struct DiffusionSettings {
     /// candidates are split into this many lanes of consecutive rows, and
     /// each lane's projections are handed to the projector before the next
     /// lane is denoised, so that a remote projector works on one lane while
-    /// the planner denoises and guides the other. Every candidate gets the
-    /// same numbers for any count (each is computed on its own, the noise in
-    /// the same order). 1, the default: a local projector gains nothing from
+    /// the planner denoises and guides the other. With the anytime deadline
+    /// off every candidate gets the same numbers for any count (each is
+    /// computed on its own, the noise in the same order); at the deadline
+    /// each lane stops on its own (after its current step), so the lanes
+    /// may stop at different steps. The DPCC order (`project_clean_estimate
+    /// = false`) has one batch a step and ignores this. 1, the default: a local projector gains nothing from
     /// it, and on one 2-core machine the services' replica did not either
     /// (`petrel run` on `static`, 1 replica: 18.4-19.5 ms a step with 2
     /// lanes against 13.5-16.0 with 1; the replica, zenoh and the planner
