@@ -683,7 +683,7 @@ fn a_projector_that_loses_a_report_fails_the_call_instead_of_flying_it() {
             goal: &[9.0, 5.0],
             forecast: &f,
         };
-        let e = planner.plan(&mission(2), &obs).err().expect("refused").to_string();
+        let e = planner.plan(&mission(2), &obs).expect_err("refused").to_string();
         assert!(e.contains("7 projections for 8 candidates"), "{name}: {e}");
     }
 }
