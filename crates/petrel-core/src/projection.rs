@@ -215,9 +215,8 @@ pub trait Projector: Send {
         _settings: &ProjectionSettings,
         _targets: &[Trajectory],
         _warms: &[Option<Trajectory>],
-        pending: Box<dyn std::any::Any + Send>,
+        _pending: Box<dyn std::any::Any + Send>,
     ) -> Result<Vec<ProjectionReport>, ProjectionError> {
-        drop(pending);
         Err(ProjectionError::InvalidInput(
             "this projector sends no batch off, so it has none to wait for".into(),
         ))

@@ -252,7 +252,7 @@ impl Projector for RemoteProjector {
                 continue;
             }
             self.seq += 1;
-            let w: Vec<Option<Trajectory>> = range.clone().map(|k| warms.get(k).cloned().flatten()).collect();
+            let w = shard_warms(warms, &range);
             let request = petrel_msgs::project_request(
                 petrel_msgs::header(&self.drone, self.seq, 0.0),
                 problem,
@@ -337,7 +337,7 @@ impl Projector for RemoteProjector {
                     );
                     self.stats.add("fallback_shards", 1.0);
                     self.suspended.insert(id, Instant::now() + Duration::from_secs(1));
-                    let w: Vec<Option<Trajectory>> = range.clone().map(|k| warms.get(k).cloned().flatten()).collect();
+                    let w = shard_warms(warms, &range);
                     let reports = self
                         .local
                         .project_batch(problem, settings, &targets[range.clone()], &w)?;
@@ -361,6 +361,11 @@ impl Projector for RemoteProjector {
         }
         Ok(out.into_iter().map(|r| r.expect("every slot filled")).collect())
     }
+}
+
+/// The linearisation points of a shard's rows (none past the end of `warms`).
+fn shard_warms(warms: &[Option<Trajectory>], range: &std::ops::Range<usize>) -> Vec<Option<Trajectory>> {
+    range.clone().map(|k| warms.get(k).cloned().flatten()).collect()
 }
 
 /// A remote batch on its way: each shard's replica, rows and reply channel

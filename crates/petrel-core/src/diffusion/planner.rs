@@ -468,7 +468,7 @@ impl ReverseProcess<'_> {
     ) -> Result<(Vec<f32>, Vec<f32>, Vec<Trajectory>), PlannerError> {
         let (model, codec, problem) = (self.model, &self.codec, self.problem);
         let (d, c) = (model.layout().len(), model.layout().cond_len());
-        let x = &self.x[rows.start * d..rows.end * d];
+        let x = &self.x[self.values(&rows)];
         let cond = &self.cond[rows.start * c..rows.end * c];
         let started = Instant::now();
         let parts = split_rows(self.pool, rows.len(), |r, n| {
