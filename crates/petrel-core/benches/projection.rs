@@ -1,5 +1,7 @@
 //! One MPC projection (paper eq. 2) with Clarabel: 2D, H = 32, 5 obstacles,
-//! 3D, H = 32, 20 obstacles, and the same with 80 static ones out of reach, from seeded warm starts that cut through obstacles
+//! 3D, H = 32, 20 obstacles, and the same with 80 static ones out of reach,
+//! or with a deck of 80 overhead (within the horizon's reach from `p_0`, out
+//! of the neighbourhood of the line), from seeded warm starts that cut through obstacles
 //! and break the control bound, cold, warm (a perturbed projection as the
 //! target) and as the denoising loop calls it (linearised at the previous
 //! projection).
@@ -11,10 +13,12 @@ use petrel_core::projection::{ClarabelProjector, ProjectionSettings, Projector, 
 use petrel_core::trajectory::Trajectory;
 use rand::{Rng, SeedableRng};
 
-/// `n_obs` obstacles near the line, and `n_far` static spheres beyond
+/// `n_obs` obstacles near the line, `n_far` static spheres beyond
 /// x = 7.5 m, out of the horizon's reach from `p_0` (as most of a large
-/// structure is).
-fn instance(dim: usize, n_obs: usize, n_far: usize, seed: u64) -> (PlanningProblem, Trajectory) {
+/// structure is), and a deck of `n_deck` static spheres 3 m above the line
+/// (3D; an 8-wide grid 0.9 m apart from x = 1 m): within the reach, outside
+/// the neighbourhood.
+fn instance(dim: usize, n_obs: usize, n_far: usize, n_deck: usize, seed: u64) -> (PlanningProblem, Trajectory) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let h = 32;
     let dt = 0.1;
@@ -58,6 +62,13 @@ fn instance(dim: usize, n_obs: usize, n_far: usize, seed: u64) -> (PlanningProbl
             required: vec![rng.random_range(0.5..0.9); h + 1],
         });
     }
+    for j in 0..n_deck {
+        let c = vec![1.0 + 0.9 * (j / 8) as f64, 1.85 + 0.9 * (j % 8) as f64, 8.0];
+        keepouts.push(Keepout {
+            centers: (0..=h).flat_map(|_| c.clone()).collect(),
+            required: vec![0.6; h + 1],
+        });
+    }
     let mut t = Trajectory::straight_line(&p0, &goal, h, dt, 1.0);
     for u in t.controls.iter_mut() {
         *u *= 1.4; // beyond the bound
@@ -84,16 +95,17 @@ fn instance(dim: usize, n_obs: usize, n_far: usize, seed: u64) -> (PlanningProbl
 
 fn bench(c: &mut Criterion) {
     let settings = ProjectionSettings::default();
-    for (name, dim, n, far) in [
-        ("2d_h32_5obs", 2, 5, 0),
-        ("3d_h32_20obs", 3, 20, 0),
-        ("3d_h32_20obs_80far", 3, 20, 80),
+    for (name, dim, n, far, deck) in [
+        ("2d_h32_5obs", 2, 5, 0, 0),
+        ("3d_h32_20obs", 3, 20, 0, 0),
+        ("3d_h32_20obs_80far", 3, 20, 80, 0),
+        ("3d_h32_20obs_80deck", 3, 20, 0, 80),
     ] {
-        let instances: Vec<_> = (0..50).map(|s| instance(dim, n, far, s)).collect();
-        let projectors: Vec<(&str, Box<dyn Projector>)> = vec![
-            ("clarabel", Box::new(ClarabelProjector::new())),
-            ("structured", Box::new(StructuredProjector::new())),
-        ];
+        let instances: Vec<_> = (0..50).map(|s| instance(dim, n, far, deck, s)).collect();
+        let mut projectors: Vec<(&str, Box<dyn Projector>)> = vec![("structured", Box::new(StructuredProjector::new()))];
+        if deck == 0 {
+            projectors.insert(0, ("clarabel", Box::new(ClarabelProjector::new())));
+        }
         for (solver, mut proj) in projectors {
             let safe = instances
                 .iter()

@@ -200,6 +200,13 @@ pub struct StartBounds {
     /// from one contiguous run instead of one allocation per keep-out.
     centers: Vec<f64>,
     required: Vec<f64>,
+    /// Each keep-out's centres over the knots `1..=H`, boxed
+    /// (`lo[j * dim + a]`, `hi[..]`), and its largest required distance
+    /// there: a trajectory whose knots' box is farther from the centres' box
+    /// than that is outside the keep-out at every knot.
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    max_required: Vec<f64>,
 }
 
 impl StartBounds {
@@ -211,6 +218,9 @@ impl StartBounds {
         let mut required = vec![0.0; n * knots];
         let mut centers = Vec::with_capacity(n * knots * problem.p0.len());
         let mut min = Vec::with_capacity(n);
+        let dim = problem.p0.len();
+        let (mut lo, mut hi) = (vec![f64::INFINITY; n * dim], vec![f64::NEG_INFINITY; n * dim]);
+        let mut max_required = vec![f64::NEG_INFINITY; n];
         for (j, o) in problem.keepouts.iter().enumerate() {
             let mut m = f64::INFINITY;
             for k in 0..knots {
@@ -219,6 +229,11 @@ impl StartBounds {
                 required[k * n + j] = o.required[k];
                 if k > 0 {
                     m = m.min(c);
+                    max_required[j] = max_required[j].max(o.required[k]);
+                    for (a, x) in o.center(k).iter().enumerate() {
+                        lo[j * dim + a] = lo[j * dim + a].min(*x);
+                        hi[j * dim + a] = hi[j * dim + a].max(*x);
+                    }
                 }
             }
             min.push(m);
@@ -236,10 +251,28 @@ impl StartBounds {
             min,
             centers,
             required,
+            lo,
+            hi,
+            max_required,
         }
     }
 
-    /// The smallest bound of keep-out `j` over the knots `1..=H`.
+    /// Whether every knot of a trajectory whose knots `1..=H` lie in the box
+    /// `lo..hi` is farther than keep-out `j`'s required distance plus
+    /// `beyond` from its centre at that knot: the distance between the two
+    /// boxes exceeds it (with [`BOUND_SLACK`]). A non-finite box never is.
+    #[inline]
+    pub fn boxed_out(&self, j: usize, lo: &[f64], hi: &[f64], beyond: f64) -> bool {
+        let dim = self.p0.len();
+        let (clo, chi) = (&self.lo[j * dim..(j + 1) * dim], &self.hi[j * dim..(j + 1) * dim]);
+        let mut gap2 = 0.0;
+        for a in 0..dim {
+            let gap = (clo[a] - hi[a]).max(lo[a] - chi[a]).max(0.0);
+            gap2 += gap * gap;
+        }
+        let reach = self.max_required[j] + beyond + BOUND_SLACK;
+        reach >= 0.0 && gap2 > reach * reach
+    }
     #[inline]
     pub fn min(&self, j: usize) -> f64 {
         self.min[j]
@@ -263,6 +296,31 @@ impl StartBounds {
 impl PartialEq for StartBounds {
     fn eq(&self, _: &Self) -> bool {
         true
+    }
+}
+
+/// Where a trajectory's knots `1..=H` lie ([`PlanningProblem::reach_of`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Reach<'a> {
+    pub bounds: &'a StartBounds,
+    /// The knots' largest distance from `p0`.
+    pub r: f64,
+    /// The knots' box (the first `dim` axes).
+    pub lo: [f64; 3],
+    pub hi: [f64; 3],
+    pub dim: usize,
+}
+
+impl Reach<'_> {
+    /// Whether every knot is farther than keep-out `j`'s required distance
+    /// plus `beyond` from its centre: by the start bound (the knots' reach
+    /// from `p0`), or by the boxes of the knots and of the centres.
+    #[inline]
+    pub fn clear_of(&self, j: usize, beyond: f64) -> bool {
+        self.bounds.min(j) > self.r + beyond + BOUND_SLACK
+            || self
+                .bounds
+                .boxed_out(j, &self.lo[..self.dim], &self.hi[..self.dim], beyond)
     }
 }
 
@@ -302,23 +360,39 @@ impl PlanningProblem {
             && b.min.len() == b.n
             && b.per_knot.len() == b.knots * b.n
             && b.centers.len() == b.per_knot.len() * self.p0.len()
+            && b.lo.len() == b.n * self.p0.len()
+            && b.hi.len() == b.lo.len()
+            && b.max_required.len() == b.n
             && b.p0 == self.p0)
             .then_some(b)
     }
 
-    /// The largest distance from `p0` of `t`'s knots `1..=H`, paired with
-    /// the start bounds when both are known (none for a non-finite knot).
-    pub fn reach_of(&self, t: &crate::trajectory::Trajectory) -> Option<(&StartBounds, f64)> {
-        let b = self.start_bounds()?;
-        let mut r = 0.0f64;
+    /// Where `t`'s knots `1..=H` lie: their largest distance from `p0` and
+    /// their box, paired with the start bounds when both are known (none
+    /// for a non-finite knot).
+    pub fn reach_of(&self, t: &crate::trajectory::Trajectory) -> Option<Reach<'_>> {
+        let bounds = self.start_bounds()?;
+        let dim = self.dim.min(3);
+        let mut reach = Reach {
+            bounds,
+            r: 0.0,
+            lo: [f64::INFINITY; 3],
+            hi: [f64::NEG_INFINITY; 3],
+            dim,
+        };
         for k in 1..=self.horizon.min(t.horizon) {
-            let d = crate::geometry::dist(t.position(k), &self.p0);
+            let p = t.position(k);
+            let d = crate::geometry::dist(p, &self.p0);
             if !d.is_finite() {
                 return None;
             }
-            r = r.max(d);
+            reach.r = reach.r.max(d);
+            for (a, x) in p.iter().take(dim).enumerate() {
+                reach.lo[a] = reach.lo[a].min(*x);
+                reach.hi[a] = reach.hi[a].max(*x);
+            }
         }
-        Some((b, r))
+        Some(reach)
     }
 
     /// Builds the problem from the mission, the measured position, the goal and

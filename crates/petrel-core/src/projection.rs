@@ -18,7 +18,7 @@
 //! the true nonlinear constraints.
 
 use crate::geometry::{dist, dist2, dot, norm, perpendicular};
-use crate::problem::{PlanningProblem, BOUND_SLACK};
+use crate::problem::PlanningProblem;
 use crate::settings::{check, non_negative, positive, SettingsError};
 use crate::trajectory::Trajectory;
 use clarabel::algebra::CscMatrix;
@@ -388,8 +388,9 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
     for (j, o) in problem.keepouts.iter().enumerate() {
         // The clearances first: an obstacle beyond the neighbourhood at
         // every knot (most of a large structure) costs no allocation, and
-        // one that the start bound puts beyond it costs no distance.
-        if reach.is_some_and(|(b, r)| b.min(j) > r + settings.neighbourhood + BOUND_SLACK) {
+        // one that the start bound or the knots' box puts beyond it costs
+        // no distance.
+        if reach.is_some_and(|r| r.clear_of(j, settings.neighbourhood)) {
             continue;
         }
         let near = (1..=horizon).any(|k| {
@@ -665,11 +666,12 @@ pub fn true_violation(problem: &PlanningProblem, t: &Trajectory, with_dynamics: 
                 .max(p[a] - problem.bounds_max[a]);
         }
     }
-    // A keep-out whose start bound exceeds the knots' reach from `p_0` has
-    // every knot outside it (the maximum does not depend on the order).
+    // A keep-out whose start bound exceeds the knots' reach from `p_0`, or
+    // whose centres' box is beyond its reach from the knots' box, has every
+    // knot outside it (the maximum does not depend on the order).
     let reach = problem.reach_of(t);
     for (j, o) in problem.keepouts.iter().enumerate() {
-        if reach.is_some_and(|(b, r)| b.min(j) > r + BOUND_SLACK) {
+        if reach.is_some_and(|r| r.clear_of(j, 0.0)) {
             continue;
         }
         for k in 1..=problem.horizon {

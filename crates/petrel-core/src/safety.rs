@@ -27,9 +27,35 @@ pub fn clearance(p: &[f64], center: &[f64], required: f64) -> f64 {
 /// 346-436 -> 208-354 µs).
 const NEGLIGIBLE_EXPONENT: f64 = 20.0;
 
+/// Scratch of the obstacle loops of [`safety_into`], kept across the knots of
+/// one trajectory.
+struct Scratch {
+    /// Each keep-out's distance from the knot's point where a loop computed
+    /// it (NaN where a bound let it skip the distance).
+    dist: Vec<f64>,
+    /// The keep-out nearest at the last knot.
+    nearest: Option<usize>,
+}
+
+impl Scratch {
+    fn new(n: usize) -> Self {
+        Scratch {
+            dist: vec![f64::NAN; n],
+            nearest: None,
+        }
+    }
+}
+
 /// `h(p, k)`, its gradient with respect to `p` written into `grad`, without
 /// allocating. With no obstacles `h` is `+inf` and the gradient zero.
-fn safety_into(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64, grad: &mut [f64]) -> f64 {
+fn safety_into(
+    problem: &PlanningProblem,
+    p: &[f64],
+    k: usize,
+    kappa: f64,
+    grad: &mut [f64],
+    scratch: &mut Scratch,
+) -> f64 {
     grad.iter_mut().for_each(|g| *g = 0.0);
     if problem.keepouts.is_empty() {
         return f64::INFINITY;
@@ -52,6 +78,8 @@ fn safety_into(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64, grad:
                 p,
                 kappa,
                 grad,
+                &mut scratch.dist,
+                &mut scratch.nearest,
             )
         }
         None => log_sum_exp_into(
@@ -64,6 +92,8 @@ fn safety_into(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64, grad:
             p,
             kappa,
             grad,
+            &mut scratch.dist,
+            &mut scratch.nearest,
         ),
     }
 }
@@ -71,6 +101,14 @@ fn safety_into(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64, grad:
 /// The stable log-sum-exp of [`safety_into`] over `n` keep-outs, each
 /// given by its lower bound on the clearance at `p` and its centre and
 /// required distance, with its gradient added into `grad` (zeroed).
+///
+/// The smallest clearance `m` is searched for first at `nearest`, the
+/// keep-out nearest at the previous knot, so that the bounds skip more of
+/// the others (a minimum is the same in any order); the distances computed
+/// are left in `dists` and reused by the sum, which adds its terms in the
+/// keep-outs' order as before: the same numbers to the bit, with fewer
+/// square roots under a structure.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn log_sum_exp_into<'a>(
     n: usize,
@@ -79,14 +117,37 @@ fn log_sum_exp_into<'a>(
     p: &[f64],
     kappa: f64,
     grad: &mut [f64],
+    dists: &mut [f64],
+    nearest: &mut Option<usize>,
 ) -> f64 {
+    debug_assert_eq!(dists.len(), n);
+    let dists = &mut dists[..n];
     let mut m = f64::INFINITY;
+    let first = nearest.filter(|&j| j < n);
+    *nearest = None;
+    if let Some(j) = first {
+        let (c, required) = keepout(j);
+        let r = dist(p, c);
+        dists[j] = r;
+        m = r - required;
+        *nearest = Some(j);
+    }
     for j in 0..n {
+        if Some(j) == first {
+            continue;
+        }
         if bound(j) >= m {
+            dists[j] = f64::NAN;
             continue;
         }
         let (c, required) = keepout(j);
-        m = m.min(dist(p, c) - required);
+        let r = dist(p, c);
+        dists[j] = r;
+        let d = r - required;
+        if d < m {
+            m = d;
+            *nearest = Some(j);
+        }
     }
     // Stable log-sum-exp around the smallest clearance.
     let mut total = 0.0;
@@ -95,7 +156,12 @@ fn log_sum_exp_into<'a>(
             continue;
         }
         let (c, required) = keepout(j);
-        let r = dist(p, c);
+        let r = if dists[j].is_nan() {
+            dists[j] = dist(p, c);
+            dists[j]
+        } else {
+            dists[j]
+        };
         let x = kappa * (r - required - m);
         if x > NEGLIGIBLE_EXPONENT {
             continue;
@@ -115,7 +181,8 @@ fn log_sum_exp_into<'a>(
 /// `+inf` and the gradient zero.
 pub fn safety_function_with_gradient(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f64) -> (f64, Vec<f64>) {
     let mut grad = vec![0.0; p.len()];
-    let h = safety_into(problem, p, k, kappa, &mut grad);
+    let mut scratch = Scratch::new(problem.keepouts.len());
+    let h = safety_into(problem, p, k, kappa, &mut grad, &mut scratch);
     (h, grad)
 }
 
@@ -135,8 +202,18 @@ fn rollout(problem: &PlanningProblem, controls: &[f64]) -> Trajectory {
 fn safety_along(problem: &PlanningProblem, t: &Trajectory, kappa: f64) -> (Vec<f64>, Vec<f64>) {
     let dim = t.dim;
     let mut grads = vec![0.0; (t.horizon + 1) * dim];
+    let mut scratch = Scratch::new(problem.keepouts.len());
     let h = (0..=t.horizon)
-        .map(|k| safety_into(problem, t.position(k), k, kappa, &mut grads[k * dim..(k + 1) * dim]))
+        .map(|k| {
+            safety_into(
+                problem,
+                t.position(k),
+                k,
+                kappa,
+                &mut grads[k * dim..(k + 1) * dim],
+                &mut scratch,
+            )
+        })
         .collect();
     (h, grads)
 }

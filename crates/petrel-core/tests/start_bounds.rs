@@ -1,4 +1,5 @@
-//! The start bounds (`problem.rs`) only skip work: the projection's judge
+//! The start bounds (`problem.rs`), and the boxes of a trajectory's knots and
+//! of each keep-out's centres, only skip work: the projection's judge
 //! and its solutions, and the CBF guidance, are bit for bit what they are
 //! when every keep-out is tested, on structures of many primitives near and
 //! far, static and moving, in 2D and 3D; and bounds computed for another
