@@ -102,7 +102,8 @@ fn bench(c: &mut Criterion) {
         ("3d_h32_20obs_80deck", 3, 20, 0, 80),
     ] {
         let instances: Vec<_> = (0..50).map(|s| instance(dim, n, far, deck, s)).collect();
-        let mut projectors: Vec<(&str, Box<dyn Projector>)> = vec![("structured", Box::new(StructuredProjector::new()))];
+        let mut projectors: Vec<(&str, Box<dyn Projector>)> =
+            vec![("structured", Box::new(StructuredProjector::new()))];
         if deck == 0 {
             projectors.insert(0, ("clarabel", Box::new(ClarabelProjector::new())));
         }

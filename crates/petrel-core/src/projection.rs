@@ -8,13 +8,16 @@
 //! knot points). A run of consecutive knot points inside one obstacle shares
 //! one sideways normal (radial normals there push neighbours opposite ways,
 //! which the velocity bound cannot follow: DESIGN §5). Sequential convex
-//! programming re-linearises at the solution. Clarabel solves each sparse QP
-//! with the states as variables; a solver is kept and updated in place while
-//! the sparsity pattern is unchanged.
+//! programming re-linearises at the solution. The reference projector,
+//! Clarabel, solves each sparse QP with the states as variables (a solver is
+//! kept and updated in place while the sparsity pattern is unchanged); the
+//! fast one, [`StructuredProjector`], solves it in the controls by a dual
+//! active-set method.
 //!
 //! Outcomes are data: an infeasible QP is reported, and the fallback is a
-//! least-violation solve (obstacle rows relaxed by slacks with an L1 penalty)
-//! flagged unsafe. `safe` is only set when the returned trajectory satisfies
+//! least-violation solve (obstacle rows relaxed by slacks, with an L1
+//! penalty in Clarabel, a quadratic one in the structured solver), judged
+//! like any iterate and flagged unsafe unless it meets the true constraints. `safe` is only set when the returned trajectory satisfies
 //! the true nonlinear constraints.
 
 use crate::geometry::{dist, dist2, dot, norm, perpendicular};
@@ -713,12 +716,14 @@ trait QpBackend {
         lin: &Trajectory,
         rows: &[Row],
     ) -> (QpOutcome, u32);
-    /// The least-violation QP (L1-penalised slacks on the obstacle rows).
+    /// The least-violation QP (penalised slacks on the obstacle rows), at
+    /// the linearisation `lin` of `rows`.
     fn solve_slack(
         &mut self,
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         target: &Trajectory,
+        lin: &Trajectory,
         rows: &[Row],
     ) -> (Option<Trajectory>, u32);
 }
@@ -752,11 +757,13 @@ impl QpBackend for ClarabelProjector {
         (outcome, it)
     }
 
+    /// L1-penalised slacks (`slack_penalty` per metre).
     fn solve_slack(
         &mut self,
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         target: &Trajectory,
+        _lin: &Trajectory,
         rows: &[Row],
     ) -> (Option<Trajectory>, u32) {
         let qp = build_qp(problem, settings, target, rows, true);
@@ -817,7 +824,7 @@ fn scp<B: QpBackend>(
             QpOutcome::Failed(_) if settings.past_deadline() && run.scp > 1 => break,
             QpOutcome::Failed(status) => {
                 // Least-violation fallback at the same linearisation.
-                let (t, it2) = backend.solve_slack(problem, settings, target, &rows);
+                let (t, it2) = backend.solve_slack(problem, settings, target, &lin, &rows);
                 run.iters += it2;
                 match t {
                     Some(t) => (t, true, status),
@@ -961,10 +968,10 @@ impl Projector for ClarabelProjector {
     }
 }
 
-/// The fast projector: the same SCP, each hard QP solved in the controls by
-/// the structured dual active-set solver of [`crate::qp`]; Clarabel solves the
-/// QPs it cannot (no dynamics rows, iteration limit) and the least-violation
-/// QPs.
+/// The fast projector: the same SCP, each hard QP and each least-violation
+/// QP solved in the controls by the structured dual active-set solver of
+/// [`crate::qp`]; Clarabel solves the QPs it cannot (no dynamics rows,
+/// iteration limit).
 #[derive(Default)]
 pub struct StructuredProjector {
     pub clarabel: ClarabelProjector,
@@ -975,8 +982,10 @@ pub struct StructuredProjector {
     b: Vec<f64>,
     a: Vec<f64>,
     hint: Vec<usize>,
-    /// QPs solved by the structured solver, and handed to Clarabel.
+    /// QPs solved by the structured solver (hard, and least-violation),
+    /// and handed to Clarabel.
     pub fast_solves: u64,
+    pub slack_solves: u64,
     pub handed_over: u64,
 }
 
@@ -984,39 +993,24 @@ impl StructuredProjector {
     pub fn new() -> Self {
         Self::default()
     }
-}
 
-impl QpBackend for StructuredProjector {
-    fn solve_hard(
+    /// The QP of [`QpBackend::solve_hard`] in the controls, into `factor`,
+    /// `a`, `rows` and `b`: the control box, the workspace rows near the
+    /// target or `lin`, then the obstacle rows (the last `rows.len()`).
+    fn build(
         &mut self,
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         target: &Trajectory,
         lin: &Trajectory,
         rows: &[Row],
-    ) -> (QpOutcome, u32) {
-        use crate::qp::{Factor, GiProblem, GiRow, GiStatus};
-        if !settings.with_dynamics && settings.position_weight > 0.0 {
-            // Without the dynamics rows the QP separates by knot point.
-            if let Some(t) = solve_separable(problem, target, rows) {
-                self.fast_solves += 1;
-                return (QpOutcome::Solved(t), 1);
-            }
-            // An empty knot polytope: let Clarabel say so (and the SCP
-            // goes on with the least-violation QP).
-            self.handed_over += 1;
-            return self.clarabel.solve_hard(problem, settings, target, lin, rows);
-        }
-        if !settings.with_dynamics || settings.control_weight <= 0.0 {
-            self.handed_over += 1;
-            return self.clarabel.solve_hard(problem, settings, target, lin, rows);
-        }
+    ) {
+        use crate::qp::{Factor, GiRow};
         let (dim, h, dt) = (problem.dim, problem.horizon, problem.dt);
         let (wp, wu) = (settings.position_weight, settings.control_weight);
         if !self.factor.as_ref().is_some_and(|f| f.matches(h, dt, wp, wu)) {
             self.factor = Some(Factor::new(h, dt, wp, wu));
         }
-        let factor = self.factor.as_ref().expect("set above");
         // Linear term: -wp dt L'(p~ - p0) - wu u~, per axis.
         let a = &mut self.a;
         a.clear();
@@ -1071,17 +1065,52 @@ impl QpBackend for StructuredProjector {
                 normal: r.normal,
             });
         }
+    }
+}
+
+impl QpBackend for StructuredProjector {
+    fn solve_hard(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        lin: &Trajectory,
+        rows: &[Row],
+    ) -> (QpOutcome, u32) {
+        use crate::qp::{GiProblem, GiStatus};
+        if !settings.with_dynamics && settings.position_weight > 0.0 {
+            // Without the dynamics rows the QP separates by knot point.
+            if let Some(t) = solve_separable(problem, target, rows) {
+                self.fast_solves += 1;
+                return (QpOutcome::Solved(t), 1);
+            }
+            // An empty knot polytope: let Clarabel say so (and the SCP
+            // goes on with the least-violation QP).
+            self.handed_over += 1;
+            return self.clarabel.solve_hard(problem, settings, target, lin, rows);
+        }
+        if !settings.with_dynamics || settings.control_weight <= 0.0 {
+            self.handed_over += 1;
+            return self.clarabel.solve_hard(problem, settings, target, lin, rows);
+        }
+        let dt = problem.dt;
+        self.build(problem, settings, target, lin, rows);
         let qp = GiProblem {
-            factor,
-            dim,
-            a,
-            rows: gi_rows,
-            b,
+            factor: self.factor.as_ref().expect("set by build"),
+            dim: problem.dim,
+            a: &self.a,
+            rows: &self.rows,
+            b: &self.b,
+            relax: None,
         };
         // The rows tight at the linearisation point (where it solved the
         // previous QP, its active set) are tried first.
         qp.tight_rows(&mut self.workspace, &lin.controls, HINT_BAND, &mut self.hint);
-        let gi = qp.solve_in(&mut self.workspace, &self.hint, 20 * (h * dim) as u32);
+        let gi = qp.solve_in(
+            &mut self.workspace,
+            &self.hint,
+            20 * (problem.horizon * problem.dim) as u32,
+        );
         match gi.status {
             GiStatus::Solved => {
                 self.fast_solves += 1;
@@ -1101,16 +1130,58 @@ impl QpBackend for StructuredProjector {
         }
     }
 
+    /// The obstacle rows relaxed by slacks with the quadratic penalty
+    /// `w / 2 s^2`, `w = slack_penalty / LEAST_VIOLATION_SCALE`: at the margin
+    /// a violation of that depth costs what Clarabel's L1 penalty charges
+    /// for any. Solved by the same dual active-set method (the relaxation
+    /// only adds `1 / w` to its active rows' diagonal, see [`crate::qp::Relax`]);
+    /// Clarabel's L1 QP where it cannot (no dynamics rows, an iteration
+    /// limit, contradictory workspace rows).
     fn solve_slack(
         &mut self,
         problem: &PlanningProblem,
         settings: &ProjectionSettings,
         target: &Trajectory,
+        lin: &Trajectory,
         rows: &[Row],
     ) -> (Option<Trajectory>, u32) {
-        self.clarabel.solve_slack(problem, settings, target, rows)
+        use crate::qp::{GiProblem, GiStatus, Relax};
+        if !settings.with_dynamics || settings.control_weight <= 0.0 {
+            self.handed_over += 1;
+            return self.clarabel.solve_slack(problem, settings, target, lin, rows);
+        }
+        self.build(problem, settings, target, lin, rows);
+        let qp = GiProblem {
+            factor: self.factor.as_ref().expect("set by build"),
+            dim: problem.dim,
+            a: &self.a,
+            rows: &self.rows,
+            b: &self.b,
+            relax: Some(Relax {
+                from: self.rows.len() - rows.len(),
+                weight: settings.slack_penalty / LEAST_VIOLATION_SCALE,
+            }),
+        };
+        qp.tight_rows(&mut self.workspace, &lin.controls, HINT_BAND, &mut self.hint);
+        let limit = (20 * problem.horizon * problem.dim + rows.len()) as u32;
+        let gi = qp.solve_in(&mut self.workspace, &self.hint, limit);
+        if gi.status == GiStatus::Solved {
+            self.slack_solves += 1;
+            return (
+                Some(Trajectory::from_controls(&problem.p0, gi.u, problem.dt)),
+                gi.iterations,
+            );
+        }
+        self.handed_over += 1;
+        let (t, it) = self.clarabel.solve_slack(problem, settings, target, lin, rows);
+        (t, it + gi.iterations)
     }
 }
+
+/// The violation depth (m) at which the structured least-violation QP's
+/// quadratic slack penalty costs at the margin what the L1 penalty
+/// `slack_penalty` does (see `StructuredProjector::solve_slack`).
+const LEAST_VIOLATION_SCALE: f64 = 0.01;
 
 /// The slack (m, or m/s for a control row) within which a row of the QP
 /// counts as tight at the linearisation point, and is offered to the

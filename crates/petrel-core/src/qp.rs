@@ -144,18 +144,44 @@ pub struct GiResult {
 }
 
 /// The QP in the controls: `factor` for `G`, linear term `a` (`H * dim`),
-/// rows with right-hand sides `b` (position rows already relative to `p_0`).
+/// rows with right-hand sides `b` (position rows already relative to `p_0`),
+/// the rows from `relax` on (if any) relaxed.
 pub struct GiProblem<'a> {
     pub factor: &'a Factor,
     pub dim: usize,
     pub a: &'a [f64],
     pub rows: &'a [GiRow],
     pub b: &'a [f64],
+    pub relax: Option<Relax>,
+}
+
+/// Rows relaxed by slacks with a quadratic penalty: row `j >= from` reads
+/// `n_j' u + s_j >= b_j` and the objective gains `weight / 2 * s_j^2`, a
+/// least-violation QP that always has a solution when the other rows do.
+/// In the dual this adds `1 / weight` to the diagonal of `M = N' G^-1 N` at
+/// those rows (the slacks' block of the Hessian inverted), and at the
+/// solution `s_j = lambda_j / weight`: the method and its factor updates are
+/// otherwise unchanged, and any number of relaxed rows may be active.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Relax {
+    pub from: usize,
+    pub weight: f64,
 }
 
 impl GiProblem<'_> {
     fn n(&self) -> usize {
         self.factor.horizon * self.dim
+    }
+
+    /// `M`'s diagonal entry at row `j`: `n_j' G^-1 n_j`, plus the inverse
+    /// slack weight of a relaxed row.
+    #[inline(always)]
+    fn m_diag(&self, j: usize) -> f64 {
+        let m = self.m_entry(&self.rows[j], &self.rows[j]);
+        match self.relax {
+            Some(r) if j >= r.from => m + 1.0 / r.weight,
+            _ => m,
+        }
     }
 
     /// `G^-1 v` for a full vector, axis by axis as a sum of the columns of
@@ -370,7 +396,7 @@ impl GiProblem<'_> {
             };
             let row = &self.rows[p];
             self.ginv_row(row, &mut ws.hn);
-            let diag = self.m_entry(row, row);
+            let diag = self.m_diag(p);
             let mut up = 0.0;
             loop {
                 iterations += 1;
@@ -502,7 +528,7 @@ impl GiProblem<'_> {
             ws.y.clear();
             ws.y.extend(ws.active.iter().map(|&k| self.m_entry(&self.rows[k], row)));
             ws.chol.forward(&mut ws.y);
-            if ws.chol.push_forwarded(&ws.y, self.m_entry(row, row)) {
+            if ws.chol.push_forwarded(&ws.y, self.m_diag(j)) {
                 ws.active.push(j);
                 ws.is_active[j] = true;
             }
@@ -836,6 +862,7 @@ mod tests {
             a: &a,
             rows: &rows,
             b: &b,
+            relax: None,
         };
         let mut img = vec![0.0; 12];
         for ra in &rows {
@@ -893,6 +920,7 @@ mod tests {
             a: &a,
             rows: &rows,
             b: &b,
+            relax: None,
         }
         .solve(100);
         assert_eq!(r.status, GiStatus::Solved);
@@ -939,6 +967,7 @@ mod tests {
                 a: &a,
                 rows: &rows,
                 b: &b,
+                relax: None,
             };
             let plain = qp.solve(2000);
             assert_eq!(plain.status, GiStatus::Solved, "trial {trial}");
@@ -999,6 +1028,7 @@ mod tests {
             a: &a,
             rows: &rows,
             b: &b,
+            relax: None,
         };
         let (mut w1, mut w2) = (GiWorkspace::default(), GiWorkspace::default());
         let fast = qp.solve_in(&mut w1, &[], 1000);
@@ -1034,8 +1064,102 @@ mod tests {
             a: &a,
             rows: &rows,
             b: &b,
+            relax: None,
         }
         .solve(100);
         assert_eq!(r.status, GiStatus::Infeasible);
+    }
+
+    /// Relaxed rows: position half-spaces that contradict each other and a
+    /// hard control box, solved with the slacks' quadratic penalty. The
+    /// solution satisfies the relaxed problem's optimality conditions,
+    /// `G u + a = sum_hard lambda_j n_j + sum_relaxed w s_j n_j` with
+    /// `s_j = max(0, b_j - n_j' u)`, `lambda >= 0` on tight hard rows only
+    /// (here no box row binds: checked), and its violations shrink as the
+    /// weight grows.
+    #[test]
+    fn relaxed_rows_reach_the_least_squares_violation() {
+        let (h, dt, dim) = (8usize, 0.1, 2usize);
+        let f = Factor::new(h, dt, 1.0, 0.1);
+        let a: Vec<f64> = (0..h * dim).map(|i| 0.05 * (i as f64 - 7.0)).collect();
+        let mut rows = Vec::new();
+        let mut b = Vec::new();
+        for i in 0..h * dim {
+            rows.push(GiRow::Control { index: i, sign: 1.0 });
+            b.push(-5.0);
+            rows.push(GiRow::Control { index: i, sign: -1.0 });
+            b.push(-5.0);
+        }
+        let from = rows.len();
+        // p_4 . x >= 0.3 and p_4 . x <= 0.1: contradictory; p_6 . y >= 0.2.
+        for (step, normal, rhs) in [
+            (4, [1.0, 0.0, 0.0], 0.3),
+            (4, [-1.0, 0.0, 0.0], -0.1),
+            (6, [0.0, 1.0, 0.0], 0.2),
+        ] {
+            rows.push(GiRow::Position { step, normal });
+            b.push(rhs);
+        }
+        let hard = GiProblem {
+            factor: &f,
+            dim,
+            a: &a,
+            rows: &rows,
+            b: &b,
+            relax: None,
+        }
+        .solve(1000);
+        assert_eq!(hard.status, GiStatus::Infeasible);
+        let mut worst = Vec::new();
+        for weight in [1e2, 1e4, 1e6] {
+            let qp = GiProblem {
+                factor: &f,
+                dim,
+                a: &a,
+                rows: &rows,
+                b: &b,
+                relax: Some(Relax { from, weight }),
+            };
+            let r = qp.solve(1000);
+            assert_eq!(r.status, GiStatus::Solved, "weight {weight}");
+            // G u + a, with G = wp dt^2 L'L + wu I per axis.
+            let mut grad = a.clone();
+            for ax in 0..dim {
+                for i in 0..h {
+                    for j in 0..h {
+                        let g = dt * dt * (h - i.max(j)) as f64 + if i == j { 0.1 } else { 0.0 };
+                        grad[i * dim + ax] += g * r.u[j * dim + ax];
+                    }
+                }
+            }
+            let mut pull = vec![0.0; h * dim];
+            let mut most = 0.0f64;
+            for j in 0..rows.len() {
+                let value = qp.dot_row(&rows[j], &r.u);
+                if j < from {
+                    assert!(value - b[j] > 1e-6, "the box binds at row {j}");
+                    continue;
+                }
+                let s = (b[j] - value).max(0.0);
+                most = most.max(s);
+                let GiRow::Position { step, normal } = rows[j] else {
+                    unreachable!()
+                };
+                for i in 0..step {
+                    for ax in 0..dim {
+                        pull[i * dim + ax] += weight * s * dt * normal[ax];
+                    }
+                }
+            }
+            for (g, p) in grad.iter().zip(&pull) {
+                assert!(
+                    (g - p).abs() < 1e-6 * (1.0 + p.abs()),
+                    "weight {weight}: {g} against {p}"
+                );
+            }
+            worst.push(most);
+        }
+        // The contradiction is 0.2 m wide: it is split between its two rows.
+        assert!(worst.iter().all(|w| (w - 0.1).abs() < 0.02), "{worst:?}");
     }
 }

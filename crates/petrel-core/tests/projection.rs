@@ -349,16 +349,63 @@ fn structured_and_clarabel_projections_agree() {
 }
 
 #[test]
+fn the_structured_least_violation_qp_finds_what_clarabels_does() {
+    // Targets pushed across the obstacles of random problems, cold and
+    // warm at another target (as in the batch test below): where the
+    // structured projector needed its least-violation QP (the obstacle
+    // rows' slacks penalised quadratically, solved by the dual active-set
+    // method), it ends safe as often as the Clarabel projector with its L1
+    // least-violation QP, and Clarabel is not called.
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let s = ProjectionSettings::default();
+    let (mut cases, mut fast_safe, mut reference_safe) = (0, 0, 0);
+    for _ in 0..24 {
+        let (p, t0) = arb_problem().new_tree(&mut runner).unwrap().current();
+        let targets: Vec<Trajectory> = (0..8)
+            .map(|i| {
+                let mut t = t0.clone();
+                for (k, x) in t.positions.iter_mut().enumerate().skip(p.dim) {
+                    *x += 0.4 * ((i * 7 + k) % 5) as f64 - 0.8;
+                }
+                t
+            })
+            .collect();
+        for (i, target) in targets.iter().enumerate() {
+            let warm = (i % 3 != 0).then(|| &targets[(i + 1) % 8]);
+            let mut fast = StructuredProjector::new();
+            let a = fast.project(&p, &s, target, warm);
+            if fast.slack_solves == 0 {
+                continue;
+            }
+            assert_eq!(fast.clarabel.qp_solves, 0, "Clarabel called");
+            let b = ClarabelProjector::new().project(&p, &s, target, warm);
+            cases += 1;
+            fast_safe += a.safe as usize;
+            reference_safe += b.safe as usize;
+            if a.safe {
+                assert_feasible(&p, &a.trajectory);
+            }
+        }
+    }
+    eprintln!("{cases} projections through the least-violation QP: {fast_safe} safe, Clarabel's {reference_safe}");
+    assert!(cases >= 5, "only {cases} projections needed the least-violation QP");
+    assert!(
+        fast_safe >= reference_safe,
+        "{fast_safe} safe against Clarabel's {reference_safe}"
+    );
+}
+
+#[test]
 fn a_batch_projects_the_same_whichever_thread_takes_a_candidate() {
     // Batches of 8 problems' targets on one problem each, with warm starts
     // that differ: one worker projecting all of them in order, two workers
     // taking them as they come, and a fresh projector per candidate must give
     // exactly the same reports (the solver caches carry no state into a
-    // projection). Some of these go through Clarabel's cached solvers.
+    // projection). Some of these go through the least-violation QP.
     let mut runner = proptest::test_runner::TestRunner::deterministic();
     let s = ProjectionSettings::default();
     let (mut one, mut two) = (ParallelProjector::new(1), ParallelProjector::new(2));
-    let mut clarabel_used = 0;
+    let mut fallbacks = 0;
     for _ in 0..24 {
         let (p, t0) = arb_problem().new_tree(&mut runner).unwrap().current();
         let targets: Vec<Trajectory> = (0..8)
@@ -380,13 +427,10 @@ fn a_batch_projects_the_same_whichever_thread_takes_a_candidate() {
             let mut alone = StructuredProjector::new();
             let fresh = alone.project(&p, &s, &targets[i], warms[i].as_ref());
             assert_eq!(r, &fresh, "candidate {i} depends on the worker's history");
-            clarabel_used += (alone.clarabel.qp_solves > 0) as usize;
+            fallbacks += (alone.slack_solves + alone.clarabel.qp_solves > 0) as usize;
         }
     }
-    assert!(
-        clarabel_used > 0,
-        "no candidate went through Clarabel (fallback or hand-over)"
-    );
+    assert!(fallbacks > 0, "no candidate went through the least-violation QP");
 }
 
 #[test]
