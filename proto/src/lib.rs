@@ -22,7 +22,7 @@ pub const PACKAGE: &str = "petrel.v1";
 
 use petrel_core::prediction::{ObstacleForecast, PredictedObstacle};
 use petrel_core::problem::{Keepout, PlanningProblem};
-use petrel_core::projection::{ProjectionReport, ProjectionSettings, ProjectionStatus};
+use petrel_core::projection::{LeastViolation, ProjectionReport, ProjectionSettings, ProjectionStatus};
 use petrel_core::trajectory::Trajectory;
 use prost::Message;
 
@@ -328,6 +328,7 @@ impl From<&ProjectionSettings> for pb::ProjectionSettings {
             max_solver_iterations: s.max_solver_iterations,
             clip_target_controls: s.clip_target_controls,
             budget_us: budget_us(s.deadline),
+            structured_least_violation: s.least_violation == LeastViolation::Structured,
         }
     }
 }
@@ -357,6 +358,11 @@ impl TryFrom<&pb::ProjectionSettings> for ProjectionSettings {
             row_backoff: m.row_backoff,
             max_solver_iterations: m.max_solver_iterations,
             clip_target_controls: m.clip_target_controls,
+            least_violation: if m.structured_least_violation {
+                LeastViolation::Structured
+            } else {
+                LeastViolation::Clarabel
+            },
             // A budget too far out to be an instant is no deadline.
             deadline: (m.budget_us > 0)
                 .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(m.budget_us)))
@@ -726,6 +732,27 @@ mod tests {
                 prop_assert_eq!(ProjectJob::try_from(&none).unwrap().warms, vec![]);
             }
         }
+    }
+
+    #[test]
+    fn the_least_violation_qp_travels_to_the_replica() {
+        for lv in [LeastViolation::Clarabel, LeastViolation::Structured] {
+            let s = ProjectionSettings {
+                least_violation: lv,
+                ..ProjectionSettings::default()
+            };
+            let back = ProjectionSettings::try_from(&pb::ProjectionSettings::from(&s)).unwrap();
+            assert_eq!(back, s);
+        }
+        // A sender that predates the field asks for the default.
+        let old = pb::ProjectionSettings {
+            structured_least_violation: false,
+            ..pb::ProjectionSettings::from(&ProjectionSettings::default())
+        };
+        assert_eq!(
+            ProjectionSettings::try_from(&old).unwrap().least_violation,
+            LeastViolation::Clarabel
+        );
     }
 
     #[test]

@@ -16,7 +16,7 @@
 //!
 //! Outcomes are data: an infeasible QP is reported, and the fallback is a
 //! least-violation solve (obstacle rows relaxed by slacks, with an L1
-//! penalty in Clarabel, a quadratic one in the structured solver), judged
+//! penalty in Clarabel, or a quadratic one in the structured solver), judged
 //! like any iterate and flagged unsafe unless it meets the true constraints. `safe` is only set when the returned trajectory satisfies
 //! the true nonlinear constraints.
 
@@ -45,8 +45,14 @@ pub struct ProjectionSettings {
     pub control_weight: f64,
     /// `false` drops the dynamics rows (the `model-free` baseline).
     pub with_dynamics: bool,
-    /// L1 penalty on the slacks of the least-violation fallback.
+    /// L1 penalty on the slacks of the least-violation fallback (per m;
+    /// the structured one's quadratic penalty is derived from it).
     pub slack_penalty: f64,
+    /// Which least-violation QP the structured projector falls back to
+    /// when a linearised QP has no solution: `clarabel` (L1, the default)
+    /// or `structured` (quadratic penalty, the dual active-set solver:
+    /// faster, but not outcome-neutral; see `LeastViolation`).
+    pub least_violation: LeastViolation,
     /// A trajectory is feasible when every true constraint holds to this.
     pub feasibility_tolerance: f64,
     /// SCP stops once no knot point moves more than this (m).
@@ -66,6 +72,25 @@ pub struct ProjectionSettings {
     pub deadline: Option<std::time::Instant>,
 }
 
+/// The least-violation QP of the structured projector's fallback.
+///
+/// Measured at 10 x 4 (`docs/results/perf-15/least-violation/`): with
+/// `structured`, `own/deck-3d` (100 spheres) takes 0.63-0.78x the time per
+/// action and its p95 halves, the five public scenarios keep SCGR 1.00 with
+/// no violation, but `own/tower-3d` falls from 0.90 to 0.25 SCGR (the
+/// quadratic penalty spreads a contradiction over every row where the L1
+/// one gives up few rows, and the plans stall in front of the tower): not
+/// the default.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LeastViolation {
+    /// Clarabel's QP with L1-penalised slacks on the obstacle rows.
+    #[default]
+    Clarabel,
+    /// The structured solver's QP with quadratically penalised slacks.
+    Structured,
+}
+
 impl ProjectionSettings {
     /// Whether the deadline has passed.
     pub fn past_deadline(&self) -> bool {
@@ -82,6 +107,7 @@ impl Default for ProjectionSettings {
             control_weight: 0.1,
             with_dynamics: true,
             slack_penalty: 1e3,
+            least_violation: LeastViolation::Clarabel,
             feasibility_tolerance: 1e-6,
             convergence_tolerance: 1e-3,
             row_backoff: 1e-6,
@@ -968,10 +994,11 @@ impl Projector for ClarabelProjector {
     }
 }
 
-/// The fast projector: the same SCP, each hard QP and each least-violation
-/// QP solved in the controls by the structured dual active-set solver of
-/// [`crate::qp`]; Clarabel solves the QPs it cannot (no dynamics rows,
-/// iteration limit).
+/// The fast projector: the same SCP, each hard QP (and with
+/// `least_violation = "structured"` each least-violation QP) solved in the
+/// controls by the structured dual active-set solver of [`crate::qp`];
+/// Clarabel solves the QPs it cannot (no dynamics rows, iteration limit)
+/// and by default the least-violation QPs.
 #[derive(Default)]
 pub struct StructuredProjector {
     pub clarabel: ClarabelProjector,
@@ -1130,7 +1157,8 @@ impl QpBackend for StructuredProjector {
         }
     }
 
-    /// The obstacle rows relaxed by slacks with the quadratic penalty
+    /// Clarabel's L1 QP, or with `least_violation = "structured"` the
+    /// obstacle rows relaxed by slacks with the quadratic penalty
     /// `w / 2 s^2`, `w = slack_penalty / LEAST_VIOLATION_SCALE`: at the margin
     /// a violation of that depth costs what Clarabel's L1 penalty charges
     /// for any. Solved by the same dual active-set method (the relaxation
@@ -1146,6 +1174,9 @@ impl QpBackend for StructuredProjector {
         rows: &[Row],
     ) -> (Option<Trajectory>, u32) {
         use crate::qp::{GiProblem, GiStatus, Relax};
+        if settings.least_violation == LeastViolation::Clarabel {
+            return self.clarabel.solve_slack(problem, settings, target, lin, rows);
+        }
         if !settings.with_dynamics || settings.control_weight <= 0.0 {
             self.handed_over += 1;
             return self.clarabel.solve_slack(problem, settings, target, lin, rows);

@@ -4,7 +4,8 @@
 use petrel_core::geometry::dist;
 use petrel_core::problem::{Keepout, PlanningProblem};
 use petrel_core::projection::{
-    ClarabelProjector, ParallelProjector, ProjectionSettings, ProjectionStatus, Projector, StructuredProjector,
+    ClarabelProjector, LeastViolation, ParallelProjector, ProjectionSettings, ProjectionStatus, Projector,
+    StructuredProjector,
 };
 use petrel_core::trajectory::Trajectory;
 use proptest::prelude::*;
@@ -357,7 +358,10 @@ fn the_structured_least_violation_qp_finds_what_clarabels_does() {
     // method), it ends safe as often as the Clarabel projector with its L1
     // least-violation QP, and Clarabel is not called.
     let mut runner = proptest::test_runner::TestRunner::deterministic();
-    let s = ProjectionSettings::default();
+    let s = ProjectionSettings {
+        least_violation: LeastViolation::Structured,
+        ..ProjectionSettings::default()
+    };
     let (mut cases, mut fast_safe, mut reference_safe) = (0, 0, 0);
     for _ in 0..24 {
         let (p, t0) = arb_problem().new_tree(&mut runner).unwrap().current();
