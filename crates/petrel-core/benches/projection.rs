@@ -9,7 +9,7 @@
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use petrel_core::geometry::dist;
 use petrel_core::problem::{Keepout, PlanningProblem};
-use petrel_core::projection::{ClarabelProjector, ProjectionSettings, Projector, StructuredProjector};
+use petrel_core::projection::{ClarabelProjector, LeastViolation, ProjectionSettings, Projector, StructuredProjector};
 use petrel_core::trajectory::Trajectory;
 use rand::{Rng, SeedableRng};
 
@@ -102,15 +102,23 @@ fn bench(c: &mut Criterion) {
         ("3d_h32_20obs_80deck", 3, 20, 0, 80),
     ] {
         let instances: Vec<_> = (0..50).map(|s| instance(dim, n, far, deck, s)).collect();
-        let mut projectors: Vec<(&str, Box<dyn Projector>)> =
-            vec![("structured", Box::new(StructuredProjector::new()))];
+        // `structured-lv`: the structured projector with its own
+        // least-violation QP (`least_violation = "structured"`).
+        let lv = ProjectionSettings {
+            least_violation: LeastViolation::Structured,
+            ..settings.clone()
+        };
+        let mut projectors: Vec<(&str, Box<dyn Projector>, &ProjectionSettings)> = vec![
+            ("structured", Box::new(StructuredProjector::new()), &settings),
+            ("structured-lv", Box::new(StructuredProjector::new()), &lv),
+        ];
         if deck == 0 {
-            projectors.insert(0, ("clarabel", Box::new(ClarabelProjector::new())));
+            projectors.insert(0, ("clarabel", Box::new(ClarabelProjector::new()), &settings));
         }
-        for (solver, mut proj) in projectors {
+        for (solver, mut proj, settings) in projectors {
             let safe = instances
                 .iter()
-                .filter(|(p, t)| proj.project(p, &settings, t, None).safe)
+                .filter(|(p, t)| proj.project(p, settings, t, None).safe)
                 .count();
             eprintln!("{name}/{solver}: {safe}/50 instances projected safe");
             let mut i = 0;
@@ -120,7 +128,7 @@ fn bench(c: &mut Criterion) {
                         i = (i + 1) % instances.len();
                         &instances[i]
                     },
-                    |(p, t)| proj.project(p, &settings, t, None),
+                    |(p, t)| proj.project(p, settings, t, None),
                     BatchSize::SmallInput,
                 )
             });
@@ -129,7 +137,7 @@ fn bench(c: &mut Criterion) {
             let warm: Vec<_> = instances
                 .iter()
                 .map(|(p, t)| {
-                    let mut r = proj.project(p, &settings, t, None).trajectory;
+                    let mut r = proj.project(p, settings, t, None).trajectory;
                     for (j, u) in r.controls.iter_mut().enumerate() {
                         *u += 0.05 * ((j * 7919 % 13) as f64 / 13.0 - 0.5);
                     }
@@ -143,7 +151,7 @@ fn bench(c: &mut Criterion) {
                         i = (i + 1) % warm.len();
                         &warm[i]
                     },
-                    |(p, t)| proj.project(p, &settings, t, None),
+                    |(p, t)| proj.project(p, settings, t, None),
                     BatchSize::SmallInput,
                 )
             });
@@ -152,13 +160,7 @@ fn bench(c: &mut Criterion) {
             let lin: Vec<_> = instances
                 .iter()
                 .zip(&warm)
-                .map(|((p, t), (_, target))| {
-                    (
-                        p.clone(),
-                        target.clone(),
-                        proj.project(p, &settings, t, None).trajectory,
-                    )
-                })
+                .map(|((p, t), (_, target))| (p.clone(), target.clone(), proj.project(p, settings, t, None).trajectory))
                 .collect();
             let mut i = 0;
             c.bench_function(&format!("projection/{name}/{solver}/warm-lin"), |b| {
@@ -167,7 +169,7 @@ fn bench(c: &mut Criterion) {
                         i = (i + 1) % lin.len();
                         &lin[i]
                     },
-                    |(p, t, w)| proj.project(p, &settings, t, Some(w)),
+                    |(p, t, w)| proj.project(p, settings, t, Some(w)),
                     BatchSize::SmallInput,
                 )
             });
