@@ -349,6 +349,20 @@ fn structured_and_clarabel_projections_agree() {
     );
 }
 
+/// Eight targets from `t0`, their positions moved by up to 0.8 m each way
+/// (loosely tied to their controls, as a denoiser's samples are).
+fn perturbed_targets(p: &PlanningProblem, t0: &Trajectory) -> Vec<Trajectory> {
+    (0..8)
+        .map(|i| {
+            let mut t = t0.clone();
+            for (k, x) in t.positions.iter_mut().enumerate().skip(p.dim) {
+                *x += 0.4 * ((i * 7 + k) % 5) as f64 - 0.8;
+            }
+            t
+        })
+        .collect()
+}
+
 #[test]
 fn the_structured_least_violation_qp_finds_what_clarabels_does() {
     // Targets pushed across the obstacles of random problems, cold and
@@ -365,15 +379,7 @@ fn the_structured_least_violation_qp_finds_what_clarabels_does() {
     let (mut cases, mut fast_safe, mut reference_safe) = (0, 0, 0);
     for _ in 0..24 {
         let (p, t0) = arb_problem().new_tree(&mut runner).unwrap().current();
-        let targets: Vec<Trajectory> = (0..8)
-            .map(|i| {
-                let mut t = t0.clone();
-                for (k, x) in t.positions.iter_mut().enumerate().skip(p.dim) {
-                    *x += 0.4 * ((i * 7 + k) % 5) as f64 - 0.8;
-                }
-                t
-            })
-            .collect();
+        let targets = perturbed_targets(&p, &t0);
         for (i, target) in targets.iter().enumerate() {
             let warm = (i % 3 != 0).then(|| &targets[(i + 1) % 8]);
             let mut fast = StructuredProjector::new();
@@ -412,15 +418,7 @@ fn a_batch_projects_the_same_whichever_thread_takes_a_candidate() {
     let mut fallbacks = 0;
     for _ in 0..24 {
         let (p, t0) = arb_problem().new_tree(&mut runner).unwrap().current();
-        let targets: Vec<Trajectory> = (0..8)
-            .map(|i| {
-                let mut t = t0.clone();
-                for (k, x) in t.positions.iter_mut().enumerate().skip(p.dim) {
-                    *x += 0.4 * ((i * 7 + k) % 5) as f64 - 0.8;
-                }
-                t
-            })
-            .collect();
+        let targets = perturbed_targets(&p, &t0);
         let warms: Vec<Option<Trajectory>> = (0..8)
             .map(|i| (i % 3 != 0).then(|| targets[(i + 1) % 8].clone()))
             .collect();
