@@ -173,6 +173,16 @@ impl GiProblem<'_> {
         self.factor.horizon * self.dim
     }
 
+    /// The slack of row `j` at multiplier `lambda`: `lambda / weight` for a
+    /// relaxed row, none for a hard one.
+    #[inline(always)]
+    fn slack_of(&self, j: usize, lambda: f64) -> f64 {
+        match self.relax {
+            Some(r) if j >= r.from => lambda / r.weight,
+            _ => 0.0,
+        }
+    }
+
     /// `M`'s diagonal entry at row `j`: `n_j' G^-1 n_j`, plus the inverse
     /// slack weight of a relaxed row.
     #[inline(always)]
@@ -420,7 +430,10 @@ impl GiProblem<'_> {
                 let (t1, drop) = dual_step(&ws.mult, &ws.r);
                 // n_p' z = n_p' G^-1 n_p - (N' G^-1 n_p)' r.
                 let zn = diag - ws.rhs.iter().zip(&ws.r).map(|(a, b)| a * b).sum::<f64>();
-                let sp = self.dot_row(row, &u) - self.b[p];
+                // A relaxed row's own slack grows with its multiplier
+                // (`s_p = up / w`): after a partial step it already holds
+                // part of the way.
+                let sp = self.dot_row(row, &u) - self.b[p] + self.slack_of(p, up);
                 let t2 = if zn > 1e-12 { -sp / zn } else { f64::INFINITY };
                 let t = t1.min(t2);
                 if !t.is_finite() {
@@ -1161,5 +1174,48 @@ mod tests {
         }
         // The contradiction is 0.2 m wide: it is split between its two rows.
         assert!(worst.iter().all(|w| (w - 0.1).abs() < 0.02), "{worst:?}");
+    }
+
+    /// A relaxed row added against an active hard row: the dual step is
+    /// partial (the hard row leaves), and the relaxed row's slack, grown
+    /// with its multiplier meanwhile, counts in the rest of the step. One
+    /// control, `u0 = 2`, the hard row `u <= 1`, the relaxed row
+    /// `-dt u >= 0`: the minimum of `g/2 u^2 - 2 g u + w/2 (dt u)^2` is
+    /// `u = 2 g / (g + w dt^2)`, inside the box when `w dt^2 > g`.
+    #[test]
+    fn a_relaxed_row_that_drops_a_hard_one_reaches_the_minimum() {
+        let (dt, wp, wu) = (0.1, 1.0, 0.1);
+        let f = Factor::new(1, dt, wp, wu);
+        let g = wp * dt * dt + wu;
+        let a = vec![-2.0 * g];
+        let rows = vec![
+            GiRow::Control { index: 0, sign: -1.0 },
+            GiRow::Position {
+                step: 1,
+                normal: [-1.0, 0.0, 0.0],
+            },
+        ];
+        let b = vec![-1.0, 0.0];
+        for weight in [20.0, 100.0, 1e4] {
+            let qp = GiProblem {
+                factor: &f,
+                dim: 1,
+                a: &a,
+                rows: &rows,
+                b: &b,
+                relax: Some(Relax { from: 1, weight }),
+            };
+            let expected = 2.0 * g / (g + weight * dt * dt);
+            assert!(expected < 1.0);
+            for hint in [vec![], vec![0]] {
+                let r = qp.solve_in(&mut GiWorkspace::default(), &hint, 100);
+                assert_eq!(r.status, GiStatus::Solved);
+                assert!(
+                    (r.u[0] - expected).abs() < 1e-9,
+                    "weight {weight}, hint {hint:?}: {} against {expected}",
+                    r.u[0]
+                );
+            }
+        }
     }
 }

@@ -129,8 +129,11 @@ fn log_sum_exp_into<'a>(
         let (c, required) = keepout(j);
         let r = dist(p, c);
         dists[j] = r;
-        m = r - required;
-        *nearest = Some(j);
+        // As `min` does, a NaN clearance leaves `m` as it is.
+        if r - required < m {
+            m = r - required;
+            *nearest = Some(j);
+        }
     }
     for j in 0..n {
         if Some(j) == first {
