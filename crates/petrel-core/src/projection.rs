@@ -51,7 +51,7 @@ pub struct ProjectionSettings {
     /// Which least-violation QP the structured projector falls back to
     /// when a linearised QP has no solution: `clarabel` (L1, the default)
     /// or `structured` (quadratic penalty, the dual active-set solver:
-    /// faster, but not outcome-neutral; see `LeastViolation`).
+    /// faster; not yet checked at 10 x 4 since a fix: see `LeastViolation`).
     pub least_violation: LeastViolation,
     /// A trajectory is feasible when every true constraint holds to this.
     pub feasibility_tolerance: f64,
@@ -74,13 +74,13 @@ pub struct ProjectionSettings {
 
 /// The least-violation QP of the structured projector's fallback.
 ///
-/// Measured at 10 x 4 (`docs/results/perf-15/least-violation/`): with
-/// `structured`, `own/deck-3d` (100 spheres) takes 0.63-0.78x the time per
-/// action and its p95 halves, the five public scenarios keep SCGR 1.00 with
-/// no violation, but `own/tower-3d` falls from 0.90 to 0.25 SCGR (the
-/// quadratic penalty spreads a contradiction over every row where the L1
-/// one gives up few rows, and the plans stall in front of the tower): not
-/// the default.
+/// Measured (`docs/results/perf-15/least-violation/`): with `structured`,
+/// `own/deck-3d` (100 spheres) takes 0.63-0.78x the time per action and its
+/// p95 halves. At 10 x 4 its first version, whose step length left a relaxed
+/// row's slack out after a partial step (fixed since), lost `own/tower-3d`
+/// (0.90 -> 0.25 SCGR) and some minimum clearance; the fixed one flies
+/// turbine-3d as Clarabel's does with the deadline off. It stays a setting
+/// until the whole 10 x 4 check is run again.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LeastViolation {
