@@ -2,7 +2,8 @@
 # After the fix of the relaxed rows' step (the commit after 5661d23), with
 # the deadline off (plans independent of the machine's speed), 10 x 4:
 # turbine-3d and own/tower-3d with `least_violation = "structured"`, and
-# own/tower-3d with the default (Clarabel's L1 QP).
+# own/tower-3d with the default (Clarabel's L1 QP). 2026-12-22: only
+# turbine-3d finished; the tower-3d runs were stopped at the session's end.
 cd "$(dirname "$0")/../../../../.."
 BIN=${BIN:-target/release/petrel}
 out=docs/results/perf-15/least-violation/fixed
