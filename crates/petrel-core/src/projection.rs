@@ -17,8 +17,8 @@
 //! Outcomes are data: an infeasible QP is reported, and the fallback is a
 //! least-violation solve (obstacle rows relaxed by slacks, with an L1
 //! penalty in Clarabel, or a quadratic one in the structured solver), judged
-//! like any iterate and flagged unsafe unless it meets the true constraints. `safe` is only set when the returned trajectory satisfies
-//! the true nonlinear constraints.
+//! like any iterate: `safe` is only set when the returned trajectory
+//! satisfies the true nonlinear constraints.
 
 use crate::geometry::{dist, dist2, dot, norm, perpendicular};
 use crate::problem::PlanningProblem;
@@ -1093,6 +1093,39 @@ impl StructuredProjector {
             });
         }
     }
+
+    /// The QP of [`build`](Self::build), its obstacle rows relaxed by
+    /// slacks of penalty weight `relax` if given, solved by the dual
+    /// active-set method within `limit` iterations; the rows tight at the
+    /// linearisation point (where it solved the previous QP, its active set)
+    /// are tried first.
+    #[allow(clippy::too_many_arguments)]
+    fn solve_in_controls(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        lin: &Trajectory,
+        rows: &[Row],
+        relax: Option<f64>,
+        limit: u32,
+    ) -> crate::qp::GiResult {
+        use crate::qp::{GiProblem, Relax};
+        self.build(problem, settings, target, lin, rows);
+        let qp = GiProblem {
+            factor: self.factor.as_ref().expect("set by build"),
+            dim: problem.dim,
+            a: &self.a,
+            rows: &self.rows,
+            b: &self.b,
+            relax: relax.map(|weight| Relax {
+                from: self.rows.len() - rows.len(),
+                weight,
+            }),
+        };
+        qp.tight_rows(&mut self.workspace, &lin.controls, HINT_BAND, &mut self.hint);
+        qp.solve_in(&mut self.workspace, &self.hint, limit)
+    }
 }
 
 impl QpBackend for StructuredProjector {
@@ -1104,7 +1137,7 @@ impl QpBackend for StructuredProjector {
         lin: &Trajectory,
         rows: &[Row],
     ) -> (QpOutcome, u32) {
-        use crate::qp::{GiProblem, GiStatus};
+        use crate::qp::GiStatus;
         if !settings.with_dynamics && settings.position_weight > 0.0 {
             // Without the dynamics rows the QP separates by knot point.
             if let Some(t) = solve_separable(problem, target, rows) {
@@ -1121,23 +1154,8 @@ impl QpBackend for StructuredProjector {
             return self.clarabel.solve_hard(problem, settings, target, lin, rows);
         }
         let dt = problem.dt;
-        self.build(problem, settings, target, lin, rows);
-        let qp = GiProblem {
-            factor: self.factor.as_ref().expect("set by build"),
-            dim: problem.dim,
-            a: &self.a,
-            rows: &self.rows,
-            b: &self.b,
-            relax: None,
-        };
-        // The rows tight at the linearisation point (where it solved the
-        // previous QP, its active set) are tried first.
-        qp.tight_rows(&mut self.workspace, &lin.controls, HINT_BAND, &mut self.hint);
-        let gi = qp.solve_in(
-            &mut self.workspace,
-            &self.hint,
-            20 * (problem.horizon * problem.dim) as u32,
-        );
+        let limit = 20 * (problem.horizon * problem.dim) as u32;
+        let gi = self.solve_in_controls(problem, settings, target, lin, rows, None, limit);
         match gi.status {
             GiStatus::Solved => {
                 self.fast_solves += 1;
@@ -1173,7 +1191,7 @@ impl QpBackend for StructuredProjector {
         lin: &Trajectory,
         rows: &[Row],
     ) -> (Option<Trajectory>, u32) {
-        use crate::qp::{GiProblem, GiStatus, Relax};
+        use crate::qp::GiStatus;
         if settings.least_violation == LeastViolation::Clarabel {
             return self.clarabel.solve_slack(problem, settings, target, lin, rows);
         }
@@ -1181,21 +1199,9 @@ impl QpBackend for StructuredProjector {
             self.handed_over += 1;
             return self.clarabel.solve_slack(problem, settings, target, lin, rows);
         }
-        self.build(problem, settings, target, lin, rows);
-        let qp = GiProblem {
-            factor: self.factor.as_ref().expect("set by build"),
-            dim: problem.dim,
-            a: &self.a,
-            rows: &self.rows,
-            b: &self.b,
-            relax: Some(Relax {
-                from: self.rows.len() - rows.len(),
-                weight: settings.slack_penalty / LEAST_VIOLATION_SCALE,
-            }),
-        };
-        qp.tight_rows(&mut self.workspace, &lin.controls, HINT_BAND, &mut self.hint);
+        let weight = settings.slack_penalty / LEAST_VIOLATION_SCALE;
         let limit = (20 * problem.horizon * problem.dim + rows.len()) as u32;
-        let gi = qp.solve_in(&mut self.workspace, &self.hint, limit);
+        let gi = self.solve_in_controls(problem, settings, target, lin, rows, Some(weight), limit);
         if gi.status == GiStatus::Solved {
             self.slack_solves += 1;
             return (

@@ -78,8 +78,7 @@ fn safety_into(
                 p,
                 kappa,
                 grad,
-                &mut scratch.dist,
-                &mut scratch.nearest,
+                scratch,
             )
         }
         None => log_sum_exp_into(
@@ -92,8 +91,7 @@ fn safety_into(
             p,
             kappa,
             grad,
-            &mut scratch.dist,
-            &mut scratch.nearest,
+            scratch,
         ),
     }
 }
@@ -102,13 +100,12 @@ fn safety_into(
 /// given by its lower bound on the clearance at `p` and its centre and
 /// required distance, with its gradient added into `grad` (zeroed).
 ///
-/// The smallest clearance `m` is searched for first at `nearest`, the
-/// keep-out nearest at the previous knot, so that the bounds skip more of
-/// the others (a minimum is the same in any order); the distances computed
-/// are left in `dists` and reused by the sum, which adds its terms in the
-/// keep-outs' order as before: the same numbers to the bit, with fewer
-/// square roots under a structure.
-#[allow(clippy::too_many_arguments)]
+/// The smallest clearance `m` is searched for first at `scratch.nearest`,
+/// the keep-out nearest at the previous knot, so that the bounds skip more
+/// of the others (a minimum is the same in any order); the distances
+/// computed are left in `scratch.dist` and reused by the sum, which adds
+/// its terms in the keep-outs' order as before: the same numbers to the
+/// bit, with fewer square roots under a structure.
 #[inline(always)]
 fn log_sum_exp_into<'a>(
     n: usize,
@@ -117,39 +114,24 @@ fn log_sum_exp_into<'a>(
     p: &[f64],
     kappa: f64,
     grad: &mut [f64],
-    dists: &mut [f64],
-    nearest: &mut Option<usize>,
+    scratch: &mut Scratch,
 ) -> f64 {
-    debug_assert_eq!(dists.len(), n);
-    let dists = &mut dists[..n];
+    let dists = &mut scratch.dist[..n];
     let mut m = f64::INFINITY;
-    let first = nearest.filter(|&j| j < n);
-    *nearest = None;
-    if let Some(j) = first {
-        let (c, required) = keepout(j);
-        let r = dist(p, c);
-        dists[j] = r;
-        // As `min` does, a NaN clearance leaves `m` as it is.
-        if r - required < m {
-            m = r - required;
-            *nearest = Some(j);
-        }
-    }
-    for j in 0..n {
-        if Some(j) == first {
-            continue;
-        }
+    let first = scratch.nearest.filter(|&j| j < n);
+    scratch.nearest = None;
+    for j in first.into_iter().chain((0..n).filter(|&j| Some(j) != first)) {
         if bound(j) >= m {
             dists[j] = f64::NAN;
             continue;
         }
         let (c, required) = keepout(j);
-        let r = dist(p, c);
-        dists[j] = r;
-        let d = r - required;
+        dists[j] = dist(p, c);
+        // As `min` does, a NaN clearance leaves `m` as it is.
+        let d = dists[j] - required;
         if d < m {
             m = d;
-            *nearest = Some(j);
+            scratch.nearest = Some(j);
         }
     }
     // Stable log-sum-exp around the smallest clearance.
@@ -159,12 +141,10 @@ fn log_sum_exp_into<'a>(
             continue;
         }
         let (c, required) = keepout(j);
-        let r = if dists[j].is_nan() {
+        if dists[j].is_nan() {
             dists[j] = dist(p, c);
-            dists[j]
-        } else {
-            dists[j]
-        };
+        }
+        let r = dists[j];
         let x = kappa * (r - required - m);
         if x > NEGLIGIBLE_EXPONENT {
             continue;
