@@ -22,9 +22,11 @@ fn first_difference(a: &[Vec<f64>], b: &[Vec<f64>], tol: f64) -> Option<usize> {
 async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
     // The anytime deadline is wall time: off on both sides, so that a loaded
     // machine cannot make one side stop early and not the other.
-    // `dsafempc-lanes`: the candidates in two lanes, each lane's batch in
-    // flight to the replica while the sampler denoises the other; it flies
-    // as `dsafempc` itself does.
+    // `dsafempc`: each call's candidates sent whole to the replica, every
+    // denoising step run there (the default). `dsafempc-lanes`, one
+    // projection batch a step sent to the replica, the candidates in two
+    // lanes, each lane's batch in flight while the sampler denoises the
+    // other; it flies as `dsafempc` itself does.
     let config: registry::PlannerConfig = toml::from_str(
         "[mpc-only.anytime]\ndeadline_fraction = inf\n[dsafempc.anytime]\ndeadline_fraction = inf\n\
          [dsafempc-lanes]\nbase = \"dsafempc\"\nlanes = 2\n[dsafempc-lanes.anytime]\ndeadline_fraction = inf",
@@ -37,15 +39,32 @@ async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
         let local = run_trial(&sc, p.as_mut(), 0, 0, &TrialOptions::default()).unwrap();
         let mut m = MissionConfig::new(sc.clone(), planner_name, 0, 0);
         m.planner_config = config.clone();
+        m.remote_reverse = planner_name != "dsafempc-lanes";
         let flight = within(120, "the mission", fly_recorded(&m))
             .await
             .expect("the mission flies");
         let bus = flight.result;
-        if planner_name != "mpc-only" {
-            // The batches went to the replica, none fell back to the sampler.
-            let count = |k: &str| flight.sampler.get(k).copied().unwrap_or(0.0);
-            assert!(count("remote_shards") > 0.0, "{planner_name}: {:?}", flight.sampler);
-            assert_eq!(count("fallback_shards"), 0.0, "{planner_name}: {:?}", flight.sampler);
+        let count = |k: &str| flight.sampler.get(k).copied().unwrap_or(0.0);
+        match planner_name {
+            "dsafempc" => {
+                // Every call's reverse process ran on the replica, none
+                // here, and no batch went one step at a time.
+                assert!(
+                    count("reverse_shares") >= bus.summary.steps as f64,
+                    "{:?}",
+                    flight.sampler
+                );
+                assert_eq!(count("fallback_shares"), 0.0, "{:?}", flight.sampler);
+                assert_eq!(count("remote_batches"), 0.0, "{:?}", flight.sampler);
+                assert_eq!(count("remote_unverified"), 0.0, "{:?}", flight.sampler);
+            }
+            "dsafempc-lanes" => {
+                // The batches went to the replica, none fell back to the sampler.
+                assert!(count("remote_shards") > 0.0, "{:?}", flight.sampler);
+                assert_eq!(count("reverse_calls"), 0.0, "{:?}", flight.sampler);
+                assert_eq!(count("fallback_shards"), 0.0, "{:?}", flight.sampler);
+            }
+            _ => {}
         }
         let k = first_difference(&local.log.commands, &bus.log.commands, 1e-6);
         if let Some(k) = k {
@@ -130,17 +149,17 @@ async fn a_projection_replica_killed_mid_mission_does_not_stop_it() {
     let flight = tokio::spawn(sim::run(session.clone(), sim_config(&m), shutdown));
     plans_made(&services, 10.0).await;
     let stats = services.sampler_stats().unwrap();
-    let remote_before = stats.get("remote_shards");
-    assert!(remote_before > 0.0, "the replicas took no shard before the kill");
-    // Where the remote batches' time went: the replicas say how long they
-    // projected, within the sampler's wait for them.
-    let (batches, waited, projected) = (
-        stats.get("remote_batches"),
-        stats.get("remote_batch_ms"),
-        stats.get("remote_replica_ms"),
+    let remote_before = stats.get("reverse_shares");
+    assert!(remote_before > 0.0, "the replicas took no share before the kill");
+    // Where the remote calls' time went: the replicas say how long they
+    // ran, within the sampler's wait for them (two shares a call, at once).
+    let (calls, waited, ran) = (
+        stats.get("reverse_calls"),
+        stats.get("reverse_call_ms"),
+        stats.get("reverse_replica_ms"),
     );
-    assert!(batches > 0.0 && projected > 0.0, "{:?}", stats.counters());
-    assert!(waited > projected / 2.0, "{:?}", stats.counters());
+    assert!(calls > 0.0 && ran > 0.0, "{:?}", stats.counters());
+    assert!(waited > ran / 4.0, "{:?}", stats.counters());
     services.take("projector-0").unwrap().kill().await;
     let r = within(180, "the rest of the mission", flight)
         .await
@@ -148,8 +167,8 @@ async fn a_projection_replica_killed_mid_mission_does_not_stop_it() {
         .expect("the mission completes");
     assert!(r.summary.goal_reached && !r.summary.collision, "{:?}", r.summary);
     assert!(
-        stats.get("remote_shards") > remote_before,
-        "the surviving replica took no shard after the kill"
+        stats.get("reverse_shares") > remote_before,
+        "the surviving replica took no share after the kill"
     );
     // The survivor is the only projector alive.
     let live = petrel_service::alive(&session, Duration::from_secs(2)).await.unwrap();
@@ -427,4 +446,128 @@ async fn a_samplers_queries_reach_a_replica_over_its_direct_link() {
         let _ = session.close().await;
         within(30, "stopping", services.shutdown()).await.unwrap();
     }
+}
+
+/// An executor that keeps the job it is given and runs it here.
+struct Keep(std::sync::Arc<std::sync::Mutex<Option<petrel_core::diffusion::shard::ReverseJob>>>);
+
+impl petrel_core::diffusion::shard::ReverseExecutor for Keep {
+    fn run(
+        &mut self,
+        job: &petrel_core::diffusion::shard::ReverseJob,
+        local: &mut dyn FnMut(
+            &petrel_core::diffusion::shard::ReverseJob,
+        ) -> Result<
+            petrel_core::diffusion::shard::ShardOutcome,
+            petrel_core::planner::PlannerError,
+        >,
+    ) -> Result<petrel_core::diffusion::shard::ShardOutcome, petrel_core::planner::PlannerError> {
+        *self.0.lock().unwrap() = Some(job.clone());
+        local(job)
+    }
+}
+
+/// The reverse job of D-SafeMPC's first call on `static` (the deadline
+/// off), and the model it was drawn for.
+fn first_reverse_job() -> (
+    petrel_core::diffusion::shard::ReverseJob,
+    std::sync::Arc<petrel_core::diffusion::DiffusionModel>,
+) {
+    use petrel_core::diffusion::planner::{load_model, DiffusionPlanner};
+    use petrel_core::planner::{Observation, Planner};
+    let s = scenario("static");
+    let model = std::sync::Arc::new(load_model(2, None).unwrap());
+    let mut settings = petrel_core::diffusion::presets::preset("dsafempc").unwrap();
+    settings.anytime.deadline_fraction = f64::INFINITY;
+    let mut planner = DiffusionPlanner::new("dsafempc", settings).unwrap();
+    planner.set_model(model.clone());
+    let kept = std::sync::Arc::new(std::sync::Mutex::new(None));
+    planner.set_executor(Box::new(Keep(kept.clone())));
+    planner.reset(3);
+    // A disc halfway, a little off the straight line.
+    let mid: Vec<f64> = (0..2)
+        .map(|a| 0.5 * (s.task.start[a] + s.task.goal[a]) + if a == 1 { 0.05 } else { 0.0 })
+        .collect();
+    let forecast = petrel_core::prediction::ObstacleForecast {
+        dim: 2,
+        horizon: 32,
+        dt: s.dt,
+        obstacles: vec![petrel_core::prediction::PredictedObstacle {
+            id: 0,
+            radius: 0.6,
+            centers: (0..=32).flat_map(|_| mid.clone()).collect(),
+            sigma: vec![0.0; 33],
+        }],
+    };
+    let obs = Observation {
+        time: 0.0,
+        position: &s.task.start,
+        goal: &s.task.goal,
+        forecast: &forecast,
+    };
+    planner
+        .plan(&petrel_core::problem::MissionSpec::from(&s), &obs)
+        .unwrap();
+    let job = kept.lock().unwrap().take().expect("the call went to the executor");
+    (job, model)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_replica_runs_a_share_of_the_reverse_process_as_the_sampler_would() {
+    // A call's candidates sent whole to a replica come back as the sampler's
+    // own run of them would give them, to the bit; a share the replica
+    // refuses (drawn for another model) is run by the sampler, and the
+    // replica keeps serving.
+    use petrel_core::diffusion::planner::run_job;
+    use petrel_core::diffusion::shard::ReverseExecutor;
+    use petrel_core::diffusion::shard::ShardOutcome;
+    let (job, model) = first_reverse_job();
+    let mut here = petrel_core::projection::ParallelProjector::new(1);
+    let expected = run_job(&job, &model, &mut here, None).unwrap();
+    let mut services = within(30, "starting", Services::new(None)).await.unwrap();
+    within(30, "starting a replica", services.start_projector("0"))
+        .await
+        .unwrap();
+    let session = within(30, "the sampler's session", services.sampler_session(true))
+        .await
+        .unwrap();
+    let stats = petrel_service::Stats::default();
+    let replicas = petrel_sampler::Replicas::watch(&session, &stats).unwrap();
+    within(10, "the replica's liveliness", async {
+        while stats.get("projectors") < 1.0 {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await;
+    let mut remote =
+        petrel_sampler::RemoteReverse::new(&session, "d1", replicas, Duration::from_secs(5), stats.clone());
+    let same = |a: &ShardOutcome, b: &ShardOutcome| {
+        (&a.x, &a.distance, &a.safe, &a.last, &a.projected_last)
+            == (&b.x, &b.distance, &b.safe, &b.last, &b.projected_last)
+    };
+    let mut locals = 0;
+    let mut other = job.clone();
+    other.model_sha256 = "00ff00ff00ff00ff".into();
+    let (got, refused) = tokio::task::block_in_place(|| {
+        let got = remote.run(&job, &mut |_| {
+            locals += 1;
+            Ok(expected.clone())
+        });
+        let refused = remote.run(&other, &mut |j| {
+            locals += 1;
+            assert_eq!(j.rows, 8, "the whole refused share is run here");
+            Ok(expected.clone())
+        });
+        (got.unwrap(), refused.unwrap())
+    });
+    assert!(
+        same(&got, &expected),
+        "the replica's share differs from the sampler's own run"
+    );
+    assert!(got.safe.iter().any(|s| *s));
+    assert!(same(&refused, &expected));
+    assert_eq!(locals, 1, "{:?}", stats.counters());
+    assert_eq!(stats.get("reverse_shares"), 1.0, "{:?}", stats.counters());
+    assert_eq!(stats.get("fallback_shares"), 1.0, "{:?}", stats.counters());
+    within(30, "stopping", services.shutdown()).await.unwrap();
 }

@@ -34,6 +34,9 @@ kedefine!(
     pub status_format: "petrel/${drone:*}/status/${service:*}",
     // `petrel/svc/projector/<id>` queryable (ProjectRequest -> ProjectReply).
     pub projector_format: "petrel/svc/projector/${id:*}",
+    // `petrel/svc/projector/<id>/reverse` queryable (ReverseRequest ->
+    // ReverseReply): a share of a planning call's whole reverse process.
+    pub reverse_format: "petrel/svc/projector/${id:*}/reverse",
     // `petrel/alive/<service>/<id>` liveliness token.
     pub alive_format: "petrel/alive/${service:*}/${id:*}",
 );
@@ -124,6 +127,11 @@ pub fn projector(id: &str) -> String {
     formatted(keformat!(projector_format::formatter(), id), "projector", id)
 }
 
+/// `petrel/svc/projector/<id>/reverse`.
+pub fn reverse(id: &str) -> String {
+    formatted(keformat!(reverse_format::formatter(), id), "reverse", id)
+}
+
 /// `petrel/alive/<service>/<id>`.
 pub fn alive(service: &str, id: &str) -> String {
     formatted(keformat!(alive_format::formatter(), service, id), "alive", id)
@@ -203,6 +211,7 @@ mod tests {
         assert_eq!(edge_resume("d1"), "petrel/d1/edge/resume");
         assert_eq!(status("d1", "edge"), "petrel/d1/status/edge");
         assert_eq!(projector("a"), "petrel/svc/projector/a");
+        assert_eq!(reverse("a"), "petrel/svc/projector/a/reverse");
         assert_eq!(alive("projector", "a"), "petrel/alive/projector/a");
         assert!(valid_drone_id("drone-7") && !valid_drone_id("a/b") && !valid_drone_id(""));
     }

@@ -863,3 +863,272 @@ mod tests {
         assert!(!ProjectionReport::try_from(&r).unwrap().safe);
     }
 }
+
+/// The reverse-process shares on the wire (`petrel/svc/projector/<id>/reverse`).
+#[cfg(feature = "reverse")]
+mod reverse {
+    use super::*;
+    use petrel_core::diffusion::settings::DiffusionSettings;
+    use petrel_core::diffusion::shard::{ReverseJob, ShardOutcome};
+    use petrel_core::planner::StageTimes;
+
+    /// A request for the share `job`.
+    pub fn reverse_request(header: pb::Header, job: &ReverseJob) -> pb::ReverseRequest {
+        pb::ReverseRequest {
+            header: Some(header),
+            problem: Some((&job.problem).into()),
+            settings_toml: toml::to_string(&job.settings.resolved()).expect("the settings are plain data"),
+            position: job.position.clone(),
+            target: job.target.clone(),
+            dt: job.dt,
+            first: job.first as u32,
+            rows: job.rows as u32,
+            x: job.x.clone(),
+            noise: job.noise.clone(),
+            budget_us: budget_us(job.deadline),
+            model_sha256: job.model_sha256.clone(),
+        }
+    }
+
+    impl TryFrom<&pb::ReverseRequest> for ReverseJob {
+        type Error = MessageError;
+        /// The share off the wire: the problem and the settings validated as
+        /// the core validates its own; the sizes against the model are the
+        /// core's check (`ReverseJob::check`).
+        fn try_from(r: &pb::ReverseRequest) -> Result<Self, MessageError> {
+            let problem: PlanningProblem = r
+                .problem
+                .as_ref()
+                .ok_or_else(|| MessageError::Invalid("reverse request without a problem".into()))?
+                .try_into()?;
+            let settings: DiffusionSettings = toml::from_str(&r.settings_toml)
+                .map_err(|e| MessageError::Invalid(format!("reverse request settings: {e}")))?;
+            settings
+                .validate()
+                .map_err(|e| MessageError::Invalid(format!("reverse request settings: {e}")))?;
+            vector("reverse request position", &r.position, problem.dim)?;
+            vector("reverse request target", &r.target, problem.dim)?;
+            finite("reverse request dt", &[r.dt])?;
+            Ok(ReverseJob {
+                settings,
+                problem,
+                position: r.position.clone(),
+                target: r.target.clone(),
+                dt: r.dt,
+                first: r.first as usize,
+                rows: r.rows as usize,
+                x: r.x.clone(),
+                noise: r.noise.clone(),
+                deadline: (r.budget_us > 0)
+                    .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(r.budget_us)))
+                    .flatten(),
+                model_sha256: r.model_sha256.clone(),
+            })
+        }
+    }
+
+    /// The reply carrying `outcome`.
+    pub fn reverse_reply(header: Option<pb::Header>, outcome: &ShardOutcome, compute_ms: f64) -> pb::ReverseReply {
+        pb::ReverseReply {
+            header,
+            error: String::new(),
+            x: outcome.x.clone(),
+            distance: outcome.distance.clone(),
+            safe: outcome.safe.clone(),
+            last: outcome
+                .last
+                .iter()
+                .map(|t| t.as_ref().map(Into::into).unwrap_or_default())
+                .collect(),
+            projected_last: outcome.projected_last.clone(),
+            at_deadline: outcome.at_deadline,
+            denoise_ms: outcome.times.denoise,
+            guidance_ms: outcome.times.guidance,
+            projection_ms: outcome.times.projection,
+            compute_ms,
+        }
+    }
+
+    /// The outcome of a share of `rows` candidates of sample length `d`
+    /// for `problem`, validated: every list one entry per candidate, the
+    /// values finite, each last projection of the problem's shape. Safety
+    /// is the receiver's to check again (a remote verdict is not trusted).
+    pub fn reverse_outcome(
+        m: &pb::ReverseReply,
+        problem: &PlanningProblem,
+        rows: usize,
+        d: usize,
+    ) -> Result<ShardOutcome, MessageError> {
+        if !m.error.is_empty() {
+            return Err(MessageError::Invalid(format!("the replica refused: {}", m.error)));
+        }
+        for (field, got, expected) in [
+            ("reply.x", m.x.len(), rows * d),
+            ("reply.distance", m.distance.len(), rows),
+            ("reply.safe", m.safe.len(), rows),
+            ("reply.last", m.last.len(), rows),
+            ("reply.projected_last", m.projected_last.len(), rows),
+        ] {
+            if got != expected {
+                return Err(MessageError::Dimension {
+                    field: field.into(),
+                    expected,
+                    got,
+                });
+            }
+        }
+        if !m.x.iter().all(|v| v.is_finite()) {
+            return Err(MessageError::NonFinite {
+                field: "reply.x".into(),
+            });
+        }
+        finite("reply.distance", &m.distance)?;
+        let last = m
+            .last
+            .iter()
+            .map(|t| {
+                if t.horizon == 0 {
+                    return Ok(None);
+                }
+                let t = Trajectory::try_from(t)?;
+                if t.dim != problem.dim || t.horizon != problem.horizon {
+                    return Err(MessageError::Dimension {
+                        field: "reply.last".into(),
+                        expected: problem.horizon * problem.dim,
+                        got: t.horizon * t.dim,
+                    });
+                }
+                Ok(Some(t))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        for (c, &p) in m.projected_last.iter().enumerate() {
+            if p && last[c].is_none() {
+                return Err(MessageError::Invalid(format!(
+                    "candidate {c}: its last step projected, with no projection"
+                )));
+            }
+        }
+        let time = |v: f64| if v.is_finite() && v >= 0.0 { v } else { 0.0 };
+        Ok(ShardOutcome {
+            x: m.x.clone(),
+            distance: m.distance.clone(),
+            // A candidate with no projection is not safe.
+            safe: m.safe.iter().zip(&last).map(|(&s, l)| s && l.is_some()).collect(),
+            last,
+            projected_last: m.projected_last.clone(),
+            at_deadline: m.at_deadline,
+            times: StageTimes {
+                denoise: time(m.denoise_ms),
+                guidance: time(m.guidance_ms),
+                projection: time(m.projection_ms),
+                selection: 0.0,
+            },
+        })
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+        use petrel_core::diffusion::presets::{preset, DIFFUSION_PLANNERS};
+        use petrel_core::problem::Keepout;
+
+        fn job(settings: DiffusionSettings) -> ReverseJob {
+            let h = settings.horizon;
+            let problem = PlanningProblem {
+                dim: 2,
+                horizon: h,
+                dt: 0.1,
+                u_max: 1.0,
+                p0: vec![1.0, 5.0],
+                goal: vec![9.0, 5.0],
+                bounds_min: vec![0.0; 2],
+                bounds_max: vec![10.0; 2],
+                keepouts: vec![Keepout {
+                    centers: (0..=h).flat_map(|_| [2.8, 5.05]).collect(),
+                    required: vec![0.8; h + 1],
+                }],
+                cost_to_go: None,
+                start: Default::default(),
+            };
+            let d = 2 * h + 2;
+            ReverseJob {
+                problem,
+                position: vec![1.0, 5.0],
+                target: vec![9.0, 5.0],
+                dt: 0.1,
+                first: 4,
+                rows: 2,
+                x: (0..2 * d).map(|k| k as f32 * 0.01).collect(),
+                noise: (0..settings.steps * 2 * d).map(|k| (k % 7) as f32 * -0.1).collect(),
+                deadline: None,
+                model_sha256: "ab12".into(),
+                settings,
+            }
+        }
+
+        #[test]
+        fn a_reverse_share_crosses_the_wire_unchanged() {
+            for (name, unset) in DIFFUSION_PLANNERS.iter().flat_map(|n| [(n, false), (n, true)]) {
+                let mut settings = preset(name).unwrap();
+                settings.lanes = 2;
+                settings.intermediate_scp_iterations = Some(1);
+                if unset {
+                    // Unset: the projection's own, which a TOML copy must
+                    // say (left out, a field reads as D-SafeMPC's default).
+                    settings.intermediate_scp_iterations = None;
+                    settings.intermediate_convergence_tolerance = None;
+                }
+                // Infinities (the deadline off) and the largest tolerance.
+                settings.anytime.deadline_fraction = f64::INFINITY;
+                let j = job(settings);
+                let bytes = encode(&reverse_request(crate::header("d1", 3, 0.0), &j));
+                let back = ReverseJob::try_from(&decode::<pb::ReverseRequest>(&bytes).unwrap()).unwrap();
+                assert_eq!(back.settings, j.settings.resolved(), "{name}");
+                assert_eq!(back.settings.resolved(), back.settings, "{name}");
+                assert_eq!(back.problem.keepouts, j.problem.keepouts);
+                assert_eq!((back.x, back.noise), (j.x.clone(), j.noise.clone()));
+                assert_eq!((back.first, back.rows, back.dt), (4, 2, 0.1));
+                assert_eq!(back.model_sha256, "ab12");
+                assert!(back.deadline.is_none());
+            }
+        }
+
+        #[test]
+        fn bad_reverse_shares_and_replies_are_refused_by_name() {
+            let j = job(preset("dsafempc").unwrap());
+            let mut m = reverse_request(crate::header("d1", 3, 0.0), &j);
+            m.settings_toml = "candidates = 8\nno_such_setting = 1\n".into();
+            let e = ReverseJob::try_from(&m).err().unwrap().to_string();
+            assert!(e.contains("no_such_setting"), "{e}");
+            let mut m = reverse_request(crate::header("d1", 3, 0.0), &j);
+            m.target = vec![f64::NAN, 1.0];
+            let e = ReverseJob::try_from(&m).err().unwrap().to_string();
+            assert!(e.contains("target"), "{e}");
+            // A reply one candidate short, and one whose projected candidate
+            // has no projection.
+            let d = j.len();
+            let outcome = ShardOutcome {
+                x: vec![0.0; 2 * d],
+                distance: vec![0.0; 2],
+                safe: vec![true; 2],
+                last: vec![None, None],
+                projected_last: vec![false; 2],
+                ..Default::default()
+            };
+            let mut r = reverse_reply(None, &outcome, 1.0);
+            r.distance.pop();
+            let e = reverse_outcome(&r, &j.problem, 2, d).err().unwrap().to_string();
+            assert!(e.contains("reply.distance"), "{e}");
+            let mut r = reverse_reply(None, &outcome, 1.0);
+            r.projected_last[1] = true;
+            let e = reverse_outcome(&r, &j.problem, 2, d).err().unwrap().to_string();
+            assert!(e.contains("candidate 1"), "{e}");
+            // Without a projection a candidate is not safe, whatever it says.
+            let r = reverse_reply(None, &outcome, 1.0);
+            let o = reverse_outcome(&r, &j.problem, 2, d).unwrap();
+            assert_eq!(o.safe, vec![false, false]);
+        }
+    }
+}
+#[cfg(feature = "reverse")]
+pub use reverse::{reverse_outcome, reverse_reply, reverse_request};

@@ -35,6 +35,11 @@ pub struct RunArgs {
     /// of four.
     #[arg(long)]
     projection_via_router: bool,
+    /// Send the replicas one projection batch a denoising step (20 round
+    /// trips a control action) instead of each call's candidates whole,
+    /// every denoising step run on the replica (one round trip).
+    #[arg(long)]
+    projection_per_step: bool,
     /// associate: association by position, births, deaths, circle fits (the
     /// deployed tracker, `petrel eval`'s default); ids: one Kalman filter per
     /// detection id (the simulator's ids are true; `petrel eval --tracker ids`).
@@ -118,6 +123,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     m.planner_config = planner_config;
     m.projectors = a.projectors;
     m.direct_projection = !a.projection_via_router;
+    m.remote_reverse = !a.projection_per_step;
     m.tracker = a.tracker;
     m.pace = a.pace;
     m.edge.stale_after = a.stale_after;
@@ -174,7 +180,13 @@ pub fn run(a: RunArgs) -> Result<()> {
         "time per control action through the services: median {:.1} ms, mean {:.1} ms, p95 {:.1} ms, p99 {:.1} ms, max {:.1} ms ({} projection replicas)",
         t.median, t.mean, t.p95, t.p99, t.max, a.projectors
     );
-    if let Some(line) = petrel_sampler::remote_breakdown(&flight.sampler) {
+    for line in [
+        petrel_sampler::reverse_breakdown(&flight.sampler),
+        petrel_sampler::remote_breakdown(&flight.sampler),
+    ]
+    .into_iter()
+    .flatten()
+    {
         println!("{line}");
     }
     let dir = a.report.clone().unwrap_or_else(|| {

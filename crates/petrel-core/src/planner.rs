@@ -31,6 +31,14 @@ pub struct StageTimes {
 }
 
 impl StageTimes {
+    /// Adds `other`'s time to each stage.
+    pub fn add(&mut self, other: &StageTimes) {
+        self.denoise += other.denoise;
+        self.guidance += other.guidance;
+        self.projection += other.projection;
+        self.selection += other.selection;
+    }
+
     /// The median of each stage over `calls` (zero for none).
     pub fn medians(calls: &[StageTimes]) -> StageTimes {
         let median = |f: fn(&StageTimes) -> f64| {
@@ -112,6 +120,10 @@ pub enum PlannerError {
     Projection(#[from] ProjectionError),
     #[error("diffusion model: {0}")]
     Model(String),
+    /// A share of a reverse process (`diffusion::shard::ReverseJob`) that
+    /// does not fit the model or the settings it came with.
+    #[error("invalid reverse job: {0}")]
+    InvalidJob(String),
     /// The global guide cannot be built, or the goal cannot be reached.
     #[error("global guide: {0}")]
     Guide(crate::guide::GuideError),

@@ -124,15 +124,34 @@ pub fn build_with_projector(
     projector: Box<dyn Projector>,
 ) -> Result<Box<dyn Planner>, PlannerError> {
     #[cfg(feature = "diffusion")]
+    return build_distributed(name, config, projector, None);
+    #[cfg(not(feature = "diffusion"))]
+    {
+        let _ = projector;
+        build(name, config)
+    }
+}
+
+/// [`build_with_projector`], a diffusion planner's reverse process run
+/// through `executor` (the services' replicas) where one is given.
+#[cfg(feature = "diffusion")]
+pub fn build_distributed(
+    name: &str,
+    config: &PlannerConfig,
+    projector: Box<dyn Projector>,
+    executor: Option<Box<dyn crate::diffusion::shard::ReverseExecutor>>,
+) -> Result<Box<dyn Planner>, PlannerError> {
     if let Some(p) = crate::diffusion::presets::preset(kind(name, config)) {
         check_tables(config)?;
         let settings = config.settings(name, p)?;
         settings.validate()?;
-        return Ok(Box::new(crate::diffusion::planner::DiffusionPlanner::with_projector(
-            name, settings, projector,
-        )?));
+        let mut planner = crate::diffusion::planner::DiffusionPlanner::with_projector(name, settings, projector)?;
+        if let Some(e) = executor {
+            planner.set_executor(e);
+        }
+        return Ok(Box::new(planner));
     }
-    let _ = projector;
+    let _ = (projector, executor);
     build(name, config)
 }
 

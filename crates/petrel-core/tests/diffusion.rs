@@ -3,9 +3,10 @@
 //! D-SafeMPC plan is feasible.
 
 use petrel_core::collect::{collect, CollectSettings, Dataset};
-use petrel_core::diffusion::planner::{load_model, DiffusionPlanner};
+use petrel_core::diffusion::planner::{load_model, run_job, DiffusionPlanner};
 use petrel_core::diffusion::presets::{preset, DIFFUSION_PLANNERS};
 use petrel_core::diffusion::settings::DiffusionSettings;
+use petrel_core::diffusion::shard::{ReverseExecutor, ReverseJob, ShardOutcome};
 use petrel_core::diffusion::train::{train, TrainSettings};
 use petrel_core::diffusion::{DiffusionModel, ModelError};
 use petrel_core::planner::{Observation, Planner, PlannerError};
@@ -686,4 +687,135 @@ fn a_projector_that_loses_a_report_fails_the_call_instead_of_flying_it() {
         let e = planner.plan(&mission(2), &obs).expect_err("refused").to_string();
         assert!(e.contains("7 projections for 8 candidates"), "{name}: {e}");
     }
+}
+
+/// An executor that runs each planning call in shares of `size`
+/// candidates, each share on a projector of its own and one thread (as a
+/// replica would); it keeps the jobs it was given.
+struct Shares {
+    size: usize,
+    model: Arc<DiffusionModel>,
+    jobs: Arc<std::sync::Mutex<Vec<ReverseJob>>>,
+}
+
+impl ReverseExecutor for Shares {
+    fn run(
+        &mut self,
+        job: &ReverseJob,
+        _local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
+    ) -> Result<ShardOutcome, PlannerError> {
+        self.jobs.lock().unwrap().push(job.clone());
+        let mut parts = Vec::new();
+        for start in (0..job.rows).step_by(self.size) {
+            let share = job.share(start..(start + self.size).min(job.rows));
+            let mut projector = petrel_core::projection::StructuredProjector::new();
+            parts.push(run_job(&share, &self.model, &mut projector, None)?);
+        }
+        Ok(ShardOutcome::concat(parts))
+    }
+}
+
+#[test]
+fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
+    // The candidates run in shares of 3 (3 + 3 + 2), each on its own
+    // projector, give the plans the planner's own run of the batch gives,
+    // to the bit, over three replanning steps: D-SafeMPC in 2D and 3D, and
+    // DPCC-R (the other order of the steps).
+    for (dim, name) in [(2, "dsafempc"), (3, "dsafempc"), (2, "dpcc-r")] {
+        let model = Arc::new(load_model(dim, None).expect("the shipped model"));
+        let jobs = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let plans: Vec<Vec<_>> = [false, true]
+            .into_iter()
+            .map(|shared| {
+                let mut settings = preset(name).unwrap();
+                settings.projection_threads = 2;
+                settings.anytime.deadline_fraction = f64::INFINITY;
+                let mut p = DiffusionPlanner::new(name, settings).unwrap();
+                p.set_model(model.clone());
+                if shared {
+                    p.set_executor(Box::new(Shares {
+                        size: 3,
+                        model: model.clone(),
+                        jobs: jobs.clone(),
+                    }));
+                }
+                p.reset(7);
+                three_replans(&mut p, dim)
+                    .into_iter()
+                    .map(|p| (p.candidates, p.trajectory, p.safe))
+                    .collect()
+            })
+            .collect();
+        assert_eq!(
+            jobs.lock().unwrap().len(),
+            3,
+            "{name} {dim}D: every call went to the executor"
+        );
+        assert!(plans[0] == plans[1], "{name} {dim}D: the shares plan otherwise");
+    }
+}
+
+#[test]
+fn a_reverse_job_that_does_not_fit_is_refused_by_name() {
+    let model = Arc::new(load_model(2, None).expect("the shipped model"));
+    let jobs = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let mut settings = preset("dsafempc").unwrap();
+    settings.anytime.deadline_fraction = f64::INFINITY;
+    let mut p = DiffusionPlanner::new("dsafempc", settings).unwrap();
+    p.set_model(model.clone());
+    p.set_executor(Box::new(Shares {
+        size: 8,
+        model: model.clone(),
+        jobs: jobs.clone(),
+    }));
+    p.reset(1);
+    three_replans(&mut p, 2);
+    let job = jobs.lock().unwrap()[0].clone();
+    let run = |j: &ReverseJob| {
+        let mut projector = petrel_core::projection::StructuredProjector::new();
+        run_job(j, &model, &mut projector, None)
+            .expect_err("refused")
+            .to_string()
+    };
+    let mut other = job.clone();
+    other.model_sha256 = "0123456789abcdef".into();
+    let e = run(&other);
+    assert!(e.contains("0123456789ab") && e.contains("weights"), "{e}");
+    let mut short = job.share(0..2);
+    short.noise.pop();
+    let e = run(&short);
+    assert!(e.contains("noise"), "{e}");
+    let mut nan = job.share(0..2);
+    nan.x[3] = f32::NAN;
+    let e = run(&nan);
+    assert!(e.contains("not finite"), "{e}");
+    let mut wrong = job.share(0..1);
+    wrong.settings.horizon = 16;
+    let e = run(&wrong);
+    assert!(e.contains("H = 16"), "{e}");
+    // The job that fits runs.
+    let mut projector = petrel_core::projection::StructuredProjector::new();
+    let outcome = run_job(&job.share(2..5), &model, &mut projector, None).unwrap();
+    assert_eq!(outcome.rows(), 3);
+}
+
+#[test]
+fn a_geodesic_guided_call_is_not_sent() {
+    // Its cost-to-go stays with the planner: the executor is not asked.
+    let model = Arc::new(load_model(2, None).expect("the shipped model"));
+    let jobs = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let mut settings = preset("dsafempc").unwrap();
+    settings.guide.kind = petrel_core::global_guide::GuideKind::Geodesic;
+    settings.anytime.deadline_fraction = f64::INFINITY;
+    let mut p = DiffusionPlanner::new("dsafempc", settings).unwrap();
+    p.set_model(model.clone());
+    p.set_executor(Box::new(Shares {
+        size: 8,
+        model,
+        jobs: jobs.clone(),
+    }));
+    p.reset(1);
+    let plans = three_replans(&mut p, 2);
+    assert_eq!(plans.len(), 3);
+    assert!(jobs.lock().unwrap().is_empty());
 }

@@ -43,6 +43,10 @@ pub struct MissionConfig {
     /// The sampler reaches the replicas over direct links (the default),
     /// or only through the router ([`Services::direct_projection`]).
     pub direct_projection: bool,
+    /// The replicas run each call's whole reverse process for their share
+    /// of the candidates (the default), or one projection batch a denoising
+    /// step ([`petrel_sampler::SamplerConfig::remote_reverse`]).
+    pub remote_reverse: bool,
     pub tracker: TrackerKind,
     pub pace: Pace,
     pub edge: EdgeSettings,
@@ -98,6 +102,7 @@ impl MissionConfig {
             trial,
             projectors: 1,
             direct_projection: true,
+            remote_reverse: true,
             // The deployed tracker, as `petrel eval`'s default.
             tracker: TrackerKind::Associate,
             pace: Pace::Lockstep,
@@ -309,6 +314,7 @@ impl Services {
         let config = ProjectorConfig {
             id: id.to_string(),
             threads: threads.max(1),
+            model_dir: None,
         };
         let name = format!("projector-{id}");
         let session = if self.direct_projection {
@@ -415,6 +421,7 @@ impl Services {
         sampler.seed = m.seed;
         sampler.trial = m.trial;
         sampler.remote_projection = m.projectors > 0;
+        sampler.remote_reverse = m.remote_reverse;
         let handle = SamplerStatsHandle::default();
         self.samplers.retain(|(n, _)| n != &d);
         self.samplers.push((d, handle.clone()));

@@ -3,14 +3,26 @@
 //! the liveliness token `petrel/alive/projector/<id>`. Any number of replicas;
 //! the sampler shards each batch over the ones alive. The projection is the
 //! core's structured projector, the one the sampler runs locally.
+//!
+//! A replica also answers `petrel/svc/projector/<id>/reverse`
+//! (ReverseRequest -> ReverseReply): a share of a planning call's whole
+//! reverse process — the candidates denoised (it holds the shipped models),
+//! guided and projected at every step — one round trip a planning call
+//! instead of one a denoising step. The sampler draws the noise, so the
+//! share's numbers are the ones its own run would give.
 
 use anyhow::{Context, Result};
+use petrel_core::diffusion::model::DiffusionModel;
+use petrel_core::diffusion::planner::{load_model, run_job};
+use petrel_core::diffusion::shard::ReverseJob;
 use petrel_core::projection::{thread_pool, ParallelProjector, Projector};
 use petrel_msgs::{keys, pb, ProjectJob};
 use petrel_service::{announce, Shutdown, Stats, ZContext};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
+use zenoh::query::Query;
 use zenoh::{Session, Wait};
 
 #[derive(Clone, Debug)]
@@ -18,6 +30,93 @@ pub struct ProjectorConfig {
     pub id: String,
     /// Threads of this replica's projection pool.
     pub threads: usize,
+    /// Where the models for the reverse-process shares are (none: the
+    /// planner's default places, `PETREL_MODEL_DIR` first).
+    pub model_dir: Option<PathBuf>,
+}
+
+/// The models a replica runs reverse-process shares with, loaded once per
+/// dimension (a dimension with no model refuses its shares, and says so).
+#[derive(Default)]
+pub struct Models {
+    dir: Option<PathBuf>,
+    loaded: [Option<Result<Arc<DiffusionModel>, String>>; 2],
+}
+
+impl Models {
+    pub fn new(dir: Option<PathBuf>) -> Self {
+        Models {
+            dir,
+            loaded: [None, None],
+        }
+    }
+
+    /// The model for `dim` (2 or 3), loaded the first time it is asked for.
+    pub fn get(&mut self, dim: usize) -> Result<Arc<DiffusionModel>, String> {
+        let slot = match dim {
+            2 => 0,
+            3 => 1,
+            _ => return Err(format!("no {dim}D model")),
+        };
+        let dir = self.dir.clone();
+        self.loaded[slot]
+            .get_or_insert_with(|| {
+                load_model(dim, dir.as_ref())
+                    .map(Arc::new)
+                    .map_err(|e| format!("this replica has no {dim}D model: {e}"))
+            })
+            .clone()
+    }
+}
+
+/// Answers one reverse-process share (the pure part, tested without the
+/// network): the job checked against this replica's model, run on `pool`.
+pub fn answer_reverse(
+    models: &mut Models,
+    projector: &mut ParallelProjector,
+    pool: &rayon::ThreadPool,
+    request: &[u8],
+    stats: &Stats,
+) -> pb::ReverseReply {
+    let started = Instant::now();
+    let refuse = |header: Option<pb::Header>, why: String| {
+        tracing::warn!("refused a reverse-process share: {why}");
+        stats.add("refused_shares", 1.0);
+        pb::ReverseReply {
+            header,
+            error: why,
+            ..Default::default()
+        }
+    };
+    let req: pb::ReverseRequest = match petrel_msgs::decode(request) {
+        Ok(r) => r,
+        Err(e) => return refuse(None, e.to_string()),
+    };
+    let job = match ReverseJob::try_from(&req) {
+        Ok(j) => j,
+        Err(e) => return refuse(req.header, e.to_string()),
+    };
+    let model = match models.get(job.problem.dim) {
+        Ok(m) => m,
+        Err(e) => return refuse(req.header, e),
+    };
+    match run_job(&job, &model, projector, Some(pool)) {
+        Ok(outcome) => {
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            stats.add("shares", 1.0);
+            stats.add("share_candidates", job.rows as f64);
+            stats.add("share_ms", ms);
+            stats.set("last_ms", ms);
+            petrel_msgs::reverse_reply(req.header, &outcome, ms)
+        }
+        Err(e) => refuse(req.header, e.to_string()),
+    }
+}
+
+/// A query of either of the replica's queryables.
+enum Request {
+    Project(Query),
+    Reverse(Query),
 }
 
 /// Answers one request (the pure part, tested without the network).
@@ -63,10 +162,25 @@ pub async fn run(session: Session, config: ProjectorConfig, shutdown: Shutdown) 
     let stats = Stats::default();
     stats.set_state("ready", "");
     let key = keys::projector(&config.id);
-    let queryable = session
+    let reverse_key = keys::reverse(&config.id);
+    // Both queryables hand their queries to one channel, which the
+    // projection thread takes them from in order.
+    let (tx, requests) = mpsc::channel();
+    let project_tx = tx.clone();
+    let _queryable = session
         .declare_queryable(key.clone())
+        .callback(move |q| {
+            let _ = project_tx.send(Request::Project(q));
+        })
         .await
         .zctx(|| format!("declaring the projection queryable {key}"))?;
+    let _reverse = session
+        .declare_queryable(reverse_key.clone())
+        .callback(move |q| {
+            let _ = tx.send(Request::Reverse(q));
+        })
+        .await
+        .zctx(|| format!("declaring the reverse-process queryable {reverse_key}"))?;
     let _presence = announce(
         &session,
         "projector",
@@ -83,8 +197,8 @@ pub async fn run(session: Session, config: ProjectorConfig, shutdown: Shutdown) 
     // wake-up on the way (a `spawn_blocking` per request cost two).
     let stop = Arc::new(AtomicBool::new(false));
     let mut worker = {
-        let (stop, stats, threads) = (stop.clone(), stats.clone(), config.threads);
-        tokio::task::spawn_blocking(move || serve_requests(queryable, key, threads, &stats, &stop))
+        let (stop, stats, config) = (stop.clone(), stats.clone(), config.clone());
+        tokio::task::spawn_blocking(move || serve_requests(requests, &config, &stats, &stop))
     };
     // Until shutdown, or until the queryable closes under the loop.
     tokio::select! {
@@ -97,31 +211,46 @@ pub async fn run(session: Session, config: ProjectorConfig, shutdown: Shutdown) 
     Ok(())
 }
 
-/// The projection loop: until `stop`, answers every query of `queryable`.
-fn serve_requests(
-    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
-    key: String,
-    threads: usize,
-    stats: &Stats,
-    stop: &AtomicBool,
-) {
+/// The projection loop: until `stop`, answers every query handed over.
+fn serve_requests(requests: mpsc::Receiver<Request>, config: &ProjectorConfig, stats: &Stats, stop: &AtomicBool) {
     // The loop runs on one of the projector's own pool threads: a batch's
     // projections then start there, and the other threads join in, instead
     // of this thread handing each batch to the pool and sleeping until it
     // is done (two wake-ups a batch, as the planner's call had).
-    let pool = thread_pool(threads);
+    let pool = thread_pool(config.threads);
     let mut projector = ParallelProjector::on_pool(pool.clone());
+    let mut models = Models::new(config.model_dir.clone());
+    let reply = |query: &Query, key: String, bytes: Vec<u8>| {
+        if let Err(e) = query.reply(key, bytes).wait() {
+            tracing::warn!("could not send a reply: {e}");
+        }
+    };
+    let (key, reverse_key) = (keys::projector(&config.id), keys::reverse(&config.id));
+    let on = pool.clone();
     pool.install(move || {
         while !stop.load(Ordering::Relaxed) {
-            let query = match queryable.recv_timeout(Duration::from_millis(100)) {
-                Ok(Some(q)) => q,
-                Ok(None) => continue,
-                Err(_) => break,
+            let request = match requests.recv_timeout(Duration::from_millis(100)) {
+                Ok(r) => r,
+                Err(mpsc::RecvTimeoutError::Timeout) => continue,
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
             };
-            let bytes = query.payload().map(|p| p.to_bytes());
-            let reply = answer(&mut projector, bytes.as_deref().unwrap_or_default(), stats);
-            if let Err(e) = query.reply(key.clone(), petrel_msgs::encode(&reply)).wait() {
-                tracing::warn!("could not send a projection reply: {e}");
+            match request {
+                Request::Project(query) => {
+                    let bytes = query.payload().map(|p| p.to_bytes());
+                    let answer = answer(&mut projector, bytes.as_deref().unwrap_or_default(), stats);
+                    reply(&query, key.clone(), petrel_msgs::encode(&answer));
+                }
+                Request::Reverse(query) => {
+                    let bytes = query.payload().map(|p| p.to_bytes());
+                    let answer = answer_reverse(
+                        &mut models,
+                        &mut projector,
+                        &on,
+                        bytes.as_deref().unwrap_or_default(),
+                        stats,
+                    );
+                    reply(&query, reverse_key.clone(), petrel_msgs::encode(&answer));
+                }
             }
         }
     })

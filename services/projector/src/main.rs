@@ -4,9 +4,11 @@ use petrel_projector::{run, ProjectorConfig};
 use petrel_service::{serve, ZenohArgs};
 
 /// Petrel MPC projection replica: answers petrel/svc/projector/<id> (a
-/// ProjectRequest of candidates, a ProjectReply of projections) and announces
-/// itself with the liveliness token petrel/alive/projector/<id>. Run any
-/// number, each with its own --id.
+/// ProjectRequest of candidates, a ProjectReply of projections) and
+/// petrel/svc/projector/<id>/reverse (a ReverseRequest: a share of a planning
+/// call's candidates denoised, guided and projected through every step with
+/// the shipped model), and announces itself with the liveliness token
+/// petrel/alive/projector/<id>. Run any number, each with its own --id.
 #[derive(Parser)]
 #[command(version)]
 struct Args {
@@ -16,6 +18,10 @@ struct Args {
     /// Projection threads of this replica [default: the machine's cores].
     #[arg(long)]
     threads: Option<usize>,
+    /// Directory of the models (petrel-2d.json, petrel-3d.json) for the
+    /// reverse-process shares [default: $PETREL_MODEL_DIR, assets/models, models/ beside the binary].
+    #[arg(long)]
+    model_dir: Option<std::path::PathBuf>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -34,6 +40,10 @@ fn main() -> anyhow::Result<()> {
     let threads = a
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let config = ProjectorConfig { id, threads };
+    let config = ProjectorConfig {
+        id,
+        threads,
+        model_dir: a.model_dir,
+    };
     serve(&a.zenoh, |s, stop| run(s, config, stop))
 }

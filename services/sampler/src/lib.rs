@@ -13,8 +13,9 @@
 //! the state's sequence number.
 
 use anyhow::{anyhow, Result};
+use petrel_core::diffusion::shard::{ReverseExecutor, ReverseJob, ShardOutcome};
 use petrel_core::eval::planner_seed;
-use petrel_core::planner::{Observation, Planner};
+use petrel_core::planner::{Observation, Planner, PlannerError};
 use petrel_core::prediction::ObstacleForecast;
 use petrel_core::problem::{MissionSpec, PlanningProblem};
 use petrel_core::projection::{
@@ -61,6 +62,12 @@ pub struct SamplerConfig {
     pub trial: u64,
     /// Shard projections over the live replicas (else all local).
     pub remote_projection: bool,
+    /// With `remote_projection`: each call's candidates go to the replicas
+    /// whole, every denoising step run there (one round trip a call); false:
+    /// one projection batch a denoising step goes to them. A geodesic-guided
+    /// call (its cost-to-go is not sent) and the evasive fallback take the
+    /// per-step path either way.
+    pub remote_reverse: bool,
     /// How long one shard may take before the local projection redoes it.
     pub projection_deadline: Duration,
     /// Threads of the local (fallback) projection.
@@ -81,6 +88,7 @@ impl SamplerConfig {
             seed: 0,
             trial: 0,
             remote_projection: true,
+            remote_reverse: true,
             projection_deadline: Duration::from_millis(250),
             local_threads: 2,
             forecast_wait: Duration::from_millis(200),
@@ -88,26 +96,18 @@ impl SamplerConfig {
     }
 }
 
-/// A projector that shards each batch over the projection replicas alive on
-/// the bus (`petrel/alive/projector/<id>`, found through a liveliness
-/// subscriber), under a deadline, and projects locally what does not come
-/// back in time. A remote report is only taken as safe when its trajectory
-/// passes the core's own check of the true constraints here.
-pub struct RemoteProjector {
-    session: Session,
-    drone: String,
+/// The projection replicas alive on the bus (`petrel/alive/projector/<id>`,
+/// followed through a liveliness subscriber); clones share one subscriber.
+#[derive(Clone)]
+pub struct Replicas {
     live: Arc<Mutex<BTreeSet<String>>>,
-    /// Replicas that missed a deadline are skipped until this time.
-    suspended: HashMap<String, Instant>,
-    local: ParallelProjector,
-    deadline: Duration,
-    stats: Stats,
-    seq: u64,
-    _liveliness: zenoh::pubsub::Subscriber<()>,
+    _liveliness: Arc<zenoh::pubsub::Subscriber<()>>,
 }
 
-impl RemoteProjector {
-    pub fn new(session: &Session, drone: &str, deadline: Duration, local_threads: usize, stats: Stats) -> Result<Self> {
+impl Replicas {
+    /// Follows the replicas' liveliness tokens (`projectors` in `stats`
+    /// counts the live ones).
+    pub fn watch(session: &Session, stats: &Stats) -> Result<Self> {
         let live = Arc::new(Mutex::new(BTreeSet::new()));
         let (l, st) = (live.clone(), stats.clone());
         let sub = session
@@ -133,28 +133,75 @@ impl RemoteProjector {
             })
             .wait()
             .zctx(|| "subscribing to the projectors' liveliness".into())?;
-        Ok(RemoteProjector {
+        Ok(Replicas {
+            live,
+            _liveliness: Arc::new(sub),
+        })
+    }
+
+    /// The live replicas but those `suspended` (which forgets the
+    /// suspensions that have ended).
+    fn usable(&self, suspended: &mut HashMap<String, Instant>) -> Vec<String> {
+        let now = Instant::now();
+        suspended.retain(|_, until| *until > now);
+        let live = self.live.lock().unwrap_or_else(|p| p.into_inner());
+        live.iter().filter(|id| !suspended.contains_key(*id)).cloned().collect()
+    }
+}
+
+/// A projector that shards each batch over the projection replicas alive on
+/// the bus, under a deadline, and projects locally what does not come
+/// back in time. A remote report is only taken as safe when its trajectory
+/// passes the core's own check of the true constraints here.
+pub struct RemoteProjector {
+    session: Session,
+    drone: String,
+    replicas: Replicas,
+    /// Replicas that missed a deadline are skipped until this time.
+    suspended: HashMap<String, Instant>,
+    local: ParallelProjector,
+    deadline: Duration,
+    stats: Stats,
+    seq: u64,
+}
+
+impl RemoteProjector {
+    pub fn new(session: &Session, drone: &str, deadline: Duration, local_threads: usize, stats: Stats) -> Result<Self> {
+        let replicas = Replicas::watch(session, &stats)?;
+        Ok(Self::with_replicas(
+            session,
+            drone,
+            replicas,
+            deadline,
+            local_threads,
+            stats,
+        ))
+    }
+
+    /// The projector over replicas already followed.
+    pub fn with_replicas(
+        session: &Session,
+        drone: &str,
+        replicas: Replicas,
+        deadline: Duration,
+        local_threads: usize,
+        stats: Stats,
+    ) -> Self {
+        RemoteProjector {
             session: session.clone(),
             drone: drone.into(),
-            live,
+            replicas,
             suspended: HashMap::new(),
             local: ParallelProjector::new(local_threads),
             deadline,
             stats,
             seq: 0,
-            _liveliness: sub,
-        })
+        }
     }
 
     /// The replicas to use now.
     fn replicas(&mut self) -> Vec<String> {
-        let now = Instant::now();
-        self.suspended.retain(|_, until| *until > now);
-        let live = self.live.lock().unwrap_or_else(|p| p.into_inner());
-        live.iter()
-            .filter(|id| !self.suspended.contains_key(*id))
-            .cloned()
-            .collect()
+        self.replicas.usable(&mut self.suspended)
     }
 
     /// Waits for one shard's reply and checks it.
@@ -380,6 +427,164 @@ struct InFlight {
         std::ops::Range<usize>,
         Result<zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>, String>,
     )>,
+}
+
+/// The reverse-process executor of the services: each planning call's
+/// candidates sharded over the live replicas, each share sent whole
+/// (`petrel/svc/projector/<id>/reverse`: every denoising step of its
+/// candidates runs on the replica, one round trip a call), and what does
+/// not come back in time, or comes back wrong, run here. Every remote
+/// verdict of safe is checked again here on the true constraints.
+pub struct RemoteReverse {
+    session: Session,
+    drone: String,
+    replicas: Replicas,
+    suspended: HashMap<String, Instant>,
+    /// How long past the call's deadline a share may take (with no
+    /// deadline: past this many times the steps).
+    grace: Duration,
+    stats: Stats,
+    seq: u64,
+}
+
+impl RemoteReverse {
+    pub fn new(session: &Session, drone: &str, replicas: Replicas, grace: Duration, stats: Stats) -> Self {
+        RemoteReverse {
+            session: session.clone(),
+            drone: drone.into(),
+            replicas,
+            suspended: HashMap::new(),
+            grace,
+            stats,
+            seq: 0,
+        }
+    }
+
+    /// Waits for one share's reply and checks it.
+    fn receive(
+        &self,
+        replies: &zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>,
+        until: Instant,
+        share: &ReverseJob,
+    ) -> Result<ShardOutcome, ShardError> {
+        let left = until.saturating_duration_since(Instant::now());
+        let reply = match replies.recv_timeout(left) {
+            Ok(Some(r)) => r,
+            Ok(None) => return Err(ShardError::Deadline),
+            Err(e) => return Err(ShardError::NoReply(e.to_string())),
+        };
+        let sample = reply
+            .result()
+            .map_err(|e| ShardError::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()))?;
+        let received = Instant::now();
+        let m: pb::ReverseReply = petrel_msgs::decode(&sample.payload().to_bytes())?;
+        if !m.error.is_empty() {
+            return Err(ShardError::Refused(m.error));
+        }
+        if m.compute_ms.is_finite() && m.compute_ms >= 0.0 {
+            self.stats.add("reverse_replica_ms", m.compute_ms);
+        }
+        let mut outcome = petrel_msgs::reverse_outcome(&m, &share.problem, share.rows, share.len())?;
+        let tolerance = share.settings.projection.feasibility_tolerance;
+        for (safe, last) in outcome.safe.iter_mut().zip(&outcome.last) {
+            let verified = last
+                .as_ref()
+                .is_some_and(|t| true_violation(&share.problem, t, true) <= tolerance);
+            if *safe && !verified {
+                self.stats.add("remote_unverified", 1.0);
+                *safe = false;
+            }
+        }
+        self.stats
+            .add("reverse_check_ms", received.elapsed().as_secs_f64() * 1e3);
+        Ok(outcome)
+    }
+}
+
+impl ReverseExecutor for RemoteReverse {
+    fn run(
+        &mut self,
+        job: &ReverseJob,
+        local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
+    ) -> Result<ShardOutcome, PlannerError> {
+        let replicas = self.replicas.usable(&mut self.suspended);
+        if replicas.is_empty() || job.is_empty() {
+            self.stats.add("local_calls", 1.0);
+            return local(job);
+        }
+        let started = Instant::now();
+        let until = match job.deadline {
+            Some(d) => d.max(started) + self.grace,
+            None => started + self.grace * job.settings.steps.max(1) as u32,
+        };
+        let n = replicas.len().min(job.rows);
+        let mut pending = Vec::with_capacity(n);
+        for (k, id) in replicas.iter().take(n).enumerate() {
+            let share = job.share(k * job.rows / n..(k + 1) * job.rows / n);
+            self.seq += 1;
+            let request = petrel_msgs::reverse_request(petrel_msgs::header(&self.drone, self.seq, 0.0), &share);
+            let sent = self
+                .session
+                .get(keys::reverse(id))
+                .payload(petrel_msgs::encode(&request))
+                .consolidation(zenoh::query::ConsolidationMode::None)
+                .timeout(until.saturating_duration_since(started))
+                .wait()
+                .map_err(|e| e.to_string());
+            pending.push((id.clone(), share, sent));
+        }
+        let sent_at = Instant::now();
+        self.stats.add("reverse_calls", 1.0);
+        self.stats
+            .add("reverse_send_ms", (sent_at - started).as_secs_f64() * 1e3);
+        let mut parts = Vec::with_capacity(n);
+        for (id, share, sent) in pending {
+            let got = match &sent {
+                Ok(replies) => self.receive(replies, until, &share),
+                Err(e) => Err(ShardError::NotSent(e.clone())),
+            };
+            match got {
+                Ok(outcome) => {
+                    self.stats.add("reverse_shares", 1.0);
+                    parts.push(outcome);
+                }
+                Err(why) => {
+                    tracing::warn!(
+                        "projector {id}: {:#}; running its {} candidates here",
+                        anyhow::Error::from(why),
+                        share.rows
+                    );
+                    self.stats.add("fallback_shares", 1.0);
+                    self.suspended.insert(id, Instant::now() + Duration::from_secs(1));
+                    parts.push(local(&share)?);
+                }
+            }
+        }
+        self.stats.add("reverse_call_ms", sent_at.elapsed().as_secs_f64() * 1e3);
+        Ok(ShardOutcome::concat(parts))
+    }
+}
+
+/// Where the remote reverse calls' time went, per call (`petrel run` prints
+/// it); None when no call went to a replica.
+pub fn reverse_breakdown(c: &std::collections::BTreeMap<String, f64>) -> Option<String> {
+    let n = c.get("reverse_calls").copied().unwrap_or(0.0);
+    if n < 1.0 {
+        return None;
+    }
+    let per = |k: &str| c.get(k).copied().unwrap_or(0.0) / n;
+    let (call, check, replica) = (
+        per("reverse_call_ms"),
+        per("reverse_check_ms"),
+        per("reverse_replica_ms"),
+    );
+    Some(format!(
+        "remote reverse process, per call ({n:.0} calls, {:.1} shares a call): {:.2} ms to build and send the shares, {:.2} ms from then until the replies were taken (the replicas ran {replica:.2} ms, summed; {:.2} ms on the way or in the queues with one share), {check:.2} ms to decode and check them",
+        per("reverse_shares") + per("fallback_shares"),
+        per("reverse_send_ms"),
+        call - check,
+        (call - check - replica).max(0.0),
+    ))
 }
 
 /// Where a remote projection batch's time went, per batch, from the
@@ -617,14 +822,25 @@ pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdow
     let d = config.drone.clone();
     let dim = config.mission.dim;
     let mut planner = if config.remote_projection {
-        let remote = RemoteProjector::new(
+        let replicas = Replicas::watch(&session, &stats)?;
+        let remote = RemoteProjector::with_replicas(
             &session,
             &d,
+            replicas.clone(),
             config.projection_deadline,
             config.local_threads,
             stats.clone(),
-        )?;
-        registry::build_with_projector(&config.planner, &config.planner_config, Box::new(remote))?
+        );
+        let reverse = config.remote_reverse.then(|| {
+            Box::new(RemoteReverse::new(
+                &session,
+                &d,
+                replicas,
+                config.projection_deadline,
+                stats.clone(),
+            )) as Box<dyn ReverseExecutor>
+        });
+        registry::build_distributed(&config.planner, &config.planner_config, Box::new(remote), reverse)?
     } else {
         registry::build(&config.planner, &config.planner_config)?
     };

@@ -40,6 +40,11 @@ struct Args {
     /// Project locally only (no replicas).
     #[arg(long)]
     local_projection: bool,
+    /// Send the replicas one projection batch a denoising step instead of
+    /// each planning call's candidates whole (every step run on the replica,
+    /// one round trip a call).
+    #[arg(long)]
+    projection_per_step: bool,
     /// Milliseconds a replica may take for its shard.
     #[arg(long, default_value_t = 250)]
     deadline_ms: u64,
@@ -69,6 +74,7 @@ fn main() -> anyhow::Result<()> {
     config.seed = a.seed;
     config.trial = a.trial;
     config.remote_projection = !a.local_projection;
+    config.remote_reverse = !a.projection_per_step;
     config.projection_deadline = Duration::from_millis(a.deadline_ms.max(1));
     // Fail on a bad planner name or setting before touching the bus.
     petrel_core::registry::build(&config.planner, &config.planner_config)?;

@@ -17,6 +17,7 @@ pub mod presets;
 pub mod schedule;
 pub mod select;
 pub mod settings;
+pub mod shard;
 pub mod train;
 
 pub use frame::{Frame, Layout, Normalizer};

@@ -16,6 +16,7 @@ use super::model::DiffusionModel;
 use super::schedule::{CosineSchedule, ReverseStep};
 use super::select::{select, Candidates};
 use super::settings::{DiffusionSettings, ProjectionMode, Selection};
+use super::shard::{draw_noise, ReverseExecutor, ReverseJob, ShardOutcome};
 use crate::anytime;
 use crate::global_guide::{reach, subgoal, GeodesicGuide};
 use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
@@ -87,8 +88,8 @@ pub struct DiffusionPlanner {
     name: String,
     settings: DiffusionSettings,
     models: [Option<Arc<DiffusionModel>>; 2],
+    /// The noise schedule (the noise of each call is drawn before it runs).
     schedule: CosineSchedule,
-    guidance: Option<Box<dyn Guide>>,
     projector: Box<dyn Projector>,
     /// Threads for the denoiser's batch and the guidance of the candidates
     /// (`projection_threads` of them; none when that is 1), the same pool as
@@ -106,6 +107,9 @@ pub struct DiffusionPlanner {
     home: Option<Arc<rayon::ThreadPool>>,
     rng: ChaCha8Rng,
     previous: Option<Trajectory>,
+    /// Where the reverse process runs (none: here; the services' remote
+    /// executor sends it to the projection replicas).
+    executor: Option<Box<dyn ReverseExecutor>>,
     /// The cached cost-to-go of the global guide (`guide.kind = "geodesic"`).
     geodesic: GeodesicGuide,
 }
@@ -145,7 +149,6 @@ impl DiffusionPlanner {
         Ok(DiffusionPlanner {
             name: name.to_string(),
             schedule: CosineSchedule::new(settings.steps),
-            guidance: guidance::from_settings(&settings),
             settings,
             models: [None, None],
             projector,
@@ -153,6 +156,7 @@ impl DiffusionPlanner {
             home,
             rng: ChaCha8Rng::seed_from_u64(0),
             previous: None,
+            executor: None,
             geodesic: GeodesicGuide::default(),
         })
     }
@@ -161,6 +165,11 @@ impl DiffusionPlanner {
     pub fn set_model(&mut self, model: Arc<DiffusionModel>) {
         let slot = if model.layout().dim == 2 { 0 } else { 1 };
         self.models[slot] = Some(model);
+    }
+
+    /// Runs the reverse process through `executor` (the services').
+    pub fn set_executor(&mut self, executor: Box<dyn ReverseExecutor>) {
+        self.executor = Some(executor);
     }
 
     pub fn settings(&self) -> &DiffusionSettings {
@@ -224,16 +233,6 @@ fn predict_eps_split(
     Ok(eps)
 }
 
-/// `x += sigma z`, `z ~ N(0, I)`.
-fn add_noise(x: &mut [f32], sigma: f64, rng: &mut ChaCha8Rng) {
-    if sigma > 0.0 {
-        for v in x.iter_mut() {
-            let z: f64 = StandardNormal.sample(rng);
-            *v += (sigma * z) as f32;
-        }
-    }
-}
-
 /// `b` candidates in `n` lanes of consecutive rows, as even as can be.
 fn lanes(b: usize, n: usize) -> Vec<Range<usize>> {
     let n = n.clamp(1, b.max(1));
@@ -283,7 +282,8 @@ struct ReverseProcess<'a> {
     guidance: Option<&'a dyn Guide>,
     projector: &'a mut dyn Projector,
     pool: Option<&'a rayon::ThreadPool>,
-    rng: &'a mut ChaCha8Rng,
+    /// Every step's re-noising of the job's rows ([`draw_noise`]).
+    noise: &'a [f32],
     model: &'a DiffusionModel,
     problem: &'a PlanningProblem,
     codec: Codec<'a>,
@@ -328,7 +328,7 @@ impl ReverseProcess<'_> {
         for rows in lanes {
             begun.push(Some(self.begin(k, rows.clone())?));
         }
-        let mut projected_last = vec![false; self.s.candidates];
+        let mut projected_last = vec![false; self.record.safe.len()];
         let mut at_deadline = false;
         for i in (1..=k).rev() {
             for (lane, rows) in begun.iter_mut().zip(lanes) {
@@ -440,7 +440,7 @@ impl ReverseProcess<'_> {
 
     /// Predict: the predicted noise and, from it, the clean estimate of every candidate.
     fn predict(&mut self, step: &ReverseStep) -> Result<(Vec<f32>, Vec<f32>), PlannerError> {
-        let (pool, model, x, cond, b) = (self.pool, self.model, &self.x, &self.cond, self.s.candidates);
+        let (pool, model, x, cond, b) = (self.pool, self.model, &self.x, &self.cond, self.record.safe.len());
         self.times.time(Stage::Denoise, || {
             let eps =
                 predict_eps_split(pool, model, x, step.i, cond, b).map_err(|e| PlannerError::Model(e.to_string()))?;
@@ -592,46 +592,138 @@ impl ReverseProcess<'_> {
     }
 
     /// Re-noise: `x_{i-1} = update + sigma_i z`, the current position in-painted.
-    /// Of the sample vectors' `values` (whole candidates).
+    /// Of the sample vectors' `values` (whole candidates); `sigma_i z` drawn
+    /// before the call ([`draw_noise`]).
     fn renoise(&mut self, step: &ReverseStep, values: Range<usize>) {
         let sigma = self.s.sampler.noise_std(step, self.s.noise_scale);
+        let block = (self.s.steps - step.i) * self.x.len();
+        let noise = &self.noise[block + values.start..block + values.end];
         self.times.time(Stage::Guidance, || {
-            add_noise(&mut self.x[values.clone()], sigma, self.rng);
+            if sigma > 0.0 {
+                for (v, z) in self.x[values.clone()].iter_mut().zip(noise) {
+                    *v += *z;
+                }
+            }
             self.codec.inpaint_batch(&mut self.x[values]);
         });
     }
 
-    /// The candidates in the world after the last step, and which are safe:
-    /// the last projection of each whose last step projected
-    /// (`projected_last`); otherwise the decoded sample with `p_0` the
-    /// measured position, judged by what flying its controls does.
-    fn finish(self, projected_last: &[bool], position: &[f64]) -> (Vec<Trajectory>, ProjectionRecord, StageTimes) {
-        let ReverseProcess {
-            s,
-            problem,
-            codec,
-            x,
-            mut record,
-            mut times,
-            ..
-        } = self;
-        let candidates = times.time(Stage::Selection, || {
-            let mut candidates = codec.decode_batch(&x);
-            for (c, t) in candidates.iter_mut().enumerate() {
-                if projected_last[c] {
-                    if let Some(p) = record.last[c].take() {
-                        *t = p;
-                    }
-                    continue;
-                }
-                t.positions[..position.len()].copy_from_slice(position);
-                let roll = Trajectory::from_controls(position, t.controls.clone(), t.dt);
-                record.safe[c] = true_violation(problem, &roll, true) <= s.projection.feasibility_tolerance;
-            }
-            candidates
-        });
-        (candidates, record, times)
+    /// The job's outcome: each candidate's last sample and what its
+    /// projections said.
+    fn outcome(self, projected_last: Vec<bool>, at_deadline: bool) -> ShardOutcome {
+        ShardOutcome {
+            x: self.x,
+            distance: self.record.distance,
+            safe: self.record.safe,
+            last: self.record.last,
+            projected_last,
+            at_deadline,
+            times: self.times,
+        }
     }
+}
+
+/// The candidates in the world after the reverse process, and which are
+/// safe: the last projection of each whose last step projected
+/// (`projected_last`); otherwise the decoded sample with `p_0` the measured
+/// position, judged by what flying its controls does.
+fn finish(
+    s: &DiffusionSettings,
+    problem: &PlanningProblem,
+    codec: &Codec,
+    outcome: &mut ShardOutcome,
+    position: &[f64],
+) -> Vec<Trajectory> {
+    let mut candidates = codec.decode_batch(&outcome.x);
+    for (c, t) in candidates.iter_mut().enumerate() {
+        if outcome.projected_last[c] {
+            if let Some(p) = outcome.last[c].take() {
+                *t = p;
+            }
+            continue;
+        }
+        t.positions[..position.len()].copy_from_slice(position);
+        let roll = Trajectory::from_controls(position, t.controls.clone(), t.dt);
+        outcome.safe[c] = true_violation(problem, &roll, true) <= s.projection.feasibility_tolerance;
+    }
+    candidates
+}
+
+/// The reverse process of `job` (the planning call's candidates, or a share
+/// of them) with `model`, projecting through `projector`, the denoiser's
+/// rows and the guidance over `pool`'s threads: the planner runs its whole
+/// batch through this, a projection replica the share it is sent. Checks
+/// the job against the model first (a typed error names what is wrong).
+pub fn run_job(
+    job: &ReverseJob,
+    model: &DiffusionModel,
+    projector: &mut dyn Projector,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<ShardOutcome, PlannerError> {
+    let s = &job.settings;
+    let layout = model.layout();
+    if job.model_sha256 != model.manifest.weights_sha256 {
+        return Err(PlannerError::InvalidJob(format!(
+            "drawn for the model with weights {}, this one has {}",
+            short(&job.model_sha256),
+            short(&model.manifest.weights_sha256)
+        )));
+    }
+    if layout.horizon != s.horizon || model.manifest.diffusion_steps != s.steps {
+        return Err(PlannerError::InvalidJob(format!(
+            "the model has H = {}, K = {}; the job's settings H = {}, K = {}",
+            layout.horizon, model.manifest.diffusion_steps, s.horizon, s.steps
+        )));
+    }
+    job.check(layout.len(), layout.dim)?;
+    let schedule = CosineSchedule::new(s.steps);
+    let guidance = guidance::from_settings(s);
+    let codec = Codec::new(model, Frame::new(&job.position, &job.target), job.dt);
+    let b = job.rows;
+    let mut run = ReverseProcess {
+        s,
+        schedule: &schedule,
+        guidance: guidance.as_deref(),
+        projector,
+        pool,
+        noise: &job.noise,
+        model,
+        problem: &job.problem,
+        cond: codec.condition(&job.target, b),
+        codec,
+        x: job.x.clone(),
+        record: ProjectionRecord {
+            distance: vec![0.0; b],
+            safe: vec![false; b],
+            last: vec![None; b],
+        },
+        times: StageTimes::default(),
+        deadline: job.deadline,
+    };
+    let (projected_last, at_deadline) = if s.project_clean_estimate {
+        run.run_lanes(&lanes(b, s.lanes))?
+    } else {
+        let mut projected_last = false;
+        let mut at_deadline = false;
+        for i in (1..=s.steps).rev() {
+            // Anytime: past the deadline, once every candidate has a
+            // projection (the planners that project), stop and select
+            // among the last projections.
+            if anytime::past(run.deadline) && run.has_projections(0..b) {
+                at_deadline = true;
+                projected_last = true;
+                break;
+            }
+            projected_last = run.step(i)?;
+        }
+        (vec![projected_last; b], at_deadline)
+    };
+    Ok(run.outcome(projected_last, at_deadline))
+}
+
+/// The first characters of a hash, for messages.
+fn short(sha: &str) -> &str {
+    &sha[..sha.len().min(12)]
 }
 
 impl Planner for DiffusionPlanner {
@@ -686,53 +778,47 @@ impl DiffusionPlanner {
         };
         let b = s.candidates;
         let codec = Codec::new(&model, Frame::new(obs.position, &target), mission.dt);
-        let mut x: Vec<f32> = (0..b * codec.layout.len())
+        let d = codec.layout.len();
+        let mut x: Vec<f32> = (0..b * d)
             .map(|_| {
                 let z: f64 = StandardNormal.sample(&mut self.rng);
                 z as f32
             })
             .collect();
         codec.inpaint_batch(&mut x);
-        let mut run = ReverseProcess {
-            s,
-            schedule: &self.schedule,
-            guidance: self.guidance.as_deref(),
-            projector: self.projector.as_mut(),
-            pool: self.pool.as_deref(),
-            rng: &mut self.rng,
-            model: &model,
-            problem: &problem,
-            cond: codec.condition(&target, b),
-            codec,
+        let deadline = s.anytime.deadline(started, mission.dt);
+        let job = ReverseJob {
+            settings: s.clone(),
+            problem,
+            position: obs.position.to_vec(),
+            target,
+            dt: mission.dt,
+            first: 0,
+            rows: b,
             x,
-            record: ProjectionRecord {
-                distance: vec![0.0; b],
-                safe: vec![false; b],
-                last: vec![None; b],
-            },
-            times,
-            deadline: s.anytime.deadline(started, mission.dt),
+            noise: draw_noise(&mut self.rng, s, &self.schedule, b, d),
+            deadline,
+            model_sha256: model.manifest.weights_sha256.clone(),
         };
-        let (projected_last, mut at_deadline) = if s.project_clean_estimate {
-            run.run_lanes(&lanes(b, s.lanes))?
-        } else {
-            let mut projected_last = false;
-            let mut at_deadline = false;
-            for i in (1..=s.steps).rev() {
-                // Anytime: past the deadline, once every candidate has a
-                // projection (the planners that project), stop and select
-                // among the last projections.
-                if anytime::past(run.deadline) && run.has_projections(0..b) {
-                    at_deadline = true;
-                    projected_last = true;
-                    break;
-                }
-                projected_last = run.step(i)?;
-            }
-            (vec![projected_last; b], at_deadline)
+        let (projector, pool) = (self.projector.as_mut(), self.pool.as_deref());
+        let mut local = |job: &ReverseJob| run_job(job, &model, &mut *projector, pool);
+        let mut outcome = match self.executor.as_mut() {
+            Some(e) if job.portable() => e.run(&job, &mut local)?,
+            _ => local(&job)?,
         };
-        let deadline = run.deadline;
-        let (candidates, record, mut times) = run.finish(&projected_last, obs.position);
+        if outcome.rows() != b {
+            return Err(PlannerError::InvalidJob(format!(
+                "{} candidates came back of {b}",
+                outcome.rows()
+            )));
+        }
+        let ReverseJob { problem, .. } = job;
+        times.add(&outcome.times);
+        let mut at_deadline = outcome.at_deadline;
+        let candidates = times.time(Stage::Selection, || {
+            finish(s, &problem, &codec, &mut outcome, obs.position)
+        });
+        let record = outcome;
         let chosen = times.time(Stage::Selection, || {
             let previous = (s.selection == Selection::ClosestToPrevious)
                 .then(|| self.previous.as_ref().map(|p| p.shifted(obs.position)))

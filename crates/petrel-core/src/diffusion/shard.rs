@@ -1,0 +1,214 @@
+//! A share of one planning call's reverse process, as plain data: what a
+//! worker needs to run the denoising steps of some of the call's candidates
+//! (their starting noise, every step's noise, the problem, the settings),
+//! and what it gives back (the candidates' last samples and what their
+//! projections said). The planner runs its whole batch as one such job
+//! (`planner::run_job`); a [`ReverseExecutor`] may send shares of it to
+//! other machines instead (the services' projection replicas), so that a
+//! remote candidate costs one round trip per planning call, not one per
+//! denoising step. Each candidate is computed on its own from its own rows
+//! of the job, so a share gives the numbers the whole batch gives its rows.
+
+use super::schedule::{CosineSchedule, ReverseStep};
+use super::settings::DiffusionSettings;
+use crate::planner::{PlannerError, StageTimes};
+use crate::problem::PlanningProblem;
+use crate::trajectory::Trajectory;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use std::ops::Range;
+use std::time::Instant;
+
+/// The reverse process of `rows` candidates of one planning call.
+#[derive(Clone, Debug)]
+pub struct ReverseJob {
+    pub settings: DiffusionSettings,
+    /// The problem in the world (without the global guide's cost-to-go: a
+    /// job of a geodesic-guided call is not sent, see [`ReverseJob::portable`]).
+    pub problem: PlanningProblem,
+    /// The measured position (the model's frame origin) and the model's
+    /// condition (the goal, or the guide's subgoal).
+    pub position: Vec<f64>,
+    pub target: Vec<f64>,
+    pub dt: f64,
+    /// The batch row of this share's first candidate (for the logs and the
+    /// replies' order), and how many candidates it has.
+    pub first: usize,
+    pub rows: usize,
+    /// `x_K` of the rows, in-painted, one sample vector after the other.
+    pub x: Vec<f32>,
+    /// The re-noising `sigma_i z` of each step `i = K..1`, a block of
+    /// `rows` sample vectors per step (zeros where `sigma_i = 0`).
+    pub noise: Vec<f32>,
+    /// The call's anytime deadline.
+    pub deadline: Option<Instant>,
+    /// The weights' hash of the model the samples were drawn for.
+    pub model_sha256: String,
+}
+
+/// What a job's reverse process said of each of its candidates.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ShardOutcome {
+    /// The candidates' samples after the last step run.
+    pub x: Vec<f32>,
+    /// Summed projection distances over the steps (the selection's).
+    pub distance: Vec<f64>,
+    /// The last projection's verdict.
+    pub safe: Vec<bool>,
+    /// The last projection of each candidate (exact, not through f32).
+    pub last: Vec<Option<Trajectory>>,
+    /// Whether the candidate's last step run was projected (its last
+    /// projection is then the candidate).
+    pub projected_last: Vec<bool>,
+    /// Whether a lane stopped at the deadline.
+    pub at_deadline: bool,
+    /// The stages' wall times of the job.
+    pub times: StageTimes,
+}
+
+impl ShardOutcome {
+    /// Number of candidates.
+    pub fn rows(&self) -> usize {
+        self.safe.len()
+    }
+
+    /// The outcomes of consecutive shares as one, in order (the stage
+    /// times of shares run at once: the longest of each).
+    pub fn concat(parts: Vec<ShardOutcome>) -> ShardOutcome {
+        let mut all = ShardOutcome::default();
+        for p in parts {
+            all.x.extend(p.x);
+            all.distance.extend(p.distance);
+            all.safe.extend(p.safe);
+            all.last.extend(p.last);
+            all.projected_last.extend(p.projected_last);
+            all.at_deadline |= p.at_deadline;
+            all.times = StageTimes {
+                denoise: all.times.denoise.max(p.times.denoise),
+                guidance: all.times.guidance.max(p.times.guidance),
+                projection: all.times.projection.max(p.times.projection),
+                selection: all.times.selection.max(p.times.selection),
+            };
+        }
+        all
+    }
+}
+
+impl ReverseJob {
+    /// Length of one candidate's sample vector.
+    pub fn len(&self) -> usize {
+        self.x.len().checked_div(self.rows).unwrap_or(0)
+    }
+
+    /// Whether the job has no candidate.
+    pub fn is_empty(&self) -> bool {
+        self.rows == 0
+    }
+
+    /// Whether the job can run elsewhere: the global guide's cost-to-go
+    /// stays with the planner (it is not sent), so a geodesic-guided call
+    /// runs where it is.
+    pub fn portable(&self) -> bool {
+        self.problem.cost_to_go.is_none()
+    }
+
+    /// The share of candidates `rows` (relative to this job's first).
+    pub fn share(&self, rows: Range<usize>) -> ReverseJob {
+        let d = self.len();
+        let block = self.rows * d;
+        let noise = self
+            .noise
+            .chunks(block.max(1))
+            .flat_map(|step| step[rows.start * d..rows.end * d].iter().copied())
+            .collect();
+        ReverseJob {
+            first: self.first + rows.start,
+            rows: rows.len(),
+            x: self.x[rows.start * d..rows.end * d].to_vec(),
+            noise,
+            ..self.clone()
+        }
+    }
+
+    /// The job's shape against the model's layout (sample length `d`,
+    /// horizon, steps, dimension) and its values, or what is wrong.
+    pub fn check(&self, d: usize, dim: usize) -> Result<(), PlannerError> {
+        let s = &self.settings;
+        let bad = |why: String| Err(PlannerError::InvalidJob(why));
+        if self.rows == 0 {
+            return bad("a reverse job with no candidate".into());
+        }
+        if self.x.len() != self.rows * d {
+            return bad(format!(
+                "{} values of x_K for {} candidates of {d}",
+                self.x.len(),
+                self.rows
+            ));
+        }
+        if self.noise.len() != s.steps * self.rows * d {
+            return bad(format!(
+                "{} noise values for {} steps of {} candidates of {d}",
+                self.noise.len(),
+                s.steps,
+                self.rows
+            ));
+        }
+        if self.problem.dim != dim || self.position.len() != dim || self.target.len() != dim {
+            return bad(format!(
+                "a {dim}D model for a {}D problem (position {:?}, target {:?})",
+                self.problem.dim, self.position, self.target
+            ));
+        }
+        if self.problem.horizon != s.horizon {
+            return bad(format!(
+                "a problem of horizon {} for the planner's {}",
+                self.problem.horizon, s.horizon
+            ));
+        }
+        let finite = self.x.iter().chain(&self.noise).all(|v| v.is_finite())
+            && self.position.iter().chain(&self.target).all(|v| v.is_finite())
+            && self.dt.is_finite()
+            && self.dt > 0.0;
+        if !finite {
+            return bad("a reverse job with a value that is not finite (or dt <= 0)".into());
+        }
+        Ok(())
+    }
+}
+
+/// Every step's re-noising for `b` sample vectors of length `d`, drawn in
+/// the order the reverse process adds it (step by step from `K`, candidate
+/// by candidate): the same numbers as drawing each step's when it is taken.
+pub fn draw_noise(
+    rng: &mut ChaCha8Rng,
+    s: &DiffusionSettings,
+    schedule: &CosineSchedule,
+    b: usize,
+    d: usize,
+) -> Vec<f32> {
+    let mut noise = Vec::with_capacity(s.steps * b * d);
+    for i in (1..=s.steps).rev() {
+        let sigma = s.sampler.noise_std(&ReverseStep::new(schedule, i), s.noise_scale);
+        if sigma > 0.0 {
+            noise.extend((0..b * d).map(|_| {
+                let z: f64 = StandardNormal.sample(rng);
+                (sigma * z) as f32
+            }));
+        } else {
+            noise.resize(noise.len() + b * d, 0.0);
+        }
+    }
+    noise
+}
+
+/// Where a planning call's reverse process runs: the services' executor
+/// sends shares of the job to the projection replicas and runs here
+/// (`local`) what does not come back, checked, in time.
+pub trait ReverseExecutor: Send {
+    /// The outcome of `job` (all of the call's candidates), in row order.
+    fn run(
+        &mut self,
+        job: &ReverseJob,
+        local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
+    ) -> Result<ShardOutcome, PlannerError>;
+}
