@@ -872,12 +872,31 @@ mod reverse {
     use petrel_core::diffusion::shard::{ReverseJob, ShardOutcome};
     use petrel_core::planner::StageTimes;
 
-    /// A request for the share `job`.
-    pub fn reverse_request(header: pb::Header, job: &ReverseJob) -> pb::ReverseRequest {
+    /// The settings as a request carries them: TOML, resolved (a field
+    /// left out would read as the default, not as none). A sender that
+    /// sends the same settings every call makes this once.
+    pub fn settings_toml(settings: &DiffusionSettings) -> String {
+        toml::to_string(&settings.resolved()).expect("the settings are plain data")
+    }
+
+    /// Settings off the wire ([`settings_toml`]), validated as the core
+    /// validates its own.
+    pub fn settings_from_toml(text: &str) -> Result<DiffusionSettings, MessageError> {
+        let settings: DiffusionSettings =
+            toml::from_str(text).map_err(|e| MessageError::Invalid(format!("reverse request settings: {e}")))?;
+        settings
+            .validate()
+            .map_err(|e| MessageError::Invalid(format!("reverse request settings: {e}")))?;
+        Ok(settings)
+    }
+
+    /// A request for the share `job`, its settings as `settings_toml` wrote
+    /// them.
+    pub fn reverse_request(header: pb::Header, job: &ReverseJob, settings_toml: &str) -> pb::ReverseRequest {
         pb::ReverseRequest {
             header: Some(header),
             problem: Some((&job.problem).into()),
-            settings_toml: toml::to_string(&job.settings.resolved()).expect("the settings are plain data"),
+            settings_toml: settings_toml.to_string(),
             position: job.position.clone(),
             target: job.target.clone(),
             dt: job.dt,
@@ -896,35 +915,36 @@ mod reverse {
         /// the core validates its own; the sizes against the model are the
         /// core's check (`ReverseJob::check`).
         fn try_from(r: &pb::ReverseRequest) -> Result<Self, MessageError> {
-            let problem: PlanningProblem = r
-                .problem
-                .as_ref()
-                .ok_or_else(|| MessageError::Invalid("reverse request without a problem".into()))?
-                .try_into()?;
-            let settings: DiffusionSettings = toml::from_str(&r.settings_toml)
-                .map_err(|e| MessageError::Invalid(format!("reverse request settings: {e}")))?;
-            settings
-                .validate()
-                .map_err(|e| MessageError::Invalid(format!("reverse request settings: {e}")))?;
-            vector("reverse request position", &r.position, problem.dim)?;
-            vector("reverse request target", &r.target, problem.dim)?;
-            finite("reverse request dt", &[r.dt])?;
-            Ok(ReverseJob {
-                settings,
-                problem,
-                position: r.position.clone(),
-                target: r.target.clone(),
-                dt: r.dt,
-                first: r.first as usize,
-                rows: r.rows as usize,
-                x: r.x.clone(),
-                noise: r.noise.clone(),
-                deadline: (r.budget_us > 0)
-                    .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(r.budget_us)))
-                    .flatten(),
-                model_sha256: r.model_sha256.clone(),
-            })
+            reverse_job(r, settings_from_toml(&r.settings_toml)?)
         }
+    }
+
+    /// The share of `r` with its settings already read (`settings`, from
+    /// `r.settings_toml`: a replica keeps the last ones it read).
+    pub fn reverse_job(r: &pb::ReverseRequest, settings: DiffusionSettings) -> Result<ReverseJob, MessageError> {
+        let problem: PlanningProblem = r
+            .problem
+            .as_ref()
+            .ok_or_else(|| MessageError::Invalid("reverse request without a problem".into()))?
+            .try_into()?;
+        vector("reverse request position", &r.position, problem.dim)?;
+        vector("reverse request target", &r.target, problem.dim)?;
+        finite("reverse request dt", &[r.dt])?;
+        Ok(ReverseJob {
+            settings,
+            problem,
+            position: r.position.clone(),
+            target: r.target.clone(),
+            dt: r.dt,
+            first: r.first as usize,
+            rows: r.rows as usize,
+            x: r.x.clone(),
+            noise: r.noise.clone(),
+            deadline: (r.budget_us > 0)
+                .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(r.budget_us)))
+                .flatten(),
+            model_sha256: r.model_sha256.clone(),
+        })
     }
 
     /// The reply carrying `outcome`.
@@ -1081,7 +1101,11 @@ mod reverse {
                 // Infinities (the deadline off) and the largest tolerance.
                 settings.anytime.deadline_fraction = f64::INFINITY;
                 let j = job(settings);
-                let bytes = encode(&reverse_request(crate::header("d1", 3, 0.0), &j));
+                let bytes = encode(&reverse_request(
+                    crate::header("d1", 3, 0.0),
+                    &j,
+                    &settings_toml(&j.settings),
+                ));
                 let back = ReverseJob::try_from(&decode::<pb::ReverseRequest>(&bytes).unwrap()).unwrap();
                 assert_eq!(back.settings, j.settings.resolved(), "{name}");
                 assert_eq!(back.settings.resolved(), back.settings, "{name}");
@@ -1096,11 +1120,11 @@ mod reverse {
         #[test]
         fn bad_reverse_shares_and_replies_are_refused_by_name() {
             let j = job(preset("dsafempc").unwrap());
-            let mut m = reverse_request(crate::header("d1", 3, 0.0), &j);
+            let mut m = reverse_request(crate::header("d1", 3, 0.0), &j, &settings_toml(&j.settings));
             m.settings_toml = "candidates = 8\nno_such_setting = 1\n".into();
             let e = ReverseJob::try_from(&m).err().unwrap().to_string();
             assert!(e.contains("no_such_setting"), "{e}");
-            let mut m = reverse_request(crate::header("d1", 3, 0.0), &j);
+            let mut m = reverse_request(crate::header("d1", 3, 0.0), &j, &settings_toml(&j.settings));
             m.target = vec![f64::NAN, 1.0];
             let e = ReverseJob::try_from(&m).err().unwrap().to_string();
             assert!(e.contains("target"), "{e}");
@@ -1131,4 +1155,4 @@ mod reverse {
     }
 }
 #[cfg(feature = "reverse")]
-pub use reverse::{reverse_outcome, reverse_reply, reverse_request};
+pub use reverse::{reverse_job, reverse_outcome, reverse_reply, reverse_request, settings_from_toml, settings_toml};

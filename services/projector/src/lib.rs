@@ -14,7 +14,6 @@
 use anyhow::{Context, Result};
 use petrel_core::diffusion::model::DiffusionModel;
 use petrel_core::diffusion::planner::{load_model, run_job};
-use petrel_core::diffusion::shard::ReverseJob;
 use petrel_core::projection::{thread_pool, ParallelProjector, Projector};
 use petrel_msgs::{keys, pb, ProjectJob};
 use petrel_service::{announce, Shutdown, Stats, ZContext};
@@ -41,6 +40,9 @@ pub struct ProjectorConfig {
 pub struct Models {
     dir: Option<PathBuf>,
     loaded: [Option<Result<Arc<DiffusionModel>, String>>; 2],
+    /// The last settings read, and their TOML (a sampler sends the same
+    /// every call).
+    settings: Option<(String, petrel_core::diffusion::settings::DiffusionSettings)>,
 }
 
 impl Models {
@@ -48,6 +50,7 @@ impl Models {
         Models {
             dir,
             loaded: [None, None],
+            settings: None,
         }
     }
 
@@ -92,7 +95,13 @@ pub fn answer_reverse(
         Ok(r) => r,
         Err(e) => return refuse(None, e.to_string()),
     };
-    let job = match ReverseJob::try_from(&req) {
+    let settings = match &models.settings {
+        Some((text, s)) if *text == req.settings_toml => Ok(s.clone()),
+        _ => petrel_msgs::settings_from_toml(&req.settings_toml).inspect(|s| {
+            models.settings = Some((req.settings_toml.clone(), s.clone()));
+        }),
+    };
+    let job = match settings.and_then(|s| petrel_msgs::reverse_job(&req, s)) {
         Ok(j) => j,
         Err(e) => return refuse(req.header, e.to_string()),
     };

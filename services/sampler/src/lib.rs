@@ -445,6 +445,8 @@ pub struct RemoteReverse {
     grace: Duration,
     stats: Stats,
     seq: u64,
+    /// The last settings sent and their TOML (written once, not every call).
+    settings: Option<(petrel_core::diffusion::settings::DiffusionSettings, String)>,
 }
 
 impl RemoteReverse {
@@ -457,6 +459,19 @@ impl RemoteReverse {
             grace,
             stats,
             seq: 0,
+            settings: None,
+        }
+    }
+
+    /// The TOML of `settings` (the last settings' again when they are the same).
+    fn settings_toml(&mut self, settings: &petrel_core::diffusion::settings::DiffusionSettings) -> String {
+        match &self.settings {
+            Some((s, text)) if s == settings => text.clone(),
+            _ => {
+                let text = petrel_msgs::settings_toml(settings);
+                self.settings = Some((settings.clone(), text.clone()));
+                text
+            }
         }
     }
 
@@ -518,11 +533,13 @@ impl ReverseExecutor for RemoteReverse {
             None => started + self.grace * job.settings.steps.max(1) as u32,
         };
         let n = replicas.len().min(job.rows);
+        let settings = self.settings_toml(&job.settings);
         let mut pending = Vec::with_capacity(n);
         for (k, id) in replicas.iter().take(n).enumerate() {
             let share = job.share(k * job.rows / n..(k + 1) * job.rows / n);
             self.seq += 1;
-            let request = petrel_msgs::reverse_request(petrel_msgs::header(&self.drone, self.seq, 0.0), &share);
+            let request =
+                petrel_msgs::reverse_request(petrel_msgs::header(&self.drone, self.seq, 0.0), &share, &settings);
             let sent = self
                 .session
                 .get(keys::reverse(id))
