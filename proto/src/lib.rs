@@ -869,7 +869,7 @@ mod tests {
 mod reverse {
     use super::*;
     use petrel_core::diffusion::settings::DiffusionSettings;
-    use petrel_core::diffusion::shard::{ReverseJob, ShardOutcome};
+    use petrel_core::diffusion::shard::{GuideBuild, ReverseJob, ShardOutcome};
     use petrel_core::planner::StageTimes;
 
     /// The settings as a request carries them: TOML, resolved (a field
@@ -906,6 +906,20 @@ mod reverse {
             noise: job.noise.clone(),
             budget_us: budget_us(job.deadline),
             model_sha256: job.model_sha256.clone(),
+            guide: job.guide.as_ref().map(|g| pb::GuideBuild {
+                bounds_min: g.bounds_min.clone(),
+                bounds_max: g.bounds_max.clone(),
+                obstacles: g
+                    .obstacles
+                    .iter()
+                    .map(|(c, r)| pb::Sphere {
+                        center: c.clone(),
+                        radius: *r,
+                    })
+                    .collect(),
+                inflation: g.inflation,
+                goal: g.goal.clone(),
+            }),
         }
     }
 
@@ -927,6 +941,33 @@ mod reverse {
             .as_ref()
             .ok_or_else(|| MessageError::Invalid("reverse request without a problem".into()))?
             .try_into()?;
+        let d = problem.dim;
+        let guide = match &r.guide {
+            None => None,
+            Some(g) => {
+                vector("reverse request guide bounds_min", &g.bounds_min, d)?;
+                vector("reverse request guide bounds_max", &g.bounds_max, d)?;
+                vector("reverse request guide goal", &g.goal, d)?;
+                finite("reverse request guide inflation", &[g.inflation])?;
+                let obstacles = g
+                    .obstacles
+                    .iter()
+                    .enumerate()
+                    .map(|(j, o)| {
+                        vector(&format!("reverse request guide sphere {j}"), &o.center, d)?;
+                        finite(&format!("reverse request guide sphere {j} radius"), &[o.radius])?;
+                        Ok((o.center.clone(), o.radius))
+                    })
+                    .collect::<Result<_, MessageError>>()?;
+                Some(GuideBuild {
+                    bounds_min: g.bounds_min.clone(),
+                    bounds_max: g.bounds_max.clone(),
+                    obstacles,
+                    inflation: g.inflation,
+                    goal: g.goal.clone(),
+                })
+            }
+        };
         vector("reverse request position", &r.position, problem.dim)?;
         vector("reverse request target", &r.target, problem.dim)?;
         finite("reverse request dt", &[r.dt])?;
@@ -944,6 +985,7 @@ mod reverse {
                 .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(r.budget_us)))
                 .flatten(),
             model_sha256: r.model_sha256.clone(),
+            guide,
         })
     }
 
@@ -1082,6 +1124,13 @@ mod reverse {
                 noise: (0..settings.steps * 2 * d).map(|k| (k % 7) as f32 * -0.1).collect(),
                 deadline: None,
                 model_sha256: "ab12".into(),
+                guide: Some(GuideBuild {
+                    bounds_min: vec![0.0; 2],
+                    bounds_max: vec![10.0; 2],
+                    obstacles: vec![(vec![2.8, 5.05], 0.5), (vec![6.0, 4.0], 1.25)],
+                    inflation: 0.33,
+                    goal: vec![9.0, 5.0],
+                }),
                 settings,
             }
         }
@@ -1113,6 +1162,7 @@ mod reverse {
                 assert_eq!((back.x, back.noise), (j.x.clone(), j.noise.clone()));
                 assert_eq!((back.first, back.rows, back.dt), (4, 2, 0.1));
                 assert_eq!(back.model_sha256, "ab12");
+                assert_eq!(back.guide, j.guide);
                 assert!(back.deadline.is_none());
             }
         }

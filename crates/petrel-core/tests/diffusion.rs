@@ -6,7 +6,7 @@ use petrel_core::collect::{collect, CollectSettings, Dataset};
 use petrel_core::diffusion::planner::{load_model, run_job, DiffusionPlanner};
 use petrel_core::diffusion::presets::{preset, DIFFUSION_PLANNERS};
 use petrel_core::diffusion::settings::DiffusionSettings;
-use petrel_core::diffusion::shard::{ReverseExecutor, ReverseJob, ShardOutcome};
+use petrel_core::diffusion::shard::{GuideCache, ReverseExecutor, ReverseJob, ShardOutcome};
 use petrel_core::diffusion::train::{train, TrainSettings};
 use petrel_core::diffusion::{DiffusionModel, ModelError};
 use petrel_core::planner::{Observation, Planner, PlannerError};
@@ -696,6 +696,8 @@ struct Shares {
     size: usize,
     model: Arc<DiffusionModel>,
     jobs: Arc<std::sync::Mutex<Vec<ReverseJob>>>,
+    /// The global guide's cost-to-go, built again from each job's inputs.
+    guides: GuideCache,
 }
 
 impl ReverseExecutor for Shares {
@@ -707,7 +709,10 @@ impl ReverseExecutor for Shares {
         self.jobs.lock().unwrap().push(job.clone());
         let mut parts = Vec::new();
         for start in (0..job.rows).step_by(self.size) {
-            let share = job.share(start..(start + self.size).min(job.rows));
+            let mut share = job.share(start..(start + self.size).min(job.rows));
+            // The grid does not travel: a worker builds it from the inputs.
+            share.problem.cost_to_go = None;
+            self.guides.attach(&mut share)?;
             let mut projector = petrel_core::projection::StructuredProjector::new();
             parts.push(run_job(&share, &self.model, &mut projector, None)?);
         }
@@ -720,8 +725,16 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
     // The candidates run in shares of 3 (3 + 3 + 2), each on its own
     // projector, give the plans the planner's own run of the batch gives,
     // to the bit, over three replanning steps: D-SafeMPC in 2D and 3D, and
-    // DPCC-R (the other order of the steps).
-    for (dim, name) in [(2, "dsafempc"), (3, "dsafempc"), (2, "dpcc-r")] {
+    // DPCC-R (the other order of the steps); `petrel` (the global guide's
+    // cost-to-go built again by the executor from the inputs each job
+    // carries, once for the three calls: the disc does not move).
+    for (dim, name) in [
+        (2, "dsafempc"),
+        (3, "dsafempc"),
+        (2, "dpcc-r"),
+        (2, "petrel"),
+        (3, "petrel"),
+    ] {
         let model = Arc::new(load_model(dim, None).expect("the shipped model"));
         let jobs = Arc::new(std::sync::Mutex::new(Vec::new()));
         let plans: Vec<Vec<_>> = [false, true]
@@ -737,6 +750,7 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
                         size: 3,
                         model: model.clone(),
                         jobs: jobs.clone(),
+                        guides: GuideCache::default(),
                     }));
                 }
                 p.reset(7);
@@ -767,6 +781,7 @@ fn a_reverse_job_that_does_not_fit_is_refused_by_name() {
         size: 8,
         model: model.clone(),
         jobs: jobs.clone(),
+        guides: GuideCache::default(),
     }));
     p.reset(1);
     three_replans(&mut p, 2);
@@ -800,8 +815,9 @@ fn a_reverse_job_that_does_not_fit_is_refused_by_name() {
 }
 
 #[test]
-fn a_geodesic_guided_call_is_not_sent() {
-    // Its cost-to-go stays with the planner: the executor is not asked.
+fn a_geodesic_guided_job_carries_what_its_cost_to_go_was_built_from() {
+    // The executor is asked (the grid does not travel, its inputs do), and
+    // a worker's cache builds once while they stay, again when they change.
     let model = Arc::new(load_model(2, None).expect("the shipped model"));
     let jobs = Arc::new(std::sync::Mutex::new(Vec::new()));
     let mut settings = preset("dsafempc").unwrap();
@@ -813,9 +829,24 @@ fn a_geodesic_guided_call_is_not_sent() {
         size: 8,
         model,
         jobs: jobs.clone(),
+        guides: GuideCache::default(),
     }));
     p.reset(1);
-    let plans = three_replans(&mut p, 2);
-    assert_eq!(plans.len(), 3);
-    assert!(jobs.lock().unwrap().is_empty());
+    assert_eq!(three_replans(&mut p, 2).len(), 3);
+    let jobs = jobs.lock().unwrap();
+    assert_eq!(jobs.len(), 3);
+    let build = jobs[0].guide.clone().expect("the guide's inputs");
+    assert_eq!(build.obstacles.len(), 1, "{build:?}");
+    let mut cache = GuideCache::default();
+    for j in jobs.iter() {
+        let mut j = j.clone();
+        j.problem.cost_to_go = None;
+        cache.attach(&mut j).unwrap();
+        assert!(j.problem.cost_to_go.is_some());
+    }
+    assert_eq!(cache.builds, 1);
+    let mut moved = jobs[0].clone();
+    moved.guide.as_mut().unwrap().obstacles[0].1 += 0.1;
+    cache.attach(&mut moved).unwrap();
+    assert_eq!(cache.builds, 2);
 }

@@ -14,6 +14,7 @@
 use anyhow::{Context, Result};
 use petrel_core::diffusion::model::DiffusionModel;
 use petrel_core::diffusion::planner::{load_model, run_job};
+use petrel_core::diffusion::shard::GuideCache;
 use petrel_core::projection::{thread_pool, ParallelProjector, Projector};
 use petrel_msgs::{keys, pb, ProjectJob};
 use petrel_service::{announce, Shutdown, Stats, ZContext};
@@ -43,6 +44,8 @@ pub struct Models {
     /// The last settings read, and their TOML (a sampler sends the same
     /// every call).
     settings: Option<(String, petrel_core::diffusion::settings::DiffusionSettings)>,
+    /// The last global guide built for a geodesic-guided share.
+    guides: GuideCache,
 }
 
 impl Models {
@@ -51,6 +54,7 @@ impl Models {
             dir,
             loaded: [None, None],
             settings: None,
+            guides: GuideCache::default(),
         }
     }
 
@@ -101,10 +105,13 @@ pub fn answer_reverse(
             models.settings = Some((req.settings_toml.clone(), s.clone()));
         }),
     };
-    let job = match settings.and_then(|s| petrel_msgs::reverse_job(&req, s)) {
+    let mut job = match settings.and_then(|s| petrel_msgs::reverse_job(&req, s)) {
         Ok(j) => j,
         Err(e) => return refuse(req.header, e.to_string()),
     };
+    if let Err(e) = models.guides.attach(&mut job) {
+        return refuse(req.header, e.to_string());
+    }
     let model = match models.get(job.problem.dim) {
         Ok(m) => m,
         Err(e) => return refuse(req.header, e),

@@ -16,7 +16,7 @@ use super::model::DiffusionModel;
 use super::schedule::{CosineSchedule, ReverseStep};
 use super::select::{select, Candidates};
 use super::settings::{DiffusionSettings, ProjectionMode, Selection};
-use super::shard::{draw_noise, ReverseExecutor, ReverseJob, ShardOutcome};
+use super::shard::{draw_noise, GuideBuild, ReverseExecutor, ReverseJob, ShardOutcome};
 use crate::anytime;
 use crate::global_guide::{reach, subgoal, GeodesicGuide};
 use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
@@ -789,7 +789,6 @@ impl DiffusionPlanner {
         let deadline = s.anytime.deadline(started, mission.dt);
         let job = ReverseJob {
             settings: s.clone(),
-            problem,
             position: obs.position.to_vec(),
             target,
             dt: mission.dt,
@@ -799,6 +798,11 @@ impl DiffusionPlanner {
             noise: draw_noise(&mut self.rng, s, &self.schedule, b, d),
             deadline,
             model_sha256: model.manifest.weights_sha256.clone(),
+            guide: problem
+                .cost_to_go
+                .as_ref()
+                .map(|c| GuideBuild::of(&c.0, &mission.bounds_min, &mission.bounds_max)),
+            problem,
         };
         let (projector, pool) = (self.projector.as_mut(), self.pool.as_deref());
         let mut local = |job: &ReverseJob| run_job(job, &model, &mut *projector, pool);

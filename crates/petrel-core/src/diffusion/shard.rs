@@ -11,20 +11,22 @@
 
 use super::schedule::{CosineSchedule, ReverseStep};
 use super::settings::DiffusionSettings;
+use crate::guide::{CostToGo, GuideSettings};
 use crate::planner::{PlannerError, StageTimes};
-use crate::problem::PlanningProblem;
+use crate::problem::{PlanningProblem, SharedCostToGo};
 use crate::trajectory::Trajectory;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use std::ops::Range;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The reverse process of `rows` candidates of one planning call.
 #[derive(Clone, Debug)]
 pub struct ReverseJob {
     pub settings: DiffusionSettings,
-    /// The problem in the world (without the global guide's cost-to-go: a
-    /// job of a geodesic-guided call is not sent, see [`ReverseJob::portable`]).
+    /// The problem in the world (its global guide's cost-to-go does not
+    /// travel: a worker builds it again from [`ReverseJob::guide`]).
     pub problem: PlanningProblem,
     /// The measured position (the model's frame origin) and the model's
     /// condition (the goal, or the guide's subgoal).
@@ -44,6 +46,81 @@ pub struct ReverseJob {
     pub deadline: Option<Instant>,
     /// The weights' hash of the model the samples were drawn for.
     pub model_sha256: String,
+    /// What the global guide's cost-to-go was built from (a geodesic-guided
+    /// call): a worker builds the same from it ([`GuideCache`]) instead of
+    /// receiving the grid.
+    pub guide: Option<GuideBuild>,
+}
+
+/// The inputs of a cost-to-go build (`CostToGo::build`), with the grid
+/// settings of the job's `settings.guide`: the build is a function of them,
+/// so the same inputs give the same field to the bit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GuideBuild {
+    pub bounds_min: Vec<f64>,
+    pub bounds_max: Vec<f64>,
+    pub obstacles: Vec<(Vec<f64>, f64)>,
+    pub inflation: f64,
+    pub goal: Vec<f64>,
+}
+
+impl GuideBuild {
+    /// The inputs `c` was built from in the box `[bounds_min, bounds_max]`.
+    pub fn of(c: &CostToGo, bounds_min: &[f64], bounds_max: &[f64]) -> GuideBuild {
+        GuideBuild {
+            bounds_min: bounds_min.to_vec(),
+            bounds_max: bounds_max.to_vec(),
+            obstacles: c.obstacles().to_vec(),
+            inflation: c.inflation(),
+            goal: c.goal().to_vec(),
+        }
+    }
+}
+
+/// A worker's last cost-to-go and what it was built from: a job whose
+/// build inputs are the same reuses it, any other is built anew.
+#[derive(Default)]
+pub struct GuideCache {
+    last: Option<(GuideBuild, GuideSettings, Arc<CostToGo>)>,
+    /// Builds so far.
+    pub builds: usize,
+}
+
+impl GuideCache {
+    /// Gives `job` the cost-to-go its [`ReverseJob::guide`] describes
+    /// (nothing to do for a job without one).
+    pub fn attach(&mut self, job: &mut ReverseJob) -> Result<(), PlannerError> {
+        let Some(build) = &job.guide else {
+            return Ok(());
+        };
+        let grid = job.settings.guide.grid(job.problem.dim);
+        let cached = self
+            .last
+            .as_ref()
+            .filter(|(b, g, _)| b == build && *g == grid)
+            .map(|(_, _, c)| c.clone());
+        let c = match cached {
+            Some(c) => c,
+            None => {
+                let c = Arc::new(
+                    CostToGo::build(
+                        &build.bounds_min,
+                        &build.bounds_max,
+                        &build.obstacles,
+                        build.inflation,
+                        &build.goal,
+                        &grid,
+                    )
+                    .map_err(PlannerError::Guide)?,
+                );
+                self.builds += 1;
+                self.last = Some((build.clone(), grid, c.clone()));
+                c
+            }
+        };
+        job.problem.cost_to_go = Some(SharedCostToGo(c));
+        Ok(())
+    }
 }
 
 /// What a job's reverse process said of each of its candidates.
@@ -105,11 +182,10 @@ impl ReverseJob {
         self.rows == 0
     }
 
-    /// Whether the job can run elsewhere: the global guide's cost-to-go
-    /// stays with the planner (it is not sent), so a geodesic-guided call
-    /// runs where it is.
+    /// Whether the job can run elsewhere: a geodesic-guided call only with
+    /// the inputs of its cost-to-go (the grid itself is not sent).
     pub fn portable(&self) -> bool {
-        self.problem.cost_to_go.is_none()
+        self.problem.cost_to_go.is_none() || self.guide.is_some()
     }
 
     /// The share of candidates `rows` (relative to this job's first).
