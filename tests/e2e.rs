@@ -26,14 +26,16 @@ async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
     // denoising step run there (the default). `dsafempc-lanes`, one
     // projection batch a step sent to the replica, the candidates in two
     // lanes, each lane's batch in flight while the sampler denoises the
-    // other; it flies as `dsafempc` itself does.
+    // other; it flies as `dsafempc` itself does. `petrel`: the global
+    // guide's cost-to-go built again on the replica from its inputs.
     let config: registry::PlannerConfig = toml::from_str(
         "[mpc-only.anytime]\ndeadline_fraction = inf\n[dsafempc.anytime]\ndeadline_fraction = inf\n\
+         [petrel.anytime]\ndeadline_fraction = inf\n\
          [dsafempc-lanes]\nbase = \"dsafempc\"\nlanes = 2\n[dsafempc-lanes.anytime]\ndeadline_fraction = inf",
     )
     .unwrap();
     let mut one_lane = None;
-    for planner_name in ["mpc-only", "dsafempc", "dsafempc-lanes"] {
+    for planner_name in ["mpc-only", "dsafempc", "petrel", "dsafempc-lanes"] {
         let sc = scenario("dynamic-1");
         let mut p = registry::build(planner_name, &config).unwrap();
         let local = run_trial(&sc, p.as_mut(), 0, 0, &TrialOptions::default()).unwrap();
@@ -46,7 +48,7 @@ async fn a_mission_through_the_services_flies_as_petrel_eval_does() {
         let bus = flight.result;
         let count = |k: &str| flight.sampler.get(k).copied().unwrap_or(0.0);
         match planner_name {
-            "dsafempc" => {
+            "dsafempc" | "petrel" => {
                 // Every call's reverse process ran on the replica, none
                 // here, and no batch went one step at a time.
                 assert!(
