@@ -1,4 +1,6 @@
-//! A projection replica: a stateless queryable projecting batches of candidates.
+//! A projection replica: stateless queryables projecting batches of candidates,
+//! or running a share of a planning call's reverse process (denoise, guide,
+//! project at every step).
 use clap::Parser;
 use petrel_projector::{run, ProjectorConfig};
 use petrel_service::{serve, ZenohArgs};

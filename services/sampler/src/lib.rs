@@ -2,10 +2,13 @@
 //! (D-SafeMPC by default) on the bus. It takes the state estimate
 //! (`petrel/<d>/state`), the obstacle forecast (`petrel/<d>/obstacles`) and
 //! the goal (`petrel/<d>/goal`), and publishes the plan (`petrel/<d>/plan`).
-//! Every batch projection of the reverse process goes to the projection
-//! replicas alive on the bus ([`RemoteProjector`]): sharded across them, each
-//! shard under a deadline, with the local projection as the fallback for a
-//! shard whose replica is slow, refuses, or dies.
+//! Each planning call's candidates go to the projection replicas alive on
+//! the bus ([`RemoteReverse`]): sharded across them, each replica runs every
+//! denoising step of its share and answers once, under the call's deadline,
+//! with the sampler's own run as the fallback for a share whose replica is
+//! slow, refuses, or dies. With `remote_reverse` off (and for the evasive
+//! fallback) one projection batch a denoising step goes to them
+//! ([`RemoteProjector`]), the same way.
 //!
 //! Planning runs on its own thread (it is CPU work, and the remote projector
 //! blocks on zenoh's synchronous API); the async tasks only decode and hand
