@@ -638,6 +638,15 @@ pub fn project_reply(
             if r.trajectory.dim != problem.dim || r.trajectory.horizon != problem.horizon {
                 return Err(MessageError::Invalid("a report of another problem's size".into()));
             }
+            // The check of the true constraints integrates the trajectory's
+            // own step: one of another step would be checked, and flown,
+            // as another motion.
+            if r.trajectory.dt != problem.dt {
+                return Err(MessageError::Invalid(format!(
+                    "a report with dt {} for a problem of dt {}",
+                    r.trajectory.dt, problem.dt
+                )));
+            }
             Ok(r)
         })
         .collect()
@@ -1045,6 +1054,9 @@ mod reverse {
             });
         }
         finite("reply.distance", &m.distance)?;
+        if m.distance.iter().any(|d| *d < 0.0) {
+            return Err(MessageError::Invalid("reply.distance below zero".into()));
+        }
         let last = m
             .last
             .iter()
@@ -1059,6 +1071,13 @@ mod reverse {
                         expected: problem.horizon * problem.dim,
                         got: t.horizon * t.dim,
                     });
+                }
+                // The sampler's check integrates the trajectory's own step.
+                if t.dt != problem.dt {
+                    return Err(MessageError::Invalid(format!(
+                        "reply.last with dt {} for a problem of dt {}",
+                        t.dt, problem.dt
+                    )));
                 }
                 Ok(Some(t))
             })
@@ -1197,6 +1216,17 @@ mod reverse {
             r.projected_last[1] = true;
             let e = reverse_outcome(&r, &j.problem, 2, d).err().unwrap().to_string();
             assert!(e.contains("candidate 1"), "{e}");
+            // A last projection of another step (dt), a negative distance.
+            let mut r = reverse_reply(None, &outcome, 1.0);
+            let mut t = Trajectory::straight_line(&[1.0, 5.0], &[9.0, 5.0], j.problem.horizon, 0.2, 1.0);
+            t.dt = 0.2;
+            r.last[0] = (&t).into();
+            let e = reverse_outcome(&r, &j.problem, 2, d).err().unwrap().to_string();
+            assert!(e.contains("dt 0.2"), "{e}");
+            let mut r = reverse_reply(None, &outcome, 1.0);
+            r.distance[0] = -1.0;
+            let e = reverse_outcome(&r, &j.problem, 2, d).err().unwrap().to_string();
+            assert!(e.contains("below zero"), "{e}");
             // Without a projection a candidate is not safe, whatever it says.
             let r = reverse_reply(None, &outcome, 1.0);
             let o = reverse_outcome(&r, &j.problem, 2, d).unwrap();

@@ -849,4 +849,9 @@ fn a_geodesic_guided_job_carries_what_its_cost_to_go_was_built_from() {
     moved.guide.as_mut().unwrap().obstacles[0].1 += 0.1;
     cache.attach(&mut moved).unwrap();
     assert_eq!(cache.builds, 2);
+    // The first field is still kept (several drones can share a worker).
+    let mut again = jobs[1].clone();
+    again.problem.cost_to_go = None;
+    cache.attach(&mut again).unwrap();
+    assert_eq!(cache.builds, 2);
 }

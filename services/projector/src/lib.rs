@@ -13,7 +13,7 @@
 
 use anyhow::{Context, Result};
 use petrel_core::diffusion::model::DiffusionModel;
-use petrel_core::diffusion::planner::{load_model, run_job};
+use petrel_core::diffusion::planner::{check_job, load_model, run_job};
 use petrel_core::diffusion::shard::GuideCache;
 use petrel_core::projection::{thread_pool, ParallelProjector, Projector};
 use petrel_msgs::{keys, pb, ProjectJob};
@@ -58,21 +58,23 @@ impl Models {
         }
     }
 
-    /// The model for `dim` (2 or 3), loaded the first time it is asked for.
+    /// The model for `dim` (2 or 3), loaded the first time it is asked for
+    /// (and asked for again after a failure: a model put in place later is
+    /// found).
     pub fn get(&mut self, dim: usize) -> Result<Arc<DiffusionModel>, String> {
         let slot = match dim {
             2 => 0,
             3 => 1,
             _ => return Err(format!("no {dim}D model")),
         };
-        let dir = self.dir.clone();
-        self.loaded[slot]
-            .get_or_insert_with(|| {
-                load_model(dim, dir.as_ref())
-                    .map(Arc::new)
-                    .map_err(|e| format!("this replica has no {dim}D model: {e}"))
-            })
-            .clone()
+        if let Some(Ok(m)) = &self.loaded[slot] {
+            return Ok(m.clone());
+        }
+        let loaded = load_model(dim, self.dir.as_ref())
+            .map(Arc::new)
+            .map_err(|e| format!("this replica has no {dim}D model: {e}"));
+        self.loaded[slot] = Some(loaded.clone());
+        loaded
     }
 }
 
@@ -109,13 +111,14 @@ pub fn answer_reverse(
         Ok(j) => j,
         Err(e) => return refuse(req.header, e.to_string()),
     };
-    if let Err(e) = models.guides.attach(&mut job) {
-        return refuse(req.header, e.to_string());
-    }
     let model = match models.get(job.problem.dim) {
         Ok(m) => m,
         Err(e) => return refuse(req.header, e),
     };
+    // The job checked against the model before any guide is built for it.
+    if let Err(e) = check_job(&job, &model).and_then(|()| models.guides.attach(&mut job)) {
+        return refuse(req.header, e.to_string());
+    }
     match run_job(&job, &model, projector, Some(pool)) {
         Ok(outcome) => {
             let ms = started.elapsed().as_secs_f64() * 1e3;

@@ -67,8 +67,8 @@ pub struct SamplerConfig {
     pub remote_projection: bool,
     /// With `remote_projection`: each call's candidates go to the replicas
     /// whole, every denoising step run there (one round trip a call); false:
-    /// one projection batch a denoising step goes to them. A geodesic-guided
-    /// call (its cost-to-go is not sent) and the evasive fallback take the
+    /// one projection batch a denoising step goes to them. The evasive
+    /// fallback, and a share a replica failed (run by the sampler), take the
     /// per-step path either way.
     pub remote_reverse: bool,
     /// How long one shard may take before the local projection redoes it.
@@ -104,6 +104,9 @@ impl SamplerConfig {
 #[derive(Clone)]
 pub struct Replicas {
     live: Arc<Mutex<BTreeSet<String>>>,
+    /// Replicas that failed a request are skipped until this time (by every
+    /// clone: the per-step projector and the reverse executor alike).
+    suspended: Arc<Mutex<HashMap<String, Instant>>>,
     _liveliness: Arc<zenoh::pubsub::Subscriber<()>>,
 }
 
@@ -138,17 +141,25 @@ impl Replicas {
             .zctx(|| "subscribing to the projectors' liveliness".into())?;
         Ok(Replicas {
             live,
+            suspended: Arc::new(Mutex::new(HashMap::new())),
             _liveliness: Arc::new(sub),
         })
     }
 
-    /// The live replicas but those `suspended` (which forgets the
+    /// The live replicas but the suspended ones (forgetting the
     /// suspensions that have ended).
-    fn usable(&self, suspended: &mut HashMap<String, Instant>) -> Vec<String> {
+    fn usable(&self) -> Vec<String> {
         let now = Instant::now();
+        let mut suspended = self.suspended.lock().unwrap_or_else(|p| p.into_inner());
         suspended.retain(|_, until| *until > now);
         let live = self.live.lock().unwrap_or_else(|p| p.into_inner());
         live.iter().filter(|id| !suspended.contains_key(*id)).cloned().collect()
+    }
+
+    /// Leaves replica `id` out for a second.
+    fn suspend(&self, id: String) {
+        let mut suspended = self.suspended.lock().unwrap_or_else(|p| p.into_inner());
+        suspended.insert(id, Instant::now() + Duration::from_secs(1));
     }
 }
 
@@ -160,8 +171,6 @@ pub struct RemoteProjector {
     session: Session,
     drone: String,
     replicas: Replicas,
-    /// Replicas that missed a deadline are skipped until this time.
-    suspended: HashMap<String, Instant>,
     local: ParallelProjector,
     deadline: Duration,
     stats: Stats,
@@ -194,7 +203,6 @@ impl RemoteProjector {
             session: session.clone(),
             drone: drone.into(),
             replicas,
-            suspended: HashMap::new(),
             local: ParallelProjector::new(local_threads),
             deadline,
             stats,
@@ -204,7 +212,7 @@ impl RemoteProjector {
 
     /// The replicas to use now.
     fn replicas(&mut self) -> Vec<String> {
-        self.replicas.usable(&mut self.suspended)
+        self.replicas.usable()
     }
 
     /// Waits for one shard's reply and checks it.
@@ -386,7 +394,7 @@ impl Projector for RemoteProjector {
                         anyhow::Error::from(why)
                     );
                     self.stats.add("fallback_shards", 1.0);
-                    self.suspended.insert(id, Instant::now() + Duration::from_secs(1));
+                    self.replicas.suspend(id);
                     let w = shard_warms(warms, &range);
                     let reports = self
                         .local
@@ -442,9 +450,8 @@ pub struct RemoteReverse {
     session: Session,
     drone: String,
     replicas: Replicas,
-    suspended: HashMap<String, Instant>,
-    /// How long past the call's deadline a share may take (with no
-    /// deadline: past this many times the steps).
+    /// How long past the call's deadline a share may take (with the
+    /// deadline off: this, times the denoising steps).
     grace: Duration,
     stats: Stats,
     seq: u64,
@@ -458,7 +465,6 @@ impl RemoteReverse {
             session: session.clone(),
             drone: drone.into(),
             replicas,
-            suspended: HashMap::new(),
             grace,
             stats,
             seq: 0,
@@ -525,7 +531,7 @@ impl ReverseExecutor for RemoteReverse {
         job: &ReverseJob,
         local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
     ) -> Result<ShardOutcome, PlannerError> {
-        let replicas = self.replicas.usable(&mut self.suspended);
+        let replicas = self.replicas.usable();
         if replicas.is_empty() || job.is_empty() {
             self.stats.add("local_calls", 1.0);
             return local(job);
@@ -557,7 +563,11 @@ impl ReverseExecutor for RemoteReverse {
         self.stats.add("reverse_calls", 1.0);
         self.stats
             .add("reverse_send_ms", (sent_at - started).as_secs_f64() * 1e3);
-        let mut parts = Vec::with_capacity(n);
+        // Every reply first (the shares run at once), then what failed:
+        // the replica that failed is left out, and by then the others are
+        // free, so the fallback's own projections (the planner's projector,
+        // one batch a step) go to them or, with none left, are made here.
+        let mut parts: Vec<Result<ShardOutcome, ReverseJob>> = Vec::with_capacity(n);
         for (id, share, sent) in pending {
             let got = match &sent {
                 Ok(replies) => self.receive(replies, until, &share),
@@ -566,7 +576,7 @@ impl ReverseExecutor for RemoteReverse {
             match got {
                 Ok(outcome) => {
                     self.stats.add("reverse_shares", 1.0);
-                    parts.push(outcome);
+                    parts.push(Ok(outcome));
                 }
                 Err(why) => {
                     tracing::warn!(
@@ -575,12 +585,16 @@ impl ReverseExecutor for RemoteReverse {
                         share.rows
                     );
                     self.stats.add("fallback_shares", 1.0);
-                    self.suspended.insert(id, Instant::now() + Duration::from_secs(1));
-                    parts.push(local(&share)?);
+                    self.replicas.suspend(id);
+                    parts.push(Err(share));
                 }
             }
         }
         self.stats.add("reverse_call_ms", sent_at.elapsed().as_secs_f64() * 1e3);
+        let parts = parts
+            .into_iter()
+            .map(|p| p.or_else(|share| local(&share)))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(ShardOutcome::concat(parts))
     }
 }

@@ -314,12 +314,11 @@ impl ReverseProcess<'_> {
     /// guided, its projections handed to the projector) before the previous
     /// lane's is ended (its projections collected, the update, the noise), so
     /// that a remote projector works on one lane while the planner computes
-    /// the next. With one lane it is the plain loop; with any number and the
-    /// deadline off every candidate gets the same numbers, the noise drawn
-    /// in the same order (lane by lane, step by step). Anytime: past the
+    /// the next. With one lane it is the plain loop; with any number every
+    /// candidate gets the same numbers, each step's noise of each candidate
+    /// drawn before the call ([`draw_noise`]). Anytime: past the
     /// deadline, a lane whose candidates all have a projection stops at its
-    /// last one (so lanes may stop at different steps, and the noise of the
-    /// lanes after a stopped one is drawn from a shifted stream). Returns, per
+    /// last one (so lanes may stop at different steps). Returns, per
     /// candidate, whether its last step projected, and whether a lane stopped
     /// at the deadline.
     fn run_lanes(&mut self, lanes: &[Range<usize>]) -> Result<(Vec<bool>, bool), PlannerError> {
@@ -660,22 +659,8 @@ pub fn run_job(
     projector: &mut dyn Projector,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<ShardOutcome, PlannerError> {
+    check_job(job, model)?;
     let s = &job.settings;
-    let layout = model.layout();
-    if job.model_sha256 != model.manifest.weights_sha256 {
-        return Err(PlannerError::InvalidJob(format!(
-            "drawn for the model with weights {}, this one has {}",
-            short(&job.model_sha256),
-            short(&model.manifest.weights_sha256)
-        )));
-    }
-    if layout.horizon != s.horizon || model.manifest.diffusion_steps != s.steps {
-        return Err(PlannerError::InvalidJob(format!(
-            "the model has H = {}, K = {}; the job's settings H = {}, K = {}",
-            layout.horizon, model.manifest.diffusion_steps, s.horizon, s.steps
-        )));
-    }
-    job.check(layout.len(), layout.dim)?;
     let schedule = CosineSchedule::new(s.steps);
     let guidance = guidance::from_settings(s);
     let codec = Codec::new(model, Frame::new(&job.position, &job.target), job.dt);
@@ -721,9 +706,31 @@ pub fn run_job(
     Ok(run.outcome(projected_last, at_deadline))
 }
 
-/// The first characters of a hash, for messages.
-fn short(sha: &str) -> &str {
-    &sha[..sha.len().min(12)]
+/// Whether `job` fits `model`: drawn for its weights, its horizon, steps,
+/// dimension and sample length (what [`run_job`] checks first).
+pub fn check_job(job: &ReverseJob, model: &DiffusionModel) -> Result<(), PlannerError> {
+    let s = &job.settings;
+    let layout = model.layout();
+    if job.model_sha256 != model.manifest.weights_sha256 {
+        return Err(PlannerError::InvalidJob(format!(
+            "drawn for the model with weights {}, this one has {}",
+            short(&job.model_sha256),
+            short(&model.manifest.weights_sha256)
+        )));
+    }
+    if layout.horizon != s.horizon || model.manifest.diffusion_steps != s.steps {
+        return Err(PlannerError::InvalidJob(format!(
+            "the model has H = {}, K = {}; the job's settings H = {}, K = {}",
+            layout.horizon, model.manifest.diffusion_steps, s.horizon, s.steps
+        )));
+    }
+    job.check(layout.len(), layout.dim)
+}
+
+/// The first characters of a hash, for messages (any text: a hash off the
+/// wire may not be one).
+fn short(sha: &str) -> String {
+    sha.chars().take(12).collect()
 }
 
 impl Planner for DiffusionPlanner {
@@ -810,10 +817,16 @@ impl DiffusionPlanner {
             Some(e) if job.portable() => e.run(&job, &mut local)?,
             _ => local(&job)?,
         };
-        if outcome.rows() != b {
+        let lengths = [
+            outcome.x.len() / d.max(1),
+            outcome.distance.len(),
+            outcome.safe.len(),
+            outcome.last.len(),
+            outcome.projected_last.len(),
+        ];
+        if lengths.iter().any(|&n| n != b) || outcome.x.len() != b * d {
             return Err(PlannerError::InvalidJob(format!(
-                "{} candidates came back of {b}",
-                outcome.rows()
+                "the reverse process gave back {lengths:?} (samples, distances, verdicts, projections, flags) for {b} candidates"
             )));
         }
         let ReverseJob { problem, .. } = job;

@@ -77,14 +77,19 @@ impl GuideBuild {
     }
 }
 
-/// A worker's last cost-to-go and what it was built from: a job whose
-/// build inputs are the same reuses it, any other is built anew.
+/// A worker's last few cost-to-go fields and what each was built from: a
+/// job whose build inputs are those of one reuses it, any other is built
+/// anew (and the oldest forgotten): several drones' samplers can share a
+/// replica.
 #[derive(Default)]
 pub struct GuideCache {
-    last: Option<(GuideBuild, GuideSettings, Arc<CostToGo>)>,
+    kept: Vec<(GuideBuild, GuideSettings, Arc<CostToGo>)>,
     /// Builds so far.
     pub builds: usize,
 }
+
+/// Fields a [`GuideCache`] keeps.
+const GUIDES_KEPT: usize = 4;
 
 impl GuideCache {
     /// Gives `job` the cost-to-go its [`ReverseJob::guide`] describes
@@ -95,9 +100,9 @@ impl GuideCache {
         };
         let grid = job.settings.guide.grid(job.problem.dim);
         let cached = self
-            .last
-            .as_ref()
-            .filter(|(b, g, _)| b == build && *g == grid)
+            .kept
+            .iter()
+            .find(|(b, g, _)| b == build && *g == grid)
             .map(|(_, _, c)| c.clone());
         let c = match cached {
             Some(c) => c,
@@ -114,7 +119,10 @@ impl GuideCache {
                     .map_err(PlannerError::Guide)?,
                 );
                 self.builds += 1;
-                self.last = Some((build.clone(), grid, c.clone()));
+                if self.kept.len() == GUIDES_KEPT {
+                    self.kept.remove(0);
+                }
+                self.kept.push((build.clone(), grid, c.clone()));
                 c
             }
         };
