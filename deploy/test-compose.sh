@@ -54,6 +54,18 @@ t = json.load(open(sys.argv[1]))["trials"][0]
 assert t["goal_reached"] and not t["collision"], t
 print(f"containers ({sys.argv[2]}): goal reached in {t['steps']} steps, min clearance {t['min_clearance']:.3f} m")
 PY
+  # Each planning call's candidates went to the replicas (their reverse
+  # process runs there): a share the sampler had to run itself is logged. A
+  # path that fails every time (a replica without the models, the access
+  # control refusing the key) falls back at least once a second per replica.
+  local fallbacks
+  fallbacks=$(docker-compose -p "$project" "${files[@]}" logs --no-color sampler 2>&1 | grep -c 'candidates here' || true)
+  echo "containers ($label): ${fallbacks} shares the sampler ran itself"
+  if [ "${fallbacks:-0}" -ge 5 ]; then
+    docker-compose -p "$project" "${files[@]}" logs --no-color --tail 40 sampler projector >&2 || true
+    echo "the replicas did not take the planning calls ($label)" >&2
+    exit 1
+  fi
   docker-compose -p "$project" "${files[@]}" down --remove-orphans -t 5 >/dev/null 2>&1 || true
 }
 

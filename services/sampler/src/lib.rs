@@ -224,17 +224,9 @@ impl RemoteProjector {
         settings: &ProjectionSettings,
         expected: usize,
     ) -> Result<Vec<ProjectionReport>, ShardError> {
-        let left = until.saturating_duration_since(Instant::now());
-        let reply = match replies.recv_timeout(left) {
-            Ok(Some(r)) => r,
-            Ok(None) => return Err(ShardError::Deadline),
-            Err(e) => return Err(ShardError::NoReply(e.to_string())),
-        };
-        let sample = reply
-            .result()
-            .map_err(|e| ShardError::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()))?;
+        let payload = reply_payload(replies, until)?;
         let received = Instant::now();
-        let m: pb::ProjectReply = petrel_msgs::decode(&sample.payload().to_bytes())?;
+        let m: pb::ProjectReply = petrel_msgs::decode(&payload)?;
         self.stats.add("remote_replica_ms", replica_ms(&m));
         let mut reports = petrel_msgs::project_reply(&m, problem, expected)?;
         for r in &mut reports {
@@ -247,6 +239,24 @@ impl RemoteProjector {
             .add("remote_check_ms", received.elapsed().as_secs_f64() * 1e3);
         Ok(reports)
     }
+}
+
+/// The payload of a query's first reply, waited for until `until`; an
+/// error reply is the replica's refusal.
+fn reply_payload(
+    replies: &zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>,
+    until: Instant,
+) -> Result<Vec<u8>, ShardError> {
+    let left = until.saturating_duration_since(Instant::now());
+    let reply = match replies.recv_timeout(left) {
+        Ok(Some(r)) => r,
+        Ok(None) => return Err(ShardError::Deadline),
+        Err(e) => return Err(ShardError::NoReply(e.to_string())),
+    };
+    let sample = reply
+        .result()
+        .map_err(|e| ShardError::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()))?;
+    Ok(sample.payload().to_bytes().into_owned())
 }
 
 /// The time a reply says its replica projected (ms), for the statistics
@@ -491,17 +501,9 @@ impl RemoteReverse {
         until: Instant,
         share: &ReverseJob,
     ) -> Result<ShardOutcome, ShardError> {
-        let left = until.saturating_duration_since(Instant::now());
-        let reply = match replies.recv_timeout(left) {
-            Ok(Some(r)) => r,
-            Ok(None) => return Err(ShardError::Deadline),
-            Err(e) => return Err(ShardError::NoReply(e.to_string())),
-        };
-        let sample = reply
-            .result()
-            .map_err(|e| ShardError::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()))?;
+        let payload = reply_payload(replies, until)?;
         let received = Instant::now();
-        let m: pb::ReverseReply = petrel_msgs::decode(&sample.payload().to_bytes())?;
+        let m: pb::ReverseReply = petrel_msgs::decode(&payload)?;
         if !m.error.is_empty() {
             return Err(ShardError::Refused(m.error));
         }
