@@ -794,6 +794,8 @@ impl DiffusionPlanner {
             .collect();
         codec.inpaint_batch(&mut x);
         let deadline = s.anytime.deadline(started, mission.dt);
+        // The noise counts as guidance time, as it did drawn step by step.
+        let noise = times.time(Stage::Guidance, || draw_noise(&mut self.rng, s, &self.schedule, b, d));
         let job = ReverseJob {
             settings: s.clone(),
             position: obs.position.to_vec(),
@@ -802,7 +804,7 @@ impl DiffusionPlanner {
             first: 0,
             rows: b,
             x,
-            noise: draw_noise(&mut self.rng, s, &self.schedule, b, d),
+            noise,
             deadline,
             model_sha256: model.manifest.weights_sha256.clone(),
             guide: problem
