@@ -57,11 +57,12 @@ PY
   # Each planning call's candidates went to the replicas (their reverse
   # process runs there): a share the sampler had to run itself is logged. A
   # path that fails every time (a replica without the models, the access
-  # control refusing the key) falls back at least once a second per replica.
+  # control refusing the key) falls back at least once a second per replica
+  # (some 30 times a flight); a few at the start (links still opening) pass.
   local fallbacks
   fallbacks=$(docker-compose -p "$project" "${files[@]}" logs --no-color sampler 2>&1 | grep -c 'candidates here' || true)
   echo "containers ($label): ${fallbacks} shares the sampler ran itself"
-  if [ "${fallbacks:-0}" -ge 5 ]; then
+  if [ "${fallbacks:-0}" -ge 10 ]; then
     docker-compose -p "$project" "${files[@]}" logs --no-color --tail 40 sampler projector >&2 || true
     echo "the replicas did not take the planning calls ($label)" >&2
     exit 1

@@ -238,7 +238,15 @@ fn serve_requests(requests: mpsc::Receiver<Request>, config: &ProjectorConfig, s
     // is done (two wake-ups a batch, as the planner's call had).
     let pool = thread_pool(config.threads);
     let mut projector = ParallelProjector::on_pool(pool.clone());
+    // The models loaded before the first share comes (it would otherwise
+    // wait for the load, past its deadline on a slow machine); a missing
+    // one is said now and looked for again when a share needs it.
     let mut models = Models::new(config.model_dir.clone());
+    for dim in [2, 3] {
+        if let Err(e) = models.get(dim) {
+            tracing::warn!("{e}");
+        }
+    }
     let reply = |query: &Query, key: String, bytes: Vec<u8>| {
         if let Err(e) = query.reply(key, bytes).wait() {
             tracing::warn!("could not send a reply: {e}");
