@@ -342,6 +342,14 @@ fn budget_us(deadline: Option<std::time::Instant>) -> u64 {
     })
 }
 
+/// The deadline `budget_us` from now ([`budget_us`] off the wire): none for
+/// 0, and none for a budget too far out to be an instant.
+fn deadline_in(budget_us: u64) -> Option<std::time::Instant> {
+    (budget_us > 0)
+        .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(budget_us)))
+        .flatten()
+}
+
 impl TryFrom<&pb::ProjectionSettings> for ProjectionSettings {
     type Error = MessageError;
     /// The settings off the wire, validated as the core validates its own.
@@ -363,10 +371,7 @@ impl TryFrom<&pb::ProjectionSettings> for ProjectionSettings {
             } else {
                 LeastViolation::Clarabel
             },
-            // A budget too far out to be an instant is no deadline.
-            deadline: (m.budget_us > 0)
-                .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(m.budget_us)))
-                .flatten(),
+            deadline: deadline_in(m.budget_us),
         };
         s.validate()?;
         Ok(s)
@@ -990,9 +995,7 @@ mod reverse {
             rows: r.rows as usize,
             x: r.x.clone(),
             noise: r.noise.clone(),
-            deadline: (r.budget_us > 0)
-                .then(|| std::time::Instant::now().checked_add(std::time::Duration::from_micros(r.budget_us)))
-                .flatten(),
+            deadline: deadline_in(r.budget_us),
             model_sha256: r.model_sha256.clone(),
             guide,
         })
