@@ -241,6 +241,26 @@ impl RemoteProjector {
     }
 }
 
+/// A query of one replica's `key`, sent: the channel its reply comes on, or
+/// why it could not be sent.
+fn ask(
+    session: &Session,
+    key: String,
+    payload: Vec<u8>,
+    timeout: Duration,
+) -> Result<zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>, String> {
+    session
+        .get(key)
+        .payload(payload)
+        // One replica answers each query: its reply is handed over as it
+        // comes, not held for consolidation until the query's end is
+        // routed back.
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(timeout)
+        .wait()
+        .map_err(|e| e.to_string())
+}
+
 /// The payload of a query's first reply, waited for until `until`; an
 /// error reply is the replica's refusal.
 fn reply_payload(
@@ -328,17 +348,12 @@ impl Projector for RemoteProjector {
                 &targets[range.clone()],
                 &w,
             );
-            let sent = self
-                .session
-                .get(keys::projector(id))
-                .payload(petrel_msgs::encode(&request))
-                // One replica answers each shard: its reply is handed over
-                // as it comes, not held for consolidation until the query's
-                // end is routed back.
-                .consolidation(zenoh::query::ConsolidationMode::None)
-                .timeout(self.deadline)
-                .wait()
-                .map_err(|e| e.to_string());
+            let sent = ask(
+                &self.session,
+                keys::projector(id),
+                petrel_msgs::encode(&request),
+                self.deadline,
+            );
             pending.push((id.clone(), range, sent));
         }
         // Where a remote batch's time goes (`petrel run` prints it): the
@@ -551,14 +566,12 @@ impl ReverseExecutor for RemoteReverse {
             self.seq += 1;
             let request =
                 petrel_msgs::reverse_request(petrel_msgs::header(&self.drone, self.seq, 0.0), &share, &settings);
-            let sent = self
-                .session
-                .get(keys::reverse(id))
-                .payload(petrel_msgs::encode(&request))
-                .consolidation(zenoh::query::ConsolidationMode::None)
-                .timeout(until.saturating_duration_since(started))
-                .wait()
-                .map_err(|e| e.to_string());
+            let sent = ask(
+                &self.session,
+                keys::reverse(id),
+                petrel_msgs::encode(&request),
+                until.saturating_duration_since(started),
+            );
             pending.push((id.clone(), share, sent));
         }
         let sent_at = Instant::now();
