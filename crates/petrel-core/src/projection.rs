@@ -51,7 +51,7 @@ pub struct ProjectionSettings {
     /// Which least-violation QP the structured projector falls back to
     /// when a linearised QP has no solution: `clarabel` (L1, the default)
     /// or `structured` (quadratic penalty, the dual active-set solver:
-    /// faster; not yet checked at 10 x 4 since a fix: see `LeastViolation`).
+    /// faster, not outcome-neutral: see `LeastViolation`).
     pub least_violation: LeastViolation,
     /// A trajectory is feasible when every true constraint holds to this.
     pub feasibility_tolerance: f64,
@@ -79,8 +79,11 @@ pub struct ProjectionSettings {
 /// p95 halves. At 10 x 4 its first version, whose step length left a relaxed
 /// row's slack out after a partial step (fixed since), lost `own/tower-3d`
 /// (0.90 -> 0.25 SCGR) and some minimum clearance; the fixed one flies
-/// turbine-3d as Clarabel's does with the deadline off. It stays a setting
-/// until the whole 10 x 4 check is run again.
+/// turbine-3d as Clarabel's does with the deadline off, and at 10 x 4 with
+/// the deadline on keeps SCGR 1.00 with no violation on the five public
+/// scenarios but turbine-3d's smallest clearance fell to 0.250 / 0.244 m
+/// against the default's 0.251 (`docs/results/perf-15/reverse/`): it stays
+/// a setting.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LeastViolation {

@@ -35,8 +35,9 @@ pub struct ProjectorConfig {
     pub model_dir: Option<PathBuf>,
 }
 
-/// The models a replica runs reverse-process shares with, loaded once per
-/// dimension (a dimension with no model refuses its shares, and says so).
+/// What a replica keeps between reverse-process shares: the models, loaded
+/// once per dimension (a dimension with no model refuses its shares, and
+/// says so), the last settings read, the last global-guide fields built.
 #[derive(Default)]
 pub struct Models {
     dir: Option<PathBuf>,
@@ -44,7 +45,7 @@ pub struct Models {
     /// The last settings read, and their TOML (a sampler sends the same
     /// every call).
     settings: Option<(String, petrel_core::diffusion::settings::DiffusionSettings)>,
-    /// The last global guide built for a geodesic-guided share.
+    /// The last few global-guide fields built for geodesic-guided shares.
     guides: GuideCache,
 }
 

@@ -816,8 +816,10 @@ impl DiffusionPlanner {
         let (projector, pool) = (self.projector.as_mut(), self.pool.as_deref());
         let mut local = |job: &ReverseJob| run_job(job, &model, &mut *projector, pool);
         let mut outcome = match self.executor.as_mut() {
-            Some(e) if job.portable() => e.run(&job, &mut local)?,
-            _ => local(&job)?,
+            // A geodesic-guided job carries its field's inputs (`guide`,
+            // set above whenever there is a field): any job can go.
+            Some(e) => e.run(&job, &mut local)?,
+            None => local(&job)?,
         };
         let lengths = [
             outcome.x.len() / d.max(1),

@@ -190,12 +190,6 @@ impl ReverseJob {
         self.rows == 0
     }
 
-    /// Whether the job can run elsewhere: a geodesic-guided call only with
-    /// the inputs of its cost-to-go (the grid itself is not sent).
-    pub fn portable(&self) -> bool {
-        self.problem.cost_to_go.is_none() || self.guide.is_some()
-    }
-
     /// The share of candidates `rows` (relative to this job's first).
     pub fn share(&self, rows: Range<usize>) -> ReverseJob {
         let d = self.len();
