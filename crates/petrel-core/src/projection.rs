@@ -207,6 +207,14 @@ pub trait Projector: Send {
         warm: Option<&Trajectory>,
     ) -> ProjectionReport;
 
+    /// The in-process projector of one worker a pool thread, for a caller
+    /// that splits its own work by candidates over that pool (the diffusion
+    /// planner's reverse process, [`ParallelProjector::on_workers`]); None
+    /// for any other projector (a remote one keeps its batches).
+    fn as_parallel(&mut self) -> Option<&mut ParallelProjector> {
+        None
+    }
+
     /// Projects a batch, each target with its own linearisation point; a
     /// remote projector shards it, a parallel one spreads it over threads.
     fn project_batch(
@@ -311,6 +319,30 @@ impl ParallelProjector {
         }
     }
 
+    /// Threads of the pool (and workers).
+    pub fn threads(&self) -> usize {
+        self.workers.len()
+    }
+
+    /// `f(i, worker)` for `i = 0..n` (`n` at most [`Self::threads`]) at
+    /// once over the pool's threads, each `i` with a worker of its own
+    /// (`i`'s, so that no two share one even when one thread runs both);
+    /// the results in order of `i`.
+    pub fn on_workers<T: Send>(&self, n: usize, f: impl Fn(usize, &mut StructuredProjector) -> T + Sync) -> Vec<T> {
+        assert!(n <= self.workers.len(), "{n} shares for {} workers", self.workers.len());
+        let mut out: Vec<Option<T>> = (0..n).map(|_| None).collect();
+        let (f, workers) = (&f, &self.workers);
+        self.pool.scope(|scope| {
+            for (i, slot) in out.iter_mut().enumerate() {
+                scope.spawn(move |_| {
+                    let mut w = workers[i].lock().unwrap_or_else(|e| e.into_inner());
+                    *slot = Some(f(i, &mut w));
+                });
+            }
+        });
+        out.into_iter().map(|r| r.expect("every share is run")).collect()
+    }
+
     /// The worker of the calling pool thread.
     fn worker(&self) -> std::sync::MutexGuard<'_, StructuredProjector> {
         let i = rayon::current_thread_index().unwrap_or(0) % self.workers.len();
@@ -321,6 +353,10 @@ impl ParallelProjector {
 }
 
 impl Projector for ParallelProjector {
+    fn as_parallel(&mut self) -> Option<&mut ParallelProjector> {
+        Some(self)
+    }
+
     fn project(
         &mut self,
         problem: &PlanningProblem,

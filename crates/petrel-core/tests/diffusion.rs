@@ -727,7 +727,9 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
     // to the bit, over three replanning steps: D-SafeMPC in 2D and 3D, and
     // DPCC-R (the other order of the steps); `petrel` (the global guide's
     // cost-to-go built again by the executor from the inputs each job
-    // carries, once for the three calls: the disc does not move).
+    // carries, once for the three calls: the disc does not move). The
+    // planner's own run both ways: the whole batch on one thread, and split
+    // into one share a thread of its pool of 2 (`run_job`'s split).
     for (dim, name) in [
         (2, "dsafempc"),
         (3, "dsafempc"),
@@ -737,11 +739,11 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
     ] {
         let model = Arc::new(load_model(dim, None).expect("the shipped model"));
         let jobs = Arc::new(std::sync::Mutex::new(Vec::new()));
-        let plans: Vec<Vec<_>> = [false, true]
+        let plans: Vec<Vec<_>> = [(1, false), (2, false), (2, true)]
             .into_iter()
-            .map(|shared| {
+            .map(|(threads, shared)| {
                 let mut settings = preset(name).unwrap();
-                settings.projection_threads = 2;
+                settings.projection_threads = threads;
                 settings.anytime.deadline_fraction = f64::INFINITY;
                 let mut p = DiffusionPlanner::new(name, settings).unwrap();
                 p.set_model(model.clone());
@@ -765,7 +767,11 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
             3,
             "{name} {dim}D: every call went to the executor"
         );
-        assert!(plans[0] == plans[1], "{name} {dim}D: the shares plan otherwise");
+        assert!(
+            plans[0] == plans[1],
+            "{name} {dim}D: split over the pool's threads, the call plans otherwise"
+        );
+        assert!(plans[0] == plans[2], "{name} {dim}D: the shares plan otherwise");
     }
 }
 

@@ -1,5 +1,6 @@
 //! The zenoh round trip of one projection request, against the same batch
-//! projected in-process. The batches are real: recorded from D-SafeMPC's
+//! projected in-process; and of one planning call's whole reverse process
+//! sent to a replica (`reverse_call`), against the same job run in-process. The batches are real: recorded from D-SafeMPC's
 //! reverse process on the static scenario (B = 8, H = 32). The remote path is
 //! the sampler's own (`RemoteProjector`: encode, query, project on a replica,
 //! reply, decode, verify), through an in-process router on loopback TCP;
@@ -7,15 +8,20 @@
 //! another thread over one loopback TCP connection.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use petrel_core::diffusion::planner::DiffusionPlanner;
+use petrel_core::diffusion::model::DiffusionModel;
+use petrel_core::diffusion::planner::{load_model, run_job, DiffusionPlanner};
 use petrel_core::diffusion::presets::preset;
+use petrel_core::diffusion::shard::{ReverseExecutor, ReverseJob, ShardOutcome};
 use petrel_core::eval::{run_trial, TrialOptions};
+use petrel_core::planner::PlannerError;
 use petrel_core::problem::PlanningProblem;
-use petrel_core::projection::{ParallelProjector, ProjectionError, ProjectionReport, ProjectionSettings, Projector};
+use petrel_core::projection::{
+    thread_pool, ParallelProjector, ProjectionError, ProjectionReport, ProjectionSettings, Projector,
+};
 use petrel_core::scenario::Scenario;
 use petrel_core::trajectory::Trajectory;
 use petrel_mission::Services;
-use petrel_sampler::RemoteProjector;
+use petrel_sampler::{RemoteProjector, RemoteReverse, Replicas};
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::sync::{Arc, Mutex};
@@ -78,8 +84,43 @@ fn recorded_batches() -> Vec<Batch> {
     all.into_iter().step_by(10).collect()
 }
 
+/// Runs every job here and keeps a copy of it.
+struct KeepJobs(Arc<Mutex<Vec<ReverseJob>>>);
+
+impl ReverseExecutor for KeepJobs {
+    fn run(
+        &mut self,
+        job: &ReverseJob,
+        local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
+    ) -> Result<ShardOutcome, PlannerError> {
+        self.0.lock().unwrap().push(job.clone());
+        local(job)
+    }
+}
+
+/// The reverse jobs of D-SafeMPC's first calls on the static scenario (the
+/// deadline off, so that every job runs all its steps wherever it runs),
+/// and the model they were drawn for.
+fn recorded_jobs() -> (Vec<ReverseJob>, Arc<DiffusionModel>) {
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let sc = Scenario::load(root.join("scenarios/static.toml")).unwrap();
+    let model = Arc::new(load_model(2, None).unwrap());
+    let mut settings = preset("dsafempc").unwrap();
+    settings.anytime.deadline_fraction = f64::INFINITY;
+    let mut planner = DiffusionPlanner::new("dsafempc", settings).unwrap();
+    planner.set_model(model.clone());
+    let jobs = Arc::new(Mutex::new(Vec::new()));
+    planner.set_executor(Box::new(KeepJobs(jobs.clone())));
+    let mut short = sc.clone();
+    short.max_steps = 4;
+    run_trial(&short, &mut planner, 0, 0, &TrialOptions::default()).unwrap();
+    let all = jobs.lock().unwrap().clone();
+    (all, model)
+}
+
 fn roundtrip(c: &mut Criterion) {
     let batches = recorded_batches();
+    let (jobs, model) = recorded_jobs();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -90,7 +131,15 @@ fn roundtrip(c: &mut Criterion) {
     }
     let session = rt.block_on(services.session()).unwrap();
     let stats = petrel_service::Stats::default();
-    let mut remote = RemoteProjector::new(&session, "d1", Duration::from_secs(5), 1, stats.clone()).unwrap();
+    let replicas = Replicas::watch(&session, &stats).unwrap();
+    let mut remote = RemoteProjector::with_replicas(
+        &session,
+        "d1",
+        replicas.clone(),
+        Duration::from_secs(5),
+        1,
+        stats.clone(),
+    );
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(stats.get("projectors"), 3.0, "the replicas are not all alive");
 
@@ -189,6 +238,60 @@ fn roundtrip(c: &mut Criterion) {
         "{} batches per iteration; fallbacks {}",
         batches.len(),
         stats.get("fallback_shards")
+    );
+    // One planning call's whole reverse process (B = 8, K = 20): run
+    // in-process as the planner runs it (from a thread of its pool of 2,
+    // which the denoiser's rows and the projections share); sent whole to
+    // a replica of 2 threads (on the same cores), the reply
+    // decoded and its verdicts checked again as the sampler does; and, as
+    // before the reverse path, run in the sampler with each denoising
+    // step's projections sent to the replica (20 round trips a call).
+    // The replica of 2 threads, as `petrel run` starts them.
+    let r = services.take("projector-a").unwrap();
+    rt.block_on(r.stop()).unwrap();
+    rt.block_on(services.start_projector_with("r", 2)).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(stats.get("projectors"), 1.0);
+    let mut rg = c.benchmark_group("reverse_call");
+    rg.sample_size(20).measurement_time(Duration::from_secs(6));
+    let pool = thread_pool(2);
+    let mut here = ParallelProjector::on_pool(pool.clone());
+    rg.bench_function("in_process_2_threads", |b| {
+        b.iter(|| {
+            pool.install(|| {
+                for job in &jobs {
+                    run_job(job, &model, &mut here, Some(pool.as_ref())).unwrap();
+                }
+            })
+        })
+    });
+    let mut reverse = RemoteReverse::new(&session, "d1", replicas, Duration::from_secs(5), stats.clone());
+    let mut ran_here = 0;
+    rg.bench_function("zenoh_1_replica", |b| {
+        b.iter(|| {
+            for job in &jobs {
+                reverse
+                    .run(job, &mut |j| {
+                        ran_here += 1;
+                        pool.install(|| run_job(j, &model, &mut here, Some(pool.as_ref())))
+                    })
+                    .unwrap();
+            }
+        })
+    });
+    rg.bench_function("zenoh_1_replica_per_step", |b| {
+        b.iter(|| {
+            pool.install(|| {
+                for job in &jobs {
+                    run_job(job, &model, &mut remote, Some(pool.as_ref())).unwrap();
+                }
+            })
+        })
+    });
+    rg.finish();
+    eprintln!(
+        "{} reverse calls per iteration; shares run in the sampler {ran_here}",
+        jobs.len()
     );
     drop(remote);
     rt.block_on(services.shutdown()).unwrap();

@@ -653,6 +653,13 @@ fn finish(
 /// rows and the guidance over `pool`'s threads: the planner runs its whole
 /// batch through this, a projection replica the share it is sent. Checks
 /// the job against the model first (a typed error names what is wrong).
+///
+/// With the in-process projector on a pool of several threads, the job's
+/// candidates are split into one share a thread, and each thread runs its
+/// share's whole reverse process with its own worker: no hand-over between
+/// the threads at each denoising step (two fork-joins a step otherwise),
+/// the same numbers (each candidate's are its own, and each share stops at
+/// the deadline as a lane does).
 pub fn run_job(
     job: &ReverseJob,
     model: &DiffusionModel,
@@ -660,6 +667,25 @@ pub fn run_job(
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<ShardOutcome, PlannerError> {
     check_job(job, model)?;
+    let threads = pool.map_or(1, |p| p.current_num_threads()).min(job.rows);
+    if let Some(parallel) = projector
+        .as_parallel()
+        .filter(|p| threads > 1 && p.threads() >= threads)
+    {
+        let shares: Vec<ReverseJob> = lanes(job.rows, threads).into_iter().map(|r| job.share(r)).collect();
+        let parts = parallel.on_workers(shares.len(), |i, worker| run_share(&shares[i], model, worker, None));
+        return Ok(ShardOutcome::concat(parts.into_iter().collect::<Result<_, _>>()?));
+    }
+    run_share(job, model, projector, pool)
+}
+
+/// [`run_job`] of a checked job, all its candidates through `projector`.
+fn run_share(
+    job: &ReverseJob,
+    model: &DiffusionModel,
+    projector: &mut dyn Projector,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<ShardOutcome, PlannerError> {
     let s = &job.settings;
     let schedule = CosineSchedule::new(s.steps);
     let guidance = guidance::from_settings(s);
