@@ -97,13 +97,13 @@ pub struct DiffusionPlanner {
     /// thread computes them.
     pool: Option<Arc<rayon::ThreadPool>>,
     /// The pool a planning call runs on (the local projector's, also when
-    /// it has one thread; else the denoiser's): its phases — for D-SafeMPC
-    /// the denoiser's shares with their candidates' guidance, then the
-    /// projections, two fork-joins a denoising step — then start from one
-    /// of the pool's own threads, which takes
-    /// its share at once, instead of from the caller's thread, which would
-    /// hand each phase over and sleep until it is done (two thread wake-ups
-    /// a phase).
+    /// it has one thread; else the denoiser's): its fork-joins — with the
+    /// local projector one a call, each thread then running its share of
+    /// the candidates' whole reverse process ([`run_job`]); with a remote
+    /// one the denoiser's shares with their guidance, two a denoising step —
+    /// then start from one of the pool's own threads, which takes its share
+    /// at once, instead of from the caller's thread, which would hand each
+    /// over and sleep until it is done (two thread wake-ups each).
     home: Option<Arc<rayon::ThreadPool>>,
     rng: ChaCha8Rng,
     previous: Option<Trajectory>,
