@@ -74,12 +74,45 @@ def messages(dim):
     return out
 
 
+def reverse_messages():
+    """A share of one candidate (H = 2, K = 2, a sample of 4 values) and its
+    reply, as fuzz_targets/reverse.rs reads them (first byte: 0 request, 1
+    reply; the reply's first payload byte also picks its rows)."""
+    m = pb.ReverseRequest(); header(m)
+    p = m.problem
+    p.dim, p.horizon, p.dt, p.u_max = 2, 2, 0.1, 1.0
+    p.p0.extend([0.0] * 2); p.goal.extend([1.0] * 2)
+    p.bounds_min.extend([-5.0] * 2); p.bounds_max.extend([5.0] * 2)
+    k = p.keepouts.add(); k.centers.extend([2.0] * 6); k.required.extend([0.9] * 3)
+    m.settings_toml = "horizon = 2\nsteps = 2\ncandidates = 1\n"
+    m.position.extend([0.0, 0.0]); m.target.extend([1.0, 1.0]); m.dt = 0.1
+    m.first, m.rows = 0, 1
+    m.x.extend([0.1, -0.2, 0.3, 0.0]); m.noise.extend([0.01] * 8)
+    m.budget_us = 60000; m.model_sha256 = "00ff"
+    g = m.guide
+    g.bounds_min.extend([-5.0] * 2); g.bounds_max.extend([5.0] * 2); g.goal.extend([1.0] * 2)
+    s = g.obstacles.add(); s.center.extend([2.0, 2.0]); s.radius = 0.5
+    g.inflation = 0.4
+    r = pb.ReverseReply(); header(r)
+    r.x.extend([0.1, -0.2, 0.3, 0.0]); r.distance.append(0.5); r.safe.append(True)
+    traj(r.last.add(), 2); r.projected_last.append(True); r.compute_ms = 4.2
+    return {
+        "request": bytes([0]) + m.SerializeToString(),
+        "request-no-guide": bytes([0]) + (lambda q: (q.ClearField("guide"), q.SerializeToString())[1])(m),
+        "reply": bytes([1]) + r.SerializeToString(),
+    }
+
+
 def main():
     c = os.path.join(HERE, "corpus")
     for dim in (2, 3):
         for kind, m in messages(dim).items():
             with open(os.path.join(c, "messages", f"kind{kind}-{dim}d"), "wb") as f:
                 f.write(bytes([kind, dim - 2]) + m.SerializeToString())
+    os.makedirs(os.path.join(c, "reverse"), exist_ok=True)
+    for name, m in reverse_messages().items():
+        with open(os.path.join(c, "reverse", name), "wb") as f:
+            f.write(m)
     for path in glob.glob(os.path.join(ROOT, "scenarios", "**", "*.toml"), recursive=True):
         shutil.copy(path, os.path.join(c, "scenario", os.path.basename(path)))
 

@@ -47,6 +47,33 @@ pub struct Models {
     settings: Option<(String, petrel_core::diffusion::settings::DiffusionSettings)>,
     /// The last few global-guide fields built for geodesic-guided shares.
     guides: GuideCache,
+    /// What one share may ask of this replica.
+    pub limits: ShareLimits,
+}
+
+/// What a share may ask of a replica that serves every sampler on the bus:
+/// the settings come with the request, and a share asking for more (a
+/// sampler's mistake, or a message made to stall the replica) is refused
+/// by name or cut short, so that the replica keeps serving the others.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShareLimits {
+    /// The largest global-guide grid it builds (nodes): the planner's own
+    /// default; a share asking for a larger `guide.max_cells` is refused.
+    pub max_cells: usize,
+    /// The longest a share runs: its deadline is at most this after it
+    /// arrives (a share with the deadline off, or one far away, included).
+    /// A share past it stops as any share at its deadline does, with what
+    /// its candidates have, judged; no sampler waits this long in flight.
+    pub max_share: Duration,
+}
+
+impl Default for ShareLimits {
+    fn default() -> Self {
+        ShareLimits {
+            max_cells: petrel_core::global_guide::GlobalGuideSettings::default().max_cells,
+            max_share: Duration::from_secs(10),
+        }
+    }
 }
 
 impl Models {
@@ -56,6 +83,7 @@ impl Models {
             loaded: [None, None],
             settings: None,
             guides: GuideCache::default(),
+            limits: ShareLimits::default(),
         }
     }
 
@@ -112,6 +140,18 @@ pub fn answer_reverse(
         Ok(j) => j,
         Err(e) => return refuse(req.header, e.to_string()),
     };
+    let limits = models.limits;
+    if job.settings.guide.max_cells > limits.max_cells {
+        return refuse(
+            req.header,
+            format!(
+                "the share asks for a global-guide grid of up to guide.max_cells = {} nodes; this replica builds at most {}",
+                job.settings.guide.max_cells, limits.max_cells
+            ),
+        );
+    }
+    let latest = started + limits.max_share;
+    job.deadline = Some(job.deadline.map_or(latest, |d| d.min(latest)));
     let model = match models.get(job.problem.dim) {
         Ok(m) => m,
         Err(e) => return refuse(req.header, e),
@@ -287,6 +327,8 @@ fn serve_requests(requests: mpsc::Receiver<Request>, config: &ProjectorConfig, s
 #[cfg(test)]
 mod tests {
     use super::*;
+    use petrel_core::diffusion::settings::DiffusionSettings;
+    use petrel_core::diffusion::shard::ReverseJob;
     use petrel_core::problem::{Keepout, PlanningProblem};
     use petrel_core::projection::ProjectionSettings;
     use petrel_core::trajectory::Trajectory;
@@ -330,6 +372,80 @@ mod tests {
             &petrel_msgs::encode(&request),
             &Stats::default(),
         )
+    }
+
+    /// A reverse-process share of two candidates on the line past the disc,
+    /// the deadline off, with D-SafeMPC's settings as `edit` leaves them,
+    /// drawn for the shipped 2D model.
+    fn reverse_share(models: &mut Models, edit: impl FnOnce(&mut DiffusionSettings)) -> Vec<u8> {
+        let model = models.get(2).expect("the shipped 2D model");
+        let (problem, _) = through_an_obstacle();
+        let mut settings = petrel_core::diffusion::presets::preset("dsafempc").unwrap();
+        settings.anytime.deadline_fraction = f64::INFINITY;
+        edit(&mut settings);
+        let d = model.layout().len();
+        let job = ReverseJob {
+            position: problem.p0.clone(),
+            target: problem.goal.clone(),
+            dt: problem.dt,
+            first: 0,
+            rows: 2,
+            x: (0..2 * d).map(|i| ((i % 7) as f32 - 3.0) / 3.0).collect(),
+            noise: vec![0.0; settings.steps * 2 * d],
+            deadline: None,
+            model_sha256: model.manifest.weights_sha256.clone(),
+            guide: None,
+            problem,
+            settings: settings.clone(),
+        };
+        let text = petrel_msgs::settings_toml(&settings);
+        petrel_msgs::encode(&petrel_msgs::reverse_request(
+            petrel_msgs::header("d1", 1, 0.0),
+            &job,
+            &text,
+        ))
+    }
+
+    #[test]
+    fn a_share_asking_for_more_than_a_replica_gives_is_refused_or_cut_short() {
+        let mut models = Models::new(None);
+        let pool = thread_pool(1);
+        let mut projector = ParallelProjector::on_pool(pool.clone());
+        let stats = Stats::default();
+        let mut answer = |models: &mut Models, request: &[u8]| {
+            let started = Instant::now();
+            let reply = answer_reverse(models, &mut projector, &pool, request, &stats);
+            (reply, started.elapsed())
+        };
+        // A global-guide grid larger than the planner's own default: refused
+        // by name before anything is built.
+        let huge = reverse_share(&mut models, |s| s.guide.max_cells = usize::MAX / 2);
+        let (refused, _) = answer(&mut models, &huge);
+        assert!(
+            refused.error.contains("guide.max_cells") && refused.x.is_empty(),
+            "{}",
+            refused.error
+        );
+        // A share whose last projection can never converge (a million SCP
+        // iterations to a tolerance of 0) with the deadline off: cut short
+        // at the replica's limit, its candidates judged as at any deadline.
+        models.limits.max_share = Duration::from_millis(200);
+        let endless = reverse_share(&mut models, |s| {
+            s.projection.scp_iterations = 1_000_000;
+            s.projection.convergence_tolerance = 0.0;
+        });
+        let (cut, took) = answer(&mut models, &endless);
+        assert!(cut.error.is_empty(), "{}", cut.error);
+        assert_eq!(cut.safe.len(), 2);
+        assert!(took < Duration::from_secs(30), "the share ran {took:?}");
+        // And the replica goes on serving: an ordinary share is answered.
+        models.limits = ShareLimits::default();
+        let plain = reverse_share(&mut models, |_| {});
+        let (ok, _) = answer(&mut models, &plain);
+        assert!(ok.error.is_empty(), "{}", ok.error);
+        assert_eq!(ok.safe.len(), 2);
+        assert_eq!(stats.get("refused_shares"), 1.0);
+        assert_eq!(stats.get("shares"), 2.0);
     }
 
     #[test]
