@@ -18,20 +18,9 @@ fn check<T>(r: Result<T, MessageError>, ok: impl FnOnce(&T) -> bool) {
     }
 }
 
-fn problem(dim: usize) -> petrel_core::problem::PlanningProblem {
-    let m = pb::PlanningProblem {
-        dim: dim as u32,
-        horizon: 2,
-        dt: 0.1,
-        u_max: 1.0,
-        p0: vec![0.0; dim],
-        goal: vec![1.0; dim],
-        bounds_min: vec![-5.0; dim],
-        bounds_max: vec![5.0; dim],
-        keepouts: Vec::new(),
-    };
-    (&m).try_into().expect("a valid problem")
-}
+#[path = "fixtures.rs"]
+mod fixtures;
+use fixtures::problem;
 
 fuzz_target!(|data: &[u8]| {
     let [kind, dim, payload @ ..] = data else { return };

@@ -11,20 +11,9 @@
 use libfuzzer_sys::fuzz_target;
 use petrel_msgs::pb;
 
-fn problem() -> petrel_core::problem::PlanningProblem {
-    let m = pb::PlanningProblem {
-        dim: 2,
-        horizon: 2,
-        dt: 0.1,
-        u_max: 1.0,
-        p0: vec![0.0; 2],
-        goal: vec![1.0; 2],
-        bounds_min: vec![-5.0; 2],
-        bounds_max: vec![5.0; 2],
-        keepouts: Vec::new(),
-    };
-    (&m).try_into().expect("a valid problem")
-}
+#[path = "fixtures.rs"]
+mod fixtures;
+use fixtures::problem;
 
 fuzz_target!(|data: &[u8]| {
     let [kind, payload @ ..] = data else { return };
@@ -55,7 +44,7 @@ fuzz_target!(|data: &[u8]| {
         let Ok(m) = petrel_msgs::decode::<pb::ReverseReply>(payload) else {
             return;
         };
-        let p = problem();
+        let p = problem(2);
         let rows = payload.first().map_or(1, |b| 1 + *b as usize % 3);
         if let Ok(o) = petrel_msgs::reverse_outcome(&m, &p, rows, 4) {
             assert!(

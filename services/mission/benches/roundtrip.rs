@@ -1,7 +1,8 @@
 //! The zenoh round trip of one projection request, against the same batch
 //! projected in-process; and of one planning call's whole reverse process
-//! sent to a replica (`reverse_call`), against the same job run in-process. The batches are real: recorded from D-SafeMPC's
-//! reverse process on the static scenario (B = 8, H = 32). The remote path is
+//! sent to a replica (`reverse_call`), against the same job run in-process.
+//! The batches are real: recorded from D-SafeMPC's reverse process on the
+//! static scenario (B = 8, H = 32). The remote path is
 //! the sampler's own (`RemoteProjector`: encode, query, project on a replica,
 //! reply, decode, verify), through an in-process router on loopback TCP;
 //! and, as the floor under any transport, a request's bytes echoed by
@@ -242,11 +243,11 @@ fn roundtrip(c: &mut Criterion) {
     // One planning call's whole reverse process (B = 8, K = 20): run
     // in-process as the planner runs it (from a thread of its pool of 2,
     // which the denoiser's rows and the projections share); sent whole to
-    // a replica of 2 threads (on the same cores), the reply
-    // decoded and its verdicts checked again as the sampler does; and, as
-    // before the reverse path, run in the sampler with each denoising
-    // step's projections sent to the replica (20 round trips a call).
-    // The replica of 2 threads, as `petrel run` starts them.
+    // a replica of 2 threads on the same cores (as `petrel run` starts
+    // one), the reply decoded and its verdicts checked again as the sampler
+    // does; and, as before the reverse path, run in the sampler with each
+    // denoising step's projections sent to the replica (20 round trips a
+    // call).
     let r = services.take("projector-a").unwrap();
     rt.block_on(r.stop()).unwrap();
     rt.block_on(services.start_projector_with("r", 2)).unwrap();
