@@ -7,7 +7,6 @@
 
 use crate::geometry::dist;
 use crate::problem::{PlanningProblem, BOUND_SLACK};
-use crate::trajectory::Trajectory;
 
 /// `d(p) = |p - c| - required`.
 pub fn clearance(p: &[f64], center: &[f64], required: f64) -> f64 {
@@ -56,7 +55,49 @@ fn safety_into(
     grad: &mut [f64],
     scratch: &mut Scratch,
 ) -> f64 {
-    grad.iter_mut().for_each(|g| *g = 0.0);
+    // The loops compiled for the point's dimension: the distances and the
+    // gradient's terms unrolled, no slice lengths to check.
+    match p.len() {
+        2 => safety_in::<2>(problem, fixed(p), k, kappa, fixed_mut(grad), scratch),
+        3 => safety_in::<3>(problem, fixed(p), k, kappa, fixed_mut(grad), scratch),
+        1 => safety_in::<1>(problem, fixed(p), k, kappa, fixed_mut(grad), scratch),
+        d => panic!("a point of {d} dimensions: the safety function is defined in 1 to 3"),
+    }
+}
+
+#[inline(always)]
+fn fixed<const D: usize>(v: &[f64]) -> &[f64; D] {
+    v.try_into().expect("a point of the problem's dimension")
+}
+
+#[inline(always)]
+fn fixed_mut<const D: usize>(v: &mut [f64]) -> &mut [f64; D] {
+    v.try_into().expect("a gradient of the problem's dimension")
+}
+
+/// `|p - c|` in `D` dimensions (the first `D` entries of `c`).
+#[inline(always)]
+fn dist_to<const D: usize>(p: &[f64; D], c: &[f64]) -> f64 {
+    let c: &[f64; D] = fixed(&c[..D]);
+    let mut s = 0.0;
+    for a in 0..D {
+        let x = p[a] - c[a];
+        s += x * x;
+    }
+    s.sqrt()
+}
+
+/// [`safety_into`] in `D` dimensions.
+#[inline(always)]
+fn safety_in<const D: usize>(
+    problem: &PlanningProblem,
+    p: &[f64; D],
+    k: usize,
+    kappa: f64,
+    grad: &mut [f64; D],
+    scratch: &mut Scratch,
+) -> f64 {
+    *grad = [0.0; D];
     if problem.keepouts.is_empty() {
         return f64::INFINITY;
     }
@@ -66,15 +107,14 @@ fn safety_into(
     // skipped without its distance; the result is the same. With the
     // bounds, the knot's keep-outs are read from the bounds' contiguous copy
     // of them (the same numbers).
-    let from_start = crate::geometry::dist(p, &problem.p0);
+    let from_start = dist_to(p, &problem.p0);
     match problem.start_bounds().filter(|_| from_start.is_finite()) {
         Some(b) => {
             let (bounds, required, centers) = b.knot(k);
-            let dim = problem.dim;
             log_sum_exp_into(
                 bounds.len(),
                 |j| bounds[j] - from_start - BOUND_SLACK,
-                |j| (&centers[j * dim..(j + 1) * dim], required[j]),
+                |j| (&centers[j * D..(j + 1) * D], required[j]),
                 p,
                 kappa,
                 grad,
@@ -104,16 +144,17 @@ fn safety_into(
 /// the keep-out nearest at the previous knot, so that the bounds skip more
 /// of the others (a minimum is the same in any order); the distances
 /// computed are left in `scratch.dist` and reused by the sum, which adds
-/// its terms in the keep-outs' order as before: the same numbers to the
-/// bit, with fewer square roots under a structure.
+/// its terms in the keep-outs' order: the same numbers whichever keep-outs
+/// the bounds skip. Each term costs one exponential and one division (its
+/// weight over its distance); the sum is normalised by one more.
 #[inline(always)]
-fn log_sum_exp_into<'a>(
+fn log_sum_exp_into<'a, const D: usize>(
     n: usize,
     bound: impl Fn(usize) -> f64,
     keepout: impl Fn(usize) -> (&'a [f64], f64),
-    p: &[f64],
+    p: &[f64; D],
     kappa: f64,
-    grad: &mut [f64],
+    grad: &mut [f64; D],
     scratch: &mut Scratch,
 ) -> f64 {
     let dists = &mut scratch.dist[..n];
@@ -126,7 +167,7 @@ fn log_sum_exp_into<'a>(
             continue;
         }
         let (c, required) = keepout(j);
-        dists[j] = dist(p, c);
+        dists[j] = dist_to(p, c);
         // As `min` does, a NaN clearance leaves `m` as it is.
         let d = dists[j] - required;
         if d < m {
@@ -136,13 +177,14 @@ fn log_sum_exp_into<'a>(
     }
     // Stable log-sum-exp around the smallest clearance.
     let mut total = 0.0;
+    let mut g = [0.0; D];
     for j in 0..n {
         if kappa * (bound(j) - m) > NEGLIGIBLE_EXPONENT {
             continue;
         }
         let (c, required) = keepout(j);
         if dists[j].is_nan() {
-            dists[j] = dist(p, c);
+            dists[j] = dist_to(p, c);
         }
         let r = dists[j];
         let x = kappa * (r - required - m);
@@ -151,12 +193,15 @@ fn log_sum_exp_into<'a>(
         }
         let w = (-x).exp();
         total += w;
-        let r = r.max(1e-12);
-        for a in 0..grad.len() {
-            grad[a] += w * (p[a] - c[a]) / r;
+        let s = w / r.max(1e-12);
+        for a in 0..D {
+            g[a] += s * (p[a] - c[a]);
         }
     }
-    grad.iter_mut().for_each(|g| *g /= total);
+    let inv = 1.0 / total;
+    for a in 0..D {
+        grad[a] = g[a] * inv;
+    }
     m - total.ln() / kappa
 }
 
@@ -175,44 +220,116 @@ pub fn safety_function(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f6
 }
 
 /// The positions `p_0..p_H` rolled out from `p_0` and the controls (the
-/// guidance acts on the controls; the sample's own positions are ignored).
-fn rollout(problem: &PlanningProblem, controls: &[f64]) -> Trajectory {
-    Trajectory::from_controls(&problem.p0, controls.to_vec(), problem.dt)
+/// guidance acts on the controls; the sample's own positions are ignored),
+/// into `pos` (`(H+1) x dim`), as [`crate::trajectory::Trajectory::from_controls`] computes them.
+fn rollout_into(problem: &PlanningProblem, controls: &[f64], pos: &mut [f64]) {
+    let dim = problem.dim;
+    pos[..dim].copy_from_slice(&problem.p0);
+    for (k, u) in controls.chunks_exact(dim).enumerate() {
+        for a in 0..dim {
+            pos[(k + 1) * dim + a] = pos[k * dim + a] + problem.dt * u[a];
+        }
+    }
 }
 
-/// `h` at every knot of `t` (`H+1`) and its position gradients
-/// (`(H+1) x dim`), in one pass over the obstacles per knot.
-fn safety_along(problem: &PlanningProblem, t: &Trajectory, kappa: f64) -> (Vec<f64>, Vec<f64>) {
-    let dim = t.dim;
-    let mut grads = vec![0.0; (t.horizon + 1) * dim];
-    let mut scratch = Scratch::new(problem.keepouts.len());
-    let h = (0..=t.horizon)
-        .map(|k| {
-            safety_into(
-                problem,
-                t.position(k),
-                k,
-                kappa,
-                &mut grads[k * dim..(k + 1) * dim],
-                &mut scratch,
-            )
-        })
-        .collect();
-    (h, grads)
+/// The knots of a rolled-out horizon: positions, then one value and one
+/// position gradient per knot, in one allocation.
+struct Knots {
+    dim: usize,
+    horizon: usize,
+    buf: Vec<f64>,
 }
 
-/// `psi_h(k) = h(k+1) - (1 - gamma) h(k)` from `h` at every knot.
-fn cbf_from(h: &[f64], gamma: f64) -> Vec<f64> {
-    h.windows(2).map(|w| w[1] - (1.0 - gamma) * w[0]).collect()
+impl Knots {
+    fn rolled_out(problem: &PlanningProblem, controls: &[f64]) -> Self {
+        let (dim, horizon) = (problem.dim, controls.len() / problem.dim);
+        let n = (horizon + 1) * dim;
+        let mut k = Knots {
+            dim,
+            horizon,
+            buf: vec![0.0; 2 * n + horizon + 1],
+        };
+        rollout_into(problem, controls, &mut k.buf[..n]);
+        k
+    }
+
+    /// The positions, and the values and gradients to fill.
+    fn parts(&mut self) -> (&[f64], &mut [f64], &mut [f64]) {
+        let n = (self.horizon + 1) * self.dim;
+        let (pos, rest) = self.buf.split_at_mut(n);
+        let (grads, values) = rest.split_at_mut(n);
+        (pos, values, grads)
+    }
+
+    /// `h` at every knot and its position gradients, in one pass over the
+    /// obstacles per knot.
+    fn safety(&mut self, problem: &PlanningProblem, kappa: f64) {
+        let dim = self.dim;
+        let mut scratch = Scratch::new(problem.keepouts.len());
+        let (pos, h, grads) = self.parts();
+        for (k, (hk, g)) in h.iter_mut().zip(grads.chunks_exact_mut(dim)).enumerate() {
+            *hk = safety_into(problem, &pos[k * dim..(k + 1) * dim], k, kappa, g, &mut scratch);
+        }
+    }
+
+    /// `V` at every knot and its position gradients.
+    fn clf(&mut self, problem: &PlanningProblem) {
+        let dim = self.dim;
+        let (pos, v, grads) = self.parts();
+        for (k, (vk, g)) in v.iter_mut().zip(grads.chunks_exact_mut(dim)).enumerate() {
+            *vk = clf_value_and_gradient(problem, &pos[k * dim..(k + 1) * dim], g);
+        }
+    }
+
+    fn values(&self) -> &[f64] {
+        &self.buf[2 * (self.horizon + 1) * self.dim..]
+    }
+
+    /// The condition `c(k) = f(k+1) - (1 - rate) f(k)` of the values `f`
+    /// at step `k = 0..H-1`.
+    fn condition(&self, rate: f64, k: usize) -> f64 {
+        let f = self.values();
+        f[k + 1] - (1.0 - rate) * f[k]
+    }
+
+    /// `d/du sum_k w(k) c(k)` for the condition of [`Knots::condition`],
+    /// by the chain rule through `p_m = p_0 + dt sum_{i<m} u_i`:
+    /// `dF/du_i = dt sum_{m>i} dF/dp_m`, with
+    /// `dF/dp_m = w(m-1) df_m - w(m) (1 - rate) df_m`. Steps of weight 0
+    /// add nothing (not even a NaN of their knots').
+    fn condition_gradient(&self, dt: f64, rate: f64, weight: impl Fn(usize) -> f64) -> Vec<f64> {
+        let (dim, horizon) = (self.dim, self.horizon);
+        let grads = &self.buf[(horizon + 1) * dim..2 * (horizon + 1) * dim];
+        let mut out = vec![0.0; horizon * dim];
+        let mut acc = [0.0; 3];
+        for i in (0..horizon).rev() {
+            let m = i + 1;
+            let (before, at) = (weight(i), if m < horizon { weight(m) } else { 0.0 });
+            for a in 0..dim {
+                let df = grads[m * dim + a];
+                let mut g = 0.0;
+                if before != 0.0 {
+                    g += before * df;
+                }
+                if at != 0.0 {
+                    g -= at * (1.0 - rate) * df;
+                }
+                acc[a] += g;
+                out[i * dim + a] = dt * acc[a];
+            }
+        }
+        out
+    }
 }
 
 /// `psi_h(k)` for `k = 0..H-1`; all zero when there is no obstacle.
 pub fn cbf_condition(problem: &PlanningProblem, controls: &[f64], gamma: f64, kappa: f64) -> Vec<f64> {
-    let t = rollout(problem, controls);
+    let mut knots = Knots::rolled_out(problem, controls);
     if problem.keepouts.is_empty() {
-        return vec![0.0; t.horizon];
+        return vec![0.0; knots.horizon];
     }
-    cbf_from(&safety_along(problem, &t, kappa).0, gamma)
+    knots.safety(problem, kappa);
+    (0..knots.horizon).map(|k| knots.condition(gamma, k)).collect()
 }
 
 /// The CLF `V(p)`: `|p - g|^2`, or `T(p)^2` with `T` the geodesic distance
@@ -223,7 +340,8 @@ pub fn clf_value(problem: &PlanningProblem, p: &[f64]) -> f64 {
     problem.goal_distance(p).powi(2)
 }
 
-/// `V(p)`, writing `dV/dp` into `grad` (`2 (p - g)`, or `2 T grad T`).
+/// `V(p)`, writing `dV/dp` into `grad` (`2 (p - g)`, or `2 T grad T`): the
+/// value is [`clf_value`]'s.
 pub fn clf_value_and_gradient(problem: &PlanningProblem, p: &[f64], grad: &mut [f64]) -> f64 {
     match &problem.cost_to_go {
         Some(c) => {
@@ -244,81 +362,28 @@ pub fn clf_value_and_gradient(problem: &PlanningProblem, p: &[f64], grad: &mut [
 
 /// `Phi_V(k)` for `k = 0..H-1`.
 pub fn clf_condition(problem: &PlanningProblem, controls: &[f64], alpha: f64) -> Vec<f64> {
-    clf_condition_along(problem, &rollout(problem, controls), alpha)
-}
-
-/// [`clf_condition`] of the rolled-out `t`.
-fn clf_condition_along(problem: &PlanningProblem, t: &Trajectory, alpha: f64) -> Vec<f64> {
-    let v: Vec<f64> = (0..=t.horizon).map(|k| clf_value(problem, t.position(k))).collect();
-    (0..t.horizon).map(|k| v[k + 1] - (1.0 - alpha) * v[k]).collect()
-}
-
-/// Maps per-position gradients `g_m = dF/dp_m` (m = 0..H) to `dF/du_i` by the
-/// chain rule through `p_m = p_0 + dt sum_{i<m} u_i`: `dF/du_i = dt sum_{m>i} g_m`.
-fn positions_to_controls(gpos: &[f64], dim: usize, horizon: usize, dt: f64) -> Vec<f64> {
-    let mut out = vec![0.0; horizon * dim];
-    let mut acc = vec![0.0; dim];
-    for i in (0..horizon).rev() {
-        for a in 0..dim {
-            acc[a] += gpos[(i + 1) * dim + a];
-            out[i * dim + a] = dt * acc[a];
-        }
-    }
-    out
+    let mut knots = Knots::rolled_out(problem, controls);
+    knots.clf(problem);
+    (0..knots.horizon).map(|k| knots.condition(alpha, k)).collect()
 }
 
 /// `d/du sum_k w_k psi_h(k)`.
 pub fn cbf_gradient(problem: &PlanningProblem, controls: &[f64], gamma: f64, kappa: f64, weights: &[f64]) -> Vec<f64> {
-    let t = rollout(problem, controls);
+    let mut knots = Knots::rolled_out(problem, controls);
+    assert_eq!(weights.len(), knots.horizon, "one weight per step of the horizon");
     if problem.keepouts.is_empty() {
-        return vec![0.0; t.horizon * problem.dim];
+        return vec![0.0; knots.horizon * problem.dim];
     }
-    cbf_gradient_from(problem, &safety_along(problem, &t, kappa).1, gamma, weights)
-}
-
-/// [`cbf_gradient`] from the position gradients of `h` at every knot.
-fn cbf_gradient_from(problem: &PlanningProblem, grads: &[f64], gamma: f64, weights: &[f64]) -> Vec<f64> {
-    let (dim, horizon) = (problem.dim, weights.len());
-    assert_eq!(grads.len(), (horizon + 1) * dim, "one weight per step of the horizon");
-    let mut gpos = vec![0.0; (horizon + 1) * dim];
-    for k in 0..horizon {
-        let w = weights[k];
-        if w == 0.0 {
-            continue;
-        }
-        for a in 0..dim {
-            gpos[(k + 1) * dim + a] += w * grads[(k + 1) * dim + a];
-            gpos[k * dim + a] -= w * (1.0 - gamma) * grads[k * dim + a];
-        }
-    }
-    positions_to_controls(&gpos, dim, horizon, problem.dt)
+    knots.safety(problem, kappa);
+    knots.condition_gradient(problem.dt, gamma, |k| weights[k])
 }
 
 /// `d/du sum_k w_k Phi_V(k)`.
 pub fn clf_gradient(problem: &PlanningProblem, controls: &[f64], alpha: f64, weights: &[f64]) -> Vec<f64> {
-    clf_gradient_along(problem, &rollout(problem, controls), alpha, weights)
-}
-
-/// [`clf_gradient`] of the rolled-out `t`.
-fn clf_gradient_along(problem: &PlanningProblem, t: &Trajectory, alpha: f64, weights: &[f64]) -> Vec<f64> {
-    let dim = problem.dim;
-    let mut gpos = vec![0.0; (t.horizon + 1) * dim];
-    // dV/dp at every knot.
-    let mut dv = vec![0.0; (t.horizon + 1) * dim];
-    for k in 0..=t.horizon {
-        clf_value_and_gradient(problem, t.position(k), &mut dv[k * dim..(k + 1) * dim]);
-    }
-    for k in 0..t.horizon {
-        let w = weights[k];
-        if w == 0.0 {
-            continue;
-        }
-        for a in 0..dim {
-            gpos[(k + 1) * dim + a] += w * dv[(k + 1) * dim + a];
-            gpos[k * dim + a] -= w * (1.0 - alpha) * dv[k * dim + a];
-        }
-    }
-    positions_to_controls(&gpos, dim, t.horizon, problem.dt)
+    let mut knots = Knots::rolled_out(problem, controls);
+    assert_eq!(weights.len(), knots.horizon, "one weight per step of the horizon");
+    knots.clf(problem);
+    knots.condition_gradient(problem.dt, alpha, |k| weights[k])
 }
 
 /// The guidance terms of paper eq. (1): the summed violations
@@ -331,6 +396,9 @@ pub struct GuidanceTerms {
     pub clf_grad: Vec<f64>,
 }
 
+/// Paper eq. (1)'s terms, the violated steps weighted 1: one rollout, `h`
+/// and `V` once per knot (each condition and its gradient from the same
+/// values), the gradients accumulated from the horizon's end.
 pub fn guidance_terms(
     problem: &PlanningProblem,
     controls: &[f64],
@@ -338,25 +406,36 @@ pub fn guidance_terms(
     alpha: f64,
     kappa: f64,
 ) -> GuidanceTerms {
-    // `h` and its gradients once per knot, for both the condition and its
-    // gradient.
-    let t = rollout(problem, controls);
-    let (psi, cbf_grad) = if problem.keepouts.is_empty() {
-        (vec![0.0; t.horizon], vec![0.0; t.horizon * problem.dim])
+    let mut knots = Knots::rolled_out(problem, controls);
+    let (horizon, dt) = (knots.horizon, problem.dt);
+    let (cbf_violation, cbf_grad) = if problem.keepouts.is_empty() {
+        (0.0, vec![0.0; horizon * problem.dim])
     } else {
-        let (h, grads) = safety_along(problem, &t, kappa);
-        let psi = cbf_from(&h, gamma);
-        let wc: Vec<f64> = psi.iter().map(|p| if *p < 0.0 { 1.0 } else { 0.0 }).collect();
-        let grad = cbf_gradient_from(problem, &grads, gamma, &wc);
-        (psi, grad)
+        knots.safety(problem, kappa);
+        let violation = (0..horizon).map(|k| knots.condition(gamma, k).min(0.0)).sum();
+        let grad = knots.condition_gradient(dt, gamma, |k| {
+            if knots.condition(gamma, k) < 0.0 {
+                1.0
+            } else {
+                0.0
+            }
+        });
+        (violation, grad)
     };
-    let phi = clf_condition_along(problem, &t, alpha);
-    let wl: Vec<f64> = phi.iter().map(|p| if *p > 0.0 { 1.0 } else { 0.0 }).collect();
+    knots.clf(problem);
+    let clf_violation = (0..horizon).map(|k| knots.condition(alpha, k).max(0.0)).sum();
+    let clf_grad = knots.condition_gradient(dt, alpha, |k| {
+        if knots.condition(alpha, k) > 0.0 {
+            1.0
+        } else {
+            0.0
+        }
+    });
     GuidanceTerms {
-        cbf_violation: psi.iter().map(|p| p.min(0.0)).sum(),
-        clf_violation: phi.iter().map(|p| p.max(0.0)).sum(),
+        cbf_violation,
+        clf_violation,
         cbf_grad,
-        clf_grad: clf_gradient_along(problem, &t, alpha, &wl),
+        clf_grad,
     }
 }
 
@@ -510,6 +589,27 @@ mod tests {
             // ln(n)/kappa is the largest gap.
             assert!(min - h <= (4.0f64).ln() / kappa + 1e-12);
         }
+    }
+
+    #[test]
+    fn the_guidance_terms_are_the_gradients_of_the_violated_steps() {
+        let mut mixed = 0;
+        for dim in [2, 3] {
+            for seed in 0..40 {
+                let (p, u, _) = fixture(dim, seed);
+                let g = guidance_terms(&p, &u, 0.3, 0.1, 5.0);
+                let psi = cbf_condition(&p, &u, 0.3, 5.0);
+                let phi = clf_condition(&p, &u, 0.1);
+                let wc: Vec<f64> = psi.iter().map(|x| if *x < 0.0 { 1.0 } else { 0.0 }).collect();
+                let wl: Vec<f64> = phi.iter().map(|x| if *x > 0.0 { 1.0 } else { 0.0 }).collect();
+                mixed += usize::from(wc.contains(&1.0) && wc.contains(&0.0) && wl.contains(&1.0));
+                assert_eq!(g.cbf_grad, cbf_gradient(&p, &u, 0.3, 5.0, &wc));
+                assert_eq!(g.clf_grad, clf_gradient(&p, &u, 0.1, &wl));
+                assert_eq!(g.cbf_violation, psi.iter().map(|x| x.min(0.0)).sum::<f64>());
+                assert_eq!(g.clf_violation, phi.iter().map(|x| x.max(0.0)).sum::<f64>());
+            }
+        }
+        assert!(mixed >= 3, "too few draws violate some steps and not others: {mixed}");
     }
 
     #[test]
