@@ -413,24 +413,12 @@ pub fn guidance_terms(
     } else {
         knots.safety(problem, kappa);
         let violation = (0..horizon).map(|k| knots.condition(gamma, k).min(0.0)).sum();
-        let grad = knots.condition_gradient(dt, gamma, |k| {
-            if knots.condition(gamma, k) < 0.0 {
-                1.0
-            } else {
-                0.0
-            }
-        });
+        let grad = knots.condition_gradient(dt, gamma, |k| if knots.condition(gamma, k) < 0.0 { 1.0 } else { 0.0 });
         (violation, grad)
     };
     knots.clf(problem);
     let clf_violation = (0..horizon).map(|k| knots.condition(alpha, k).max(0.0)).sum();
-    let clf_grad = knots.condition_gradient(dt, alpha, |k| {
-        if knots.condition(alpha, k) > 0.0 {
-            1.0
-        } else {
-            0.0
-        }
-    });
+    let clf_grad = knots.condition_gradient(dt, alpha, |k| if knots.condition(alpha, k) > 0.0 { 1.0 } else { 0.0 });
     GuidanceTerms {
         cbf_violation,
         clf_violation,
