@@ -219,19 +219,6 @@ pub fn safety_function(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f6
     safety_function_with_gradient(problem, p, k, kappa).0
 }
 
-/// The positions `p_0..p_H` rolled out from `p_0` and the controls (the
-/// guidance acts on the controls; the sample's own positions are ignored),
-/// into `pos` (`(H+1) x dim`), as [`crate::trajectory::Trajectory::from_controls`] computes them.
-fn rollout_into(problem: &PlanningProblem, controls: &[f64], pos: &mut [f64]) {
-    let dim = problem.dim;
-    pos[..dim].copy_from_slice(&problem.p0);
-    for (k, u) in controls.chunks_exact(dim).enumerate() {
-        for a in 0..dim {
-            pos[(k + 1) * dim + a] = pos[k * dim + a] + problem.dt * u[a];
-        }
-    }
-}
-
 /// The knots of a rolled-out horizon: positions, then one value and one
 /// position gradient per knot, in one allocation.
 struct Knots {
@@ -249,7 +236,9 @@ impl Knots {
             horizon,
             buf: vec![0.0; 2 * n + horizon + 1],
         };
-        rollout_into(problem, controls, &mut k.buf[..n]);
+        // The guidance acts on the controls: the sample's own positions are
+        // ignored, the knots rolled out from `p_0`.
+        crate::trajectory::rollout_into(&problem.p0, controls, problem.dt, &mut k.buf[..n]);
         k
     }
 

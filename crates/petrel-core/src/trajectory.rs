@@ -18,14 +18,8 @@ impl Trajectory {
     pub fn from_controls(p0: &[f64], controls: Vec<f64>, dt: f64) -> Self {
         let dim = p0.len();
         let horizon = controls.len() / dim;
-        let mut positions = Vec::with_capacity((horizon + 1) * dim);
-        positions.extend_from_slice(p0);
-        for k in 0..horizon {
-            for a in 0..dim {
-                let next = positions[k * dim + a] + dt * controls[k * dim + a];
-                positions.push(next);
-            }
-        }
+        let mut positions = vec![0.0; (horizon + 1) * dim];
+        rollout_into(p0, &controls, dt, &mut positions);
         Trajectory {
             dim,
             horizon,
@@ -130,6 +124,18 @@ impl Trajectory {
     /// True when every number is finite.
     pub fn is_finite(&self) -> bool {
         self.positions.iter().chain(&self.controls).all(|x| x.is_finite())
+    }
+}
+
+/// The positions `p_0..p_H` of `p_{k+1} = p_k + dt u_k` from `p0` into
+/// `positions` (`(H+1) x dim`, `H` the controls' steps), allocating nothing.
+pub(crate) fn rollout_into(p0: &[f64], controls: &[f64], dt: f64, positions: &mut [f64]) {
+    let dim = p0.len();
+    positions[..dim].copy_from_slice(p0);
+    for (k, u) in controls.chunks_exact(dim).enumerate() {
+        for a in 0..dim {
+            positions[(k + 1) * dim + a] = positions[k * dim + a] + dt * u[a];
+        }
     }
 }
 
