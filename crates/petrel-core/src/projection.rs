@@ -287,6 +287,10 @@ pub fn collect_batch(
 /// thread count.
 pub struct ParallelProjector {
     workers: Vec<std::sync::Mutex<StructuredProjector>>,
+    /// One a pool thread, for the candidates it takes from another
+    /// thread's share ([`HelpedWorker`]): never a share's own worker, which
+    /// its thread may be holding while it helps.
+    helpers: Vec<std::sync::Mutex<StructuredProjector>>,
     pool: std::sync::Arc<rayon::ThreadPool>,
 }
 
@@ -311,10 +315,14 @@ impl ParallelProjector {
 
     /// One worker per thread of `pool`, a pool shared with other work.
     pub fn on_pool(pool: std::sync::Arc<rayon::ThreadPool>) -> Self {
-        ParallelProjector {
-            workers: (0..pool.current_num_threads())
+        let projectors = || {
+            (0..pool.current_num_threads())
                 .map(|_| std::sync::Mutex::new(StructuredProjector::new()))
-                .collect(),
+                .collect()
+        };
+        ParallelProjector {
+            workers: projectors(),
+            helpers: projectors(),
             pool,
         }
     }
@@ -327,16 +335,20 @@ impl ParallelProjector {
     /// `f(i, worker)` for `i = 0..n` (`n` at most [`Self::threads`]) at
     /// once over the pool's threads, each `i` with a worker of its own
     /// (`i`'s, so that no two share one even when one thread runs both);
-    /// the results in order of `i`.
-    pub fn on_workers<T: Send>(&self, n: usize, f: impl Fn(usize, &mut StructuredProjector) -> T + Sync) -> Vec<T> {
+    /// the results in order of `i`. Each worker's batches are open to the
+    /// pool's other threads once they are idle ([`HelpedWorker`]): a share
+    /// that finishes first helps the other with its projections instead of
+    /// waiting for it.
+    pub fn on_workers<T: Send>(&self, n: usize, f: impl Fn(usize, &mut HelpedWorker<'_>) -> T + Sync) -> Vec<T> {
         assert!(n <= self.workers.len(), "{n} shares for {} workers", self.workers.len());
         let mut out: Vec<Option<T>> = (0..n).map(|_| None).collect();
-        let (f, workers) = (&f, &self.workers);
+        let (f, workers, helpers) = (&f, &self.workers, &self.helpers[..]);
         self.pool.scope(|scope| {
             for (i, slot) in out.iter_mut().enumerate() {
                 scope.spawn(move |_| {
                     let mut w = workers[i].lock().unwrap_or_else(|e| e.into_inner());
-                    *slot = Some(f(i, &mut w));
+                    let mut helped = HelpedWorker { own: &mut w, helpers };
+                    *slot = Some(f(i, &mut helped));
                 });
             }
         });
@@ -385,6 +397,93 @@ impl Projector for ParallelProjector {
             }
         });
         Ok(out.into_iter().map(|r| r.expect("every slot is filled")).collect())
+    }
+}
+
+/// A share's worker on a [`ParallelProjector`]'s pool
+/// ([`ParallelProjector::on_workers`]): its single projections are its
+/// own, and a batch's candidates are taken one at a time, by it and by any
+/// pool thread that is idle (one whose own share is done) with that
+/// thread's helper. The two shares of a planning call differ in how hard
+/// their candidates are to project (measured on `static`: the first to
+/// finish waited 1.3 ms a call, a quarter of the call, for the other);
+/// with the help, no thread waits while candidates of the step are left.
+/// A projection depends only on its inputs, not on the worker (tested),
+/// so who takes which candidate changes no number.
+pub struct HelpedWorker<'a> {
+    own: &'a mut StructuredProjector,
+    helpers: &'a [std::sync::Mutex<StructuredProjector>],
+}
+
+impl HelpedWorker<'_> {
+    /// The candidates of `targets` taken in turn by `projector` until none
+    /// is left, each report into its slot.
+    #[allow(clippy::too_many_arguments)]
+    fn take(
+        projector: &mut StructuredProjector,
+        next: &std::sync::atomic::AtomicUsize,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
+        slots: &[std::sync::OnceLock<ProjectionReport>],
+    ) {
+        loop {
+            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if i >= targets.len() {
+                return;
+            }
+            let warm = warms.get(i).and_then(|w| w.as_ref());
+            let _ = slots[i].set(projector.project(problem, settings, &targets[i], warm));
+        }
+    }
+}
+
+impl Projector for HelpedWorker<'_> {
+    fn project(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        target: &Trajectory,
+        warm: Option<&Trajectory>,
+    ) -> ProjectionReport {
+        self.own.project(problem, settings, target, warm)
+    }
+
+    /// The worker takes the candidates in order while a second job, left
+    /// for an idle pool thread to steal, takes them too: not stolen, it
+    /// finds none left when the worker gets back to it (rayon's join runs
+    /// it on the worker's thread, with that thread's helper); stolen, the
+    /// thief projects with its own helper.
+    fn project_batch(
+        &mut self,
+        problem: &PlanningProblem,
+        settings: &ProjectionSettings,
+        targets: &[Trajectory],
+        warms: &[Option<Trajectory>],
+    ) -> Result<Vec<ProjectionReport>, ProjectionError> {
+        let n = targets.len();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let slots: Vec<std::sync::OnceLock<ProjectionReport>> = (0..n).map(|_| std::sync::OnceLock::new()).collect();
+        let (own, helpers, next_ref, slots_ref) = (&mut *self.own, self.helpers, &next, &slots[..]);
+        if n < 2 || rayon::current_thread_index().is_none() {
+            Self::take(own, next_ref, problem, settings, targets, warms, slots_ref);
+        } else {
+            rayon::join(
+                || Self::take(own, next_ref, problem, settings, targets, warms, slots_ref),
+                || {
+                    if next_ref.load(std::sync::atomic::Ordering::Relaxed) < n {
+                        let t = rayon::current_thread_index().unwrap_or(0) % helpers.len();
+                        let mut h = helpers[t].lock().unwrap_or_else(|e| e.into_inner());
+                        Self::take(&mut h, next_ref, problem, settings, targets, warms, slots_ref);
+                    }
+                },
+            );
+        }
+        Ok(slots
+            .into_iter()
+            .map(|s| s.into_inner().expect("every candidate is taken"))
+            .collect())
     }
 }
 

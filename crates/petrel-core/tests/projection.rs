@@ -436,6 +436,31 @@ fn a_batch_projects_the_same_whichever_thread_takes_a_candidate() {
 }
 
 #[test]
+fn an_idle_share_helps_with_the_other_shares_batch_and_changes_no_number() {
+    // Two shares on a pool of two threads: share 0 projects a batch of 8,
+    // share 1 has nothing to do, so its thread takes candidates of share 0's
+    // batch with its helper (HelpedWorker). The reports must be those of one
+    // worker projecting the batch in order, each in its own slot.
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let s = ProjectionSettings::default();
+    let (mut one, two) = (ParallelProjector::new(1), ParallelProjector::new(2));
+    for _ in 0..12 {
+        let (p, t0) = arb_problem().new_tree(&mut runner).unwrap().current();
+        let targets = perturbed_targets(&p, &t0);
+        let warms: Vec<Option<Trajectory>> = (0..8)
+            .map(|i| (i % 2 == 0).then(|| targets[(i + 3) % 8].clone()))
+            .collect();
+        let a = one.project_batch(&p, &s, &targets, &warms).unwrap();
+        let mut shares = two.on_workers(2, |i, w| match i {
+            0 => w.project_batch(&p, &s, &targets, &warms).unwrap(),
+            _ => Vec::new(),
+        });
+        assert!(shares[1].is_empty());
+        assert_eq!(a, shares.swap_remove(0), "the helped batch differs from one worker's");
+    }
+}
+
+#[test]
 fn the_separable_projection_without_dynamics_agrees_with_clarabel() {
     // The model-free baseline's QP, knot by knot, against Clarabel's solve of
     // the whole QP: the same verdict, nearly the same trajectory.
