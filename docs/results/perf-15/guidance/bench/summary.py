@@ -6,14 +6,15 @@ def load(f):
     d = json.load(open(f)); b = d['breakdown_ms']
     return d['time_per_action_ms']['median'], b['denoise'], b['guidance'], b['projection']
 rounds = sorted({int(f.rsplit('-', 1)[1][:-5]) for f in glob.glob('static-*.json')})
-print('static: round | binary | dsafempc (denoise / guidance / projection) | dpcc-r | ratio')
+if rounds:
+    print('static: round | binary | dsafempc (denoise / guidance / projection) | dpcc-r | ratio')
 ratios = {'before': [], 'after': []}
 for r in rounds:
     for b in ['before', 'after']:
         a, c = load(f'static-dsafempc-{b}-{r}.json'), load(f'static-dpcc-r-{b}-{r}.json')
         ratios[b].append(a[0] / c[0])
         print(f'| {r} | {b} | {a[0]:.2f} ({a[1]:.2f} / {a[2]:.2f} / {a[3]:.2f}) | {c[0]:.2f} ({c[1]:.2f} / {c[2]:.2f} / {c[3]:.2f}) | {a[0]/c[0]:.2f} |')
-for b in ['before', 'after']:
+for b in ['before', 'after'] if rounds else []:
     ds = [load(f'static-dsafempc-{b}-{r}.json') for r in rounds]
     dp = [load(f'static-dpcc-r-{b}-{r}.json') for r in rounds]
     med = lambda xs, i: statistics.median(x[i] for x in xs)
@@ -21,7 +22,7 @@ for b in ['before', 'after']:
 # The denoiser's stage is the same code in both planners: the time over
 # it reads each run against the machine's speed of that moment.
 norm = {b: [] for b in ['before', 'after']}
-for b in ['before', 'after']:
+for b in ['before', 'after'] if rounds else []:
     for r in rounds:
         a, c = load(f'static-dsafempc-{b}-{r}.json'), load(f'static-dpcc-r-{b}-{r}.json')
         norm[b].append((a[0] / a[1]) / (c[0] / c[1]))
