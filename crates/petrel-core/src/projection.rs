@@ -465,17 +465,18 @@ impl Projector for HelpedWorker<'_> {
         let n = targets.len();
         let next = std::sync::atomic::AtomicUsize::new(0);
         let slots: Vec<std::sync::OnceLock<ProjectionReport>> = (0..n).map(|_| std::sync::OnceLock::new()).collect();
-        let (own, helpers, next_ref, slots_ref) = (&mut *self.own, self.helpers, &next, &slots[..]);
+        let (own, helpers) = (&mut *self.own, self.helpers);
         if n < 2 || rayon::current_thread_index().is_none() {
-            Self::take(own, next_ref, problem, settings, targets, warms, slots_ref);
+            Self::take(own, &next, problem, settings, targets, warms, &slots);
         } else {
             rayon::join(
-                || Self::take(own, next_ref, problem, settings, targets, warms, slots_ref),
+                || Self::take(own, &next, problem, settings, targets, warms, &slots),
                 || {
-                    if next_ref.load(std::sync::atomic::Ordering::Relaxed) < n {
+                    // Nothing left: no helper to lock.
+                    if next.load(std::sync::atomic::Ordering::Relaxed) < n {
                         let t = rayon::current_thread_index().unwrap_or(0) % helpers.len();
                         let mut h = helpers[t].lock().unwrap_or_else(|e| e.into_inner());
-                        Self::take(&mut h, next_ref, problem, settings, targets, warms, slots_ref);
+                        Self::take(&mut h, &next, problem, settings, targets, warms, &slots);
                     }
                 },
             );
