@@ -527,8 +527,8 @@ impl GiProblem<'_> {
     /// the one minimum is reached whatever the start. The hint's rows join
     /// while they are independent of those already in (a dependent one
     /// would make `M = N' G^-1 N` singular); `lambda = M^-1 (b - N' u0)`;
-    /// while a multiplier is negative, the most negative row leaves and
-    /// `lambda` is solved again (at worst down to the empty set); then
+    /// while a multiplier is negative, the rows of the negative ones leave
+    /// and `lambda` is solved again (at worst down to the empty set); then
     /// `u = u0 + G^-1 N lambda`.
     #[inline(always)]
     fn warm_start(&self, ws: &mut GiWorkspace, hint: &[usize], u: &mut [f64]) {
@@ -556,24 +556,29 @@ impl GiProblem<'_> {
             ws.r.extend(ws.active.iter().map(|&k| -self.slack(k, u, &ws.cum)));
             ws.chol.forward(&mut ws.r);
             ws.chol.backward(&mut ws.r);
-            let mut worst = None;
-            let mut most = 0.0;
-            for (k, l) in ws.r.iter().enumerate() {
-                if *l < most {
-                    most = *l;
-                    worst = Some(k);
+            // Every row of a negative multiplier leaves at once, and the
+            // rest are solved again until none is negative: any set whose
+            // multipliers are all non-negative is a start. (Dropping only
+            // the most negative re-solved once for every row that left.)
+            let mut dropped = false;
+            for k in (0..ws.r.len()).rev() {
+                if ws.r[k] >= 0.0 {
+                    continue;
+                }
+                dropped = true;
+                ws.is_active[ws.active.remove(k)] = false;
+                if !ws.chol.remove(k) {
+                    // A vanishing pivot: start cold instead.
+                    for &k in &ws.active {
+                        ws.is_active[k] = false;
+                    }
+                    ws.active.clear();
+                    ws.chol.reset(n.min(self.rows.len()));
+                    return;
                 }
             }
-            let Some(k) = worst else { break };
-            ws.is_active[ws.active.remove(k)] = false;
-            if !ws.chol.remove(k) {
-                // A vanishing pivot: start cold instead.
-                for &k in &ws.active {
-                    ws.is_active[k] = false;
-                }
-                ws.active.clear();
-                ws.chol.reset(n.min(self.rows.len()));
-                return;
+            if !dropped {
+                break;
             }
             if ws.active.is_empty() {
                 return;
@@ -668,6 +673,25 @@ fn dual_step(mult: &[f64], r: &[f64]) -> (f64, usize) {
     (t1, drop)
 }
 
+/// `x' y` in four interleaved partial sums (entry `4j + k` into the
+/// `k`-th), then `(s0 + s1) + (s2 + s3)` and the tail: four independent
+/// chains of additions where a sum in order is one chain as long as the
+/// vectors (the triangular solves' rows are short and many, each waiting
+/// on the last).
+#[inline(always)]
+fn dot4(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len().min(y.len());
+    let (xc, yc) = (x[..n].chunks_exact(4), y[..n].chunks_exact(4));
+    let tail: f64 = xc.remainder().iter().zip(yc.remainder()).map(|(a, b)| a * b).sum();
+    let mut acc = [0.0f64; 4];
+    for (a, b) in xc.zip(yc) {
+        for k in 0..4 {
+            acc[k] += a[k] * b[k];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// A lower Cholesky factor that grows by one row at a time, its rows in
 /// one buffer at a fixed stride (row `i` holds `i + 1` entries from
 /// `i * stride`): every sweep of the solves and updates reads a row
@@ -679,6 +703,9 @@ struct IncrementalCholesky {
     stride: usize,
     q: usize,
     l: Vec<f64>,
+    /// `1 / L_ii`: the solves multiply where they divided (a division's
+    /// latency, several multiplications', sat on the chain of every row).
+    inv: Vec<f64>,
     /// Scratch for the new row.
     new_row: Vec<f64>,
 }
@@ -691,6 +718,7 @@ impl IncrementalCholesky {
             stride: capacity.max(1),
             q: 0,
             l: Vec::new(),
+            inv: Vec::new(),
             new_row: Vec::with_capacity(capacity.max(1)),
         }
     }
@@ -741,12 +769,15 @@ impl IncrementalCholesky {
         let mut new_row = std::mem::take(&mut self.new_row);
         new_row.clear();
         new_row.extend_from_slice(y);
-        let d = diag - new_row.iter().map(|x| x * x).sum::<f64>();
+        let d = diag - dot4(&new_row, &new_row);
         if d <= 1e-13 * diag.abs().max(1e-300) {
             self.new_row = new_row;
             return false;
         }
-        new_row.push(d.sqrt());
+        let pivot = d.sqrt();
+        new_row.push(pivot);
+        self.inv.truncate(q);
+        self.inv.push(1.0 / pivot);
         let start = q * self.stride;
         if self.l.len() < start + self.stride {
             self.l.resize(start + self.stride, 0.0);
@@ -773,7 +804,8 @@ impl IncrementalCholesky {
         let q = self.q;
         for c in k..q {
             let (a, b) = (self.l[c * s + c], self.l[c * s + c + 1]);
-            let rr = a.hypot(b);
+            // Entries of a factor of M, far from overflowing: no `hypot`.
+            let rr = (a * a + b * b).sqrt();
             if rr.is_nan() || rr <= 1e-150 {
                 return false;
             }
@@ -783,6 +815,10 @@ impl IncrementalCholesky {
                 self.l[r * s + c] = cs * x + sn * y;
                 self.l[r * s + c + 1] = -sn * x + cs * y;
             }
+        }
+        self.inv.truncate(k);
+        for i in k..q {
+            self.inv.push(1.0 / self.l[i * s + i]);
         }
         true
     }
@@ -805,9 +841,8 @@ impl IncrementalCholesky {
     #[inline]
     fn forward(&self, b: &mut [f64]) {
         for i in 0..self.q {
-            let r = self.row(i);
-            let s = b[i] - r[..i].iter().zip(&b[..i]).map(|(x, y)| x * y).sum::<f64>();
-            b[i] = s / r[i];
+            let s = b[i] - dot4(&self.row(i)[..i], &b[..i]);
+            b[i] = s * self.inv[i];
         }
     }
 
@@ -818,7 +853,7 @@ impl IncrementalCholesky {
         let q = self.q;
         for i in (0..q).rev() {
             let r = self.row(i);
-            let x = b[i] / r[i];
+            let x = b[i] * self.inv[i];
             b[i] = x;
             for (bk, lk) in b[..i].iter_mut().zip(&r[..i]) {
                 *bk -= lk * x;
@@ -893,14 +928,23 @@ mod tests {
 
     #[test]
     fn removing_a_row_of_the_factor_equals_refactoring() {
-        // A random SPD M = A A' + I, 7 x 7; drop each index in turn.
-        let q = 7;
+        // A random SPD M = A A' + I, 7 x 7 and 13 x 13 (rows shorter and
+        // longer than the solves' four partial sums); drop each index in
+        // turn; the factor's rows and its solves (through the kept inverse
+        // pivots) are those of a fresh factor.
         let mut rng = 12345u64;
         let mut next = || {
             rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
+        for q in [7, 13] {
+            removing_equals_refactoring(q, &mut next);
+        }
+    }
+
+    fn removing_equals_refactoring(q: usize, next: &mut impl FnMut() -> f64) {
         let a: Vec<f64> = (0..q * q).map(|_| next()).collect();
+        let rhs: Vec<f64> = (0..q).map(|_| next()).collect();
         let m = |i: usize, j: usize| {
             (0..q).map(|k| a[i * q + k] * a[j * q + k]).sum::<f64>() + if i == j { 1.0 } else { 0.0 }
         };
@@ -916,6 +960,17 @@ mod tests {
                 for (x, y) in r1.iter().zip(r2) {
                     assert!((x - y).abs() < 1e-12, "drop {k}: {r1:?} vs {r2:?}");
                 }
+            }
+            let (mut x1, mut x2) = (rhs[..q - 1].to_vec(), rhs[..q - 1].to_vec());
+            for (f, x) in [(&down, &mut x1), (&fresh, &mut x2)] {
+                f.forward(x);
+                f.backward(x);
+            }
+            // M x = rhs solved: the kept M's rows times x give rhs back.
+            for (i, &ki) in keep.iter().enumerate() {
+                let mx: f64 = keep.iter().zip(&x1).map(|(&kj, x)| m(ki, kj) * x).sum();
+                assert!((mx - rhs[i]).abs() < 1e-10, "q {q}, drop {k}: row {i}");
+                assert!((x1[i] - x2[i]).abs() < 1e-10, "q {q}, drop {k}: {x1:?} vs {x2:?}");
             }
         }
     }
