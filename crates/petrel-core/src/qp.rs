@@ -726,6 +726,7 @@ impl IncrementalCholesky {
     /// Empties the factor, with room for `capacity` rows (the buffer kept).
     fn reset(&mut self, capacity: usize) {
         self.q = 0;
+        self.inv.clear();
         if self.stride < capacity.max(1) {
             self.stride = capacity.max(1);
             self.l.clear();
@@ -776,7 +777,7 @@ impl IncrementalCholesky {
         }
         let pivot = d.sqrt();
         new_row.push(pivot);
-        self.inv.truncate(q);
+        debug_assert_eq!(self.inv.len(), q);
         self.inv.push(1.0 / pivot);
         let start = q * self.stride;
         if self.l.len() < start + self.stride {
@@ -827,6 +828,7 @@ impl IncrementalCholesky {
     #[cfg(test)]
     fn rebuild(&mut self, q: usize, m: impl Fn(usize, usize) -> f64) -> bool {
         self.q = 0;
+        self.inv.clear();
         for a in 0..q {
             let col: Vec<f64> = (0..a).map(|b| m(a, b)).collect();
             if !self.push(&col, m(a, a)) {

@@ -2,7 +2,7 @@
 # The replica curve: petrel eval of static's first trial, then petrel run
 # --projectors N (N = 0..3) of the same trial, ROUNDS (2) rounds.
 cd "$(dirname "$0")/../../../../.."
-out=docs/results/perf-15/help/curve
+out=${OUT:-docs/results/perf-15/help/curve}
 BIN=${BIN:-target/release/petrel}
 export RAYON_NUM_THREADS=2 PATH=$HOME/.local/zenohd/bin:$PATH
 for r in $(seq 1 ${ROUNDS:-2}); do
