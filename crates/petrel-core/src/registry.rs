@@ -285,6 +285,41 @@ mod tests {
         toml::from_str(text).expect("a planner config")
     }
 
+    /// A planner given a table in the config is its preset with the table
+    /// laid over it, through TOML: an empty table, or one setting a value
+    /// to what it is, changes nothing (this failed for the `dpcc-*`
+    /// presets, whose unset `intermediate_convergence_tolerance` read back
+    /// as D-SafeMPC's default), and `"unset"` unsets.
+    #[cfg(feature = "diffusion")]
+    #[test]
+    fn a_table_over_a_preset_keeps_every_setting_it_does_not_name() {
+        let mut checked = 0;
+        for name in planner_names() {
+            let Some(p) = crate::diffusion::presets::preset(name) else {
+                continue;
+            };
+            for text in [
+                format!("[{name}]\n"),
+                format!("[{name}]\nprojection_threads = {}\n", p.projection_threads),
+            ] {
+                let got = config(&text).settings(name, p.clone()).expect("the settings");
+                assert_eq!(got, p, "{name}: {text}");
+            }
+            checked += 1;
+        }
+        assert!(checked >= 10, "only {checked} presets");
+        let d = crate::diffusion::presets::preset("dsafempc").unwrap();
+        assert!(d.intermediate_convergence_tolerance.is_some());
+        let got = config("[dsafempc]\nintermediate_convergence_tolerance = \"unset\"")
+            .settings("dsafempc", d.clone())
+            .unwrap();
+        assert_eq!(got.intermediate_convergence_tolerance, None);
+        let e = config("[dsafempc]\nintermediate_convergence_tolerance = \"off\"")
+            .settings("dsafempc", d)
+            .unwrap_err();
+        assert!(e.to_string().contains("intermediate_convergence_tolerance"), "{e}");
+    }
+
     #[test]
     fn settings_from_toml_are_validated_with_the_field_named() {
         assert!(build("mpc-only", &PlannerConfig::default()).is_ok());

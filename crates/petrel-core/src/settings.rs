@@ -50,6 +50,43 @@ pub fn positive(field: &str, x: f64) -> Result<(), SettingsError> {
     check(x.is_finite() && x > 0.0, field, x, "a finite number > 0")
 }
 
+/// Serde for an optional setting whose default is set
+/// (`#[serde(with = "crate::settings::unset")]`): `None` is written as the
+/// word `"unset"`, and read back from it. TOML has no none, and a planner's
+/// settings are its preset written as TOML with a config's table laid over
+/// it (and sent to replicas as TOML): a `None` left out would read back as
+/// the default's value (found so: every `dpcc-*` planner given a table in
+/// `--config` ran D-SafeMPC's intermediate stop, not SCP to convergence).
+pub mod unset {
+    use serde::de::Error;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    const WORD: &str = "unset";
+
+    pub fn serialize<S: Serializer, T: Serialize>(value: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+        match value {
+            Some(x) => x.serialize(s),
+            None => s.serialize_str(WORD),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Either<T> {
+            Set(T),
+            Word(String),
+        }
+        match Either::<T>::deserialize(d)? {
+            Either::Set(x) => Ok(Some(x)),
+            Either::Word(w) if w == WORD => Ok(None),
+            Either::Word(w) => Err(D::Error::custom(format!(
+                "expected a number or \"{WORD}\", found \"{w}\""
+            ))),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

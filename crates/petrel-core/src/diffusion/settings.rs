@@ -137,6 +137,7 @@ pub struct DiffusionSettings {
     /// last (unset: `projection.scp_iterations`). Each of them is still
     /// judged on the true constraints; the last step's projection, whose
     /// trajectory is flown, always runs the full SCP.
+    #[serde(with = "crate::settings::unset")]
     pub intermediate_scp_iterations: Option<usize>,
     /// SCP's convergence tolerance (m) at the denoising steps before the
     /// last (unset: `projection.convergence_tolerance`). SCP stops at the
@@ -154,7 +155,9 @@ pub struct DiffusionSettings {
     /// eleven scenarios, nor with the global guide on the four traps, at the
     /// default deadline; with the deadline off it times out on `own/tower-3d`
     /// in 37 of 40 trials against 35 converged, `docs/results/perf-15/feasible-stop/`).
-    /// The DPCC baselines keep SCP to convergence at every step (unset).
+    /// The DPCC baselines keep SCP to convergence at every step (unset;
+    /// in TOML `"unset"`, see [`crate::settings::unset`]).
+    #[serde(with = "crate::settings::unset")]
     pub intermediate_convergence_tolerance: Option<f64>,
     /// Threads the candidates' projections are spread over.
     pub projection_threads: usize,
