@@ -102,15 +102,16 @@ fn bench(c: &mut Criterion) {
         ("3d_h32_20obs_80deck", 3, 20, 0, 80),
     ] {
         let instances: Vec<_> = (0..50).map(|s| instance(dim, n, far, deck, s)).collect();
-        // `structured-lv`: the structured projector with its own
-        // least-violation QP (`least_violation = "structured"`).
+        // `structured-clarabel-lv`: the structured projector with
+        // Clarabel's least-violation QP (`least_violation = "clarabel"`, the
+        // default before the structured solver's L1 one).
         let lv = ProjectionSettings {
-            least_violation: LeastViolation::Structured,
+            least_violation: LeastViolation::Clarabel,
             ..settings.clone()
         };
         let mut projectors: Vec<(&str, Box<dyn Projector>, &ProjectionSettings)> = vec![
             ("structured", Box::new(StructuredProjector::new()), &settings),
-            ("structured-lv", Box::new(StructuredProjector::new()), &lv),
+            ("structured-clarabel-lv", Box::new(StructuredProjector::new()), &lv),
         ];
         if deck == 0 {
             projectors.insert(0, ("clarabel", Box::new(ClarabelProjector::new()), &settings));

@@ -45,13 +45,12 @@ pub struct ProjectionSettings {
     pub control_weight: f64,
     /// `false` drops the dynamics rows (the `model-free` baseline).
     pub with_dynamics: bool,
-    /// L1 penalty on the slacks of the least-violation fallback (per m;
-    /// the structured one's quadratic penalty is derived from it).
+    /// L1 penalty on the slacks of the least-violation fallback (per m).
     pub slack_penalty: f64,
-    /// Which least-violation QP the structured projector falls back to
-    /// when a linearised QP has no solution: `clarabel` (L1, the default)
-    /// or `structured` (quadratic penalty, the dual active-set solver:
-    /// faster, not outcome-neutral: see `LeastViolation`).
+    /// Which solver the structured projector's least-violation QP (L1, the
+    /// fallback when a linearised QP has no solution) goes to: `structured`
+    /// (the dual active-set solver, the default) or `clarabel` (the
+    /// reference): the same QP, see `LeastViolation`.
     pub least_violation: LeastViolation,
     /// A trajectory is feasible when every true constraint holds to this.
     pub feasibility_tolerance: f64,
@@ -72,25 +71,27 @@ pub struct ProjectionSettings {
     pub deadline: Option<std::time::Instant>,
 }
 
-/// The least-violation QP of the structured projector's fallback.
+/// Who solves the structured projector's least-violation QP: the obstacle
+/// rows relaxed by slacks of L1 penalty `slack_penalty`, the workspace and
+/// control rows hard.
 ///
-/// Measured (`docs/results/perf-15/least-violation/`): with `structured`,
-/// `own/deck-3d` (100 spheres) takes 0.63-0.78x the time per action and its
-/// p95 halves. At 10 x 4 its first version, whose step length left a relaxed
-/// row's slack out after a partial step (fixed since), lost `own/tower-3d`
-/// (0.90 -> 0.25 SCGR) and some minimum clearance; the fixed one flies
-/// turbine-3d as Clarabel's does with the deadline off, and at 10 x 4 with
-/// the deadline on keeps SCGR 1.00 with no violation on the five public
-/// scenarios but turbine-3d's smallest clearance fell to 0.250 / 0.244 m
-/// against the default's 0.251 (`docs/results/perf-15/reverse/`): it stays
-/// a setting.
+/// Measured (`docs/results/perf-15/l1/`): the structured solver's answers
+/// are Clarabel's to its tolerance (objectives equal to 1e-8 relative,
+/// lower by up to ~6e-6: Clarabel's interior point stops short); at 10 x 4
+/// with the deadline off the five public scenarios fly with the same SCGR,
+/// violations and smallest clearances as with Clarabel's, and `own/deck-3d`
+/// (100 spheres), where the fallback was about a fifth of the time, takes
+/// less time per action (see there). An earlier structured QP, with
+/// quadratically penalised slacks, spread its violations over every
+/// active row and lowered smallest clearances: replaced.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LeastViolation {
-    /// Clarabel's QP with L1-penalised slacks on the obstacle rows.
-    #[default]
+    /// Clarabel's interior-point method (the reference).
     Clarabel,
-    /// The structured solver's QP with quadratically penalised slacks.
+    /// The structured solver's dual active-set method, its relaxed rows'
+    /// multipliers capped at the penalty.
+    #[default]
     Structured,
 }
 
@@ -110,7 +111,7 @@ impl Default for ProjectionSettings {
             control_weight: 0.1,
             with_dynamics: true,
             slack_penalty: 1e3,
-            least_violation: LeastViolation::Clarabel,
+            least_violation: LeastViolation::Structured,
             feasibility_tolerance: 1e-6,
             convergence_tolerance: 1e-3,
             row_backoff: 1e-6,
@@ -1133,11 +1134,10 @@ impl Projector for ClarabelProjector {
     }
 }
 
-/// The fast projector: the same SCP, each hard QP (and with
-/// `least_violation = "structured"` each least-violation QP) solved in the
-/// controls by the structured dual active-set solver of [`crate::qp`];
-/// Clarabel solves the QPs it cannot (no dynamics rows, iteration limit)
-/// and by default the least-violation QPs.
+/// The fast projector: the same SCP, each QP (hard, and least-violation
+/// unless `least_violation = "clarabel"`) solved in the controls by the
+/// structured dual active-set solver of [`crate::qp`]; Clarabel solves the
+/// QPs it cannot (no dynamics rows, an iteration limit).
 #[derive(Default)]
 pub struct StructuredProjector {
     pub clarabel: ClarabelProjector,
@@ -1170,6 +1170,7 @@ impl StructuredProjector {
         target: &Trajectory,
         lin: &Trajectory,
         rows: &[Row],
+        relaxed: bool,
     ) {
         use crate::qp::{Factor, GiRow};
         let (dim, h, dt) = (problem.dim, problem.horizon, problem.dt);
@@ -1198,8 +1199,11 @@ impl StructuredProjector {
             b.push(-problem.u_max);
         }
         // Workspace rows only where the target or the iterate comes within
-        // the neighbourhood of the box (the true check covers the rest).
-        let near = settings.neighbourhood;
+        // the neighbourhood of the box (the true check covers the rest), but
+        // every one in a least-violation QP: its obstacle rows' capped
+        // pushes may carry knots far from both, through the box (as
+        // Clarabel's, which has them all).
+        let near = if relaxed { f64::INFINITY } else { settings.neighbourhood };
         let unit = |ax: usize, sign: f64| {
             let mut n = [0.0; 3];
             n[ax] = sign;
@@ -1234,7 +1238,7 @@ impl StructuredProjector {
     }
 
     /// The QP of [`build`](Self::build), its obstacle rows relaxed by
-    /// slacks of penalty weight `relax` if given, solved by the dual
+    /// L1-penalised slacks of penalty `relax` (per m) if given, solved by the dual
     /// active-set method within `limit` iterations; the rows tight at the
     /// linearisation point (where it solved the previous QP, its active set)
     /// are tried first.
@@ -1250,16 +1254,16 @@ impl StructuredProjector {
         limit: u32,
     ) -> crate::qp::GiResult {
         use crate::qp::{GiProblem, Relax};
-        self.build(problem, settings, target, lin, rows);
+        self.build(problem, settings, target, lin, rows, relax.is_some());
         let qp = GiProblem {
             factor: self.factor.as_ref().expect("set by build"),
             dim: problem.dim,
             a: &self.a,
             rows: &self.rows,
             b: &self.b,
-            relax: relax.map(|weight| Relax {
+            relax: relax.map(|penalty| Relax {
                 from: self.rows.len() - rows.len(),
-                weight,
+                penalty,
             }),
         };
         qp.tight_rows(&mut self.workspace, &lin.controls, HINT_BAND, &mut self.hint);
@@ -1314,14 +1318,13 @@ impl QpBackend for StructuredProjector {
         }
     }
 
-    /// Clarabel's L1 QP, or with `least_violation = "structured"` the
-    /// obstacle rows relaxed by slacks with the quadratic penalty
-    /// `w / 2 s^2`, `w = slack_penalty / LEAST_VIOLATION_SCALE`: at the margin
-    /// a violation of that depth costs what Clarabel's L1 penalty charges
-    /// for any. Solved by the same dual active-set method (the relaxation
-    /// only adds `1 / w` to its active rows' diagonal, see [`crate::qp::Relax`]);
-    /// Clarabel's L1 QP where it cannot (no dynamics rows, an iteration
-    /// limit, contradictory workspace rows).
+    /// The obstacle rows relaxed by slacks of L1 penalty `slack_penalty`,
+    /// solved by the same dual active-set method, its relaxed rows'
+    /// multipliers capped at the penalty (see [`crate::qp::Relax`]); every
+    /// workspace row is kept (the capped pushes may carry knots far from
+    /// the target and the linearisation point). Clarabel's QP with
+    /// `least_violation = "clarabel"`, and where the dual method cannot (no
+    /// dynamics rows, an iteration limit, contradictory workspace rows).
     fn solve_slack(
         &mut self,
         problem: &PlanningProblem,
@@ -1338,9 +1341,16 @@ impl QpBackend for StructuredProjector {
             self.handed_over += 1;
             return self.clarabel.solve_slack(problem, settings, target, lin, rows);
         }
-        let weight = settings.slack_penalty / LEAST_VIOLATION_SCALE;
-        let limit = (20 * problem.horizon * problem.dim + rows.len()) as u32;
-        let gi = self.solve_in_controls(problem, settings, target, lin, rows, Some(weight), limit);
+        let limit = (20 * problem.horizon * problem.dim + 2 * rows.len()) as u32;
+        let gi = self.solve_in_controls(
+            problem,
+            settings,
+            target,
+            lin,
+            rows,
+            Some(settings.slack_penalty),
+            limit,
+        );
         if gi.status == GiStatus::Solved {
             self.slack_solves += 1;
             return (
@@ -1353,11 +1363,6 @@ impl QpBackend for StructuredProjector {
         (t, it + gi.iterations)
     }
 }
-
-/// The violation depth (m) at which the structured least-violation QP's
-/// quadratic slack penalty costs at the margin what the L1 penalty
-/// `slack_penalty` does (see `StructuredProjector::solve_slack`).
-const LEAST_VIOLATION_SCALE: f64 = 0.01;
 
 /// The slack (m, or m/s for a control row) within which a row of the QP
 /// counts as tight at the linearisation point, and is offered to the

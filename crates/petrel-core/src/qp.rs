@@ -155,17 +155,22 @@ pub struct GiProblem<'a> {
     pub relax: Option<Relax>,
 }
 
-/// Rows relaxed by slacks with a quadratic penalty: row `j >= from` reads
-/// `n_j' u + s_j >= b_j` and the objective gains `weight / 2 * s_j^2`, a
-/// least-violation QP that always has a solution when the other rows do.
-/// In the dual this adds `1 / weight` to the diagonal of `M = N' G^-1 N` at
-/// those rows (the slacks' block of the Hessian inverted), and at the
-/// solution `s_j = lambda_j / weight`: the method and its factor updates are
-/// otherwise unchanged, and any number of relaxed rows may be active.
+/// Rows relaxed by slacks with an L1 penalty: row `j >= from` reads
+/// `n_j' u + s_j >= b_j`, `s_j >= 0`, and the objective gains
+/// `penalty * s_j`, the least-violation QP (Clarabel's, exactly), which
+/// always has a solution when the other rows do. Eliminating the slacks
+/// bounds the row's multiplier: `0 <= lambda_j <= penalty`, and a row at the
+/// cap (`capped`) pushes with `penalty` whatever its violation. The dual
+/// method keeps every relaxed multiplier in that box: an active relaxed
+/// row that reaches the cap leaves the active set with its push kept in
+/// `u`, as a row reaching zero leaves without one; a capped row that `u`
+/// has moved past (`n' u > b`: its slack would be negative) is taken back,
+/// as the row `-n' u >= -b` whose multiplier `mu = penalty - lambda` grows
+/// from zero, in `[0, penalty]` too.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Relax {
     pub from: usize,
-    pub weight: f64,
+    pub penalty: f64,
 }
 
 impl GiProblem<'_> {
@@ -173,25 +178,20 @@ impl GiProblem<'_> {
         self.factor.horizon * self.dim
     }
 
-    /// The slack of row `j` at multiplier `lambda`: `lambda / weight` for a
-    /// relaxed row, none for a hard one.
+    /// The cap of row `j`'s multiplier: the penalty for a relaxed row,
+    /// none for a hard one.
     #[inline(always)]
-    fn slack_of(&self, j: usize, lambda: f64) -> f64 {
+    fn cap(&self, j: usize) -> Option<f64> {
         match self.relax {
-            Some(r) if j >= r.from => lambda / r.weight,
-            _ => 0.0,
+            Some(r) if j >= r.from => Some(r.penalty),
+            _ => None,
         }
     }
 
-    /// `M`'s diagonal entry at row `j`: `n_j' G^-1 n_j`, plus the inverse
-    /// slack weight of a relaxed row.
+    /// `M`'s diagonal entry at row `j`: `n_j' G^-1 n_j`.
     #[inline(always)]
     fn m_diag(&self, j: usize) -> f64 {
-        let m = self.m_entry(&self.rows[j], &self.rows[j]);
-        match self.relax {
-            Some(r) if j >= r.from => m + 1.0 / r.weight,
-            _ => m,
-        }
+        self.m_entry(&self.rows[j], &self.rows[j])
     }
 
     /// `G^-1 v` for a full vector, axis by axis as a sum of the columns of
@@ -364,17 +364,29 @@ impl GiProblem<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn solve_in_avx2(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
-        self.solve_body(ws, hint, max_iterations)
+        self.solve_either(ws, hint, max_iterations)
     }
 
     /// The same iterations for any CPU.
     #[doc(hidden)]
     pub fn solve_in_portable(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
-        self.solve_body(ws, hint, max_iterations)
+        self.solve_either(ws, hint, max_iterations)
+    }
+
+    /// The iterations with the relaxed rows' bookkeeping compiled in only
+    /// where there are relaxed rows (the hard QPs, most of them, pay
+    /// nothing for it).
+    #[inline(always)]
+    fn solve_either(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
+        if self.relax.is_some() {
+            self.solve_body::<true>(ws, hint, max_iterations)
+        } else {
+            self.solve_body::<false>(ws, hint, max_iterations)
+        }
     }
 
     #[inline(always)]
-    fn solve_body(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
+    fn solve_body<const RELAXED: bool>(&self, ws: &mut GiWorkspace, hint: &[usize], max_iterations: u32) -> GiResult {
         let n = self.n();
         ws.reset(n, self.rows.len());
         let mut u = vec![0.0; n];
@@ -395,18 +407,33 @@ impl GiProblem<'_> {
             let mut next = None;
             if !ws.focus.is_empty() {
                 self.prefix_sums(&u, &mut ws.cum);
-                next = self.most_violated_of(&ws.focus, &u, &ws.cum, &ws.is_active);
+                next = self.most_violated_of(&ws.focus, &u, &ws.cum, &ws.is_active, &ws.capped);
             }
             if next.is_none() {
                 self.slacks(&u, &mut ws.cum, &mut ws.slacks);
+                if RELAXED {
+                    // A capped row is violated once `u` has moved past it.
+                    for (s, c) in ws.slacks.iter_mut().zip(&ws.capped) {
+                        if *c {
+                            *s = -*s;
+                        }
+                    }
+                }
                 next = self.violated(&ws.slacks, &ws.is_active, &mut ws.focus);
             }
             let Some(p) = next else {
                 return self.solved(u, &ws.active, iterations);
             };
             let row = &self.rows[p];
+            // The row joins as `n_p' u >= b_p`, or, a capped row taken back,
+            // as `-n_p' u >= -b_p`.
+            let sign_p = if RELAXED && ws.capped[p] { -1.0 } else { 1.0 };
             self.ginv_row(row, &mut ws.hn);
+            if RELAXED && sign_p < 0.0 {
+                ws.hn.iter_mut().for_each(|x| *x = -*x);
+            }
             let diag = self.m_diag(p);
+            let cap_p = if RELAXED { self.cap(p) } else { None };
             let mut up = 0.0;
             loop {
                 iterations += 1;
@@ -415,8 +442,17 @@ impl GiProblem<'_> {
                 }
                 // r = M^-1 N' G^-1 n_p ; z = G^-1 n_p - (G^-1 N) r
                 ws.rhs.clear();
-                ws.rhs
-                    .extend(ws.active.iter().map(|&j| self.m_entry(&self.rows[j], row)));
+                if RELAXED {
+                    ws.rhs.extend(
+                        ws.active
+                            .iter()
+                            .zip(&ws.sign)
+                            .map(|(&j, &sj)| sj * sign_p * self.m_entry(&self.rows[j], row)),
+                    );
+                } else {
+                    ws.rhs
+                        .extend(ws.active.iter().map(|&j| self.m_entry(&self.rows[j], row)));
+                }
                 ws.r.clone_from(&ws.rhs);
                 ws.chol.forward(&mut ws.r);
                 ws.y.clone_from(&ws.r);
@@ -427,15 +463,19 @@ impl GiProblem<'_> {
                         *zi -= rk * gi;
                     }
                 }
-                let (t1, drop) = dual_step(&ws.mult, &ws.r);
+                let (t1, drop, to_cap) = if RELAXED {
+                    self.bounded_dual_step(&ws.mult, &ws.r, &ws.active)
+                } else {
+                    let (t1, drop) = dual_step(&ws.mult, &ws.r);
+                    (t1, drop, false)
+                };
                 // n_p' z = n_p' G^-1 n_p - (N' G^-1 n_p)' r.
                 let zn = diag - ws.rhs.iter().zip(&ws.r).map(|(a, b)| a * b).sum::<f64>();
-                // A relaxed row's own slack grows with its multiplier
-                // (`s_p = up / w`): after a partial step it already holds
-                // part of the way.
-                let sp = self.dot_row(row, &u) - self.b[p] + self.slack_of(p, up);
+                let sp = sign_p * (self.dot_row(row, &u) - self.b[p]);
                 let t2 = if zn > 1e-12 { -sp / zn } else { f64::INFINITY };
-                let t = t1.min(t2);
+                // A relaxed row's own multiplier stops at its cap.
+                let t3 = cap_p.map_or(f64::INFINITY, |c| (c - up).max(0.0));
+                let t = t1.min(t2).min(t3);
                 if !t.is_finite() {
                     return GiResult::new(u, GiStatus::Infeasible, iterations);
                 }
@@ -448,7 +488,7 @@ impl GiProblem<'_> {
                         *ui += t * zi;
                     }
                 }
-                if t2 <= t1 {
+                if t2 <= t1 && t2 <= t3 {
                     // Full step: p joins the active set.
                     if !ws.chol.push_forwarded(&ws.y, diag) {
                         return GiResult::new(u, GiStatus::IterationLimit, iterations);
@@ -457,10 +497,27 @@ impl GiProblem<'_> {
                     ws.is_active[p] = true;
                     ws.mult.push(up);
                     ws.gn.extend_from_slice(&ws.hn);
+                    if RELAXED {
+                        ws.sign.push(sign_p);
+                        ws.capped[p] = false;
+                    }
+                    break;
+                }
+                if RELAXED && t3 <= t1 {
+                    // p's multiplier reached its cap before its row held:
+                    // it pushes with the penalty from now on (or, a row
+                    // taken back, with none), and the next row is taken.
+                    ws.capped[p] = sign_p > 0.0;
                     break;
                 }
                 // Partial step: drop the blocking constraint and go on with p.
-                ws.is_active[ws.active.remove(drop)] = false;
+                let j = ws.active.remove(drop);
+                ws.is_active[j] = false;
+                if RELAXED {
+                    // A row leaving at zero pushes with nothing, at its cap
+                    // with the penalty (a row taken back: the other way round).
+                    ws.capped[j] = to_cap == (ws.sign.remove(drop) > 0.0);
+                }
                 ws.mult.remove(drop);
                 ws.gn.drain(drop * n..(drop + 1) * n);
                 if !ws.chol.remove(drop) {
@@ -478,6 +535,11 @@ pub struct GiWorkspace {
     neg_a: Vec<f64>,
     active: Vec<usize>,
     is_active: Vec<bool>,
+    /// Relaxed rows out of the active set at their multiplier's cap.
+    capped: Vec<bool>,
+    /// Each active row's sign: `-1` for a capped row taken back (its
+    /// multiplier `mu = penalty - lambda`).
+    sign: Vec<f64>,
     mult: Vec<f64>,
     /// `G^-1 n_j` of each active row, `n` entries each; the factor of
     /// `M = N' G^-1 N` is kept up to date as rows join and leave.
@@ -503,6 +565,9 @@ impl GiWorkspace {
         self.active.clear();
         self.is_active.clear();
         self.is_active.resize(rows, false);
+        self.capped.clear();
+        self.capped.resize(rows, false);
+        self.sign.clear();
         self.mult.clear();
         self.gn.clear();
         self.chol.reset(n.min(rows));
@@ -562,7 +627,9 @@ impl GiProblem<'_> {
             // the most negative re-solved once for every row that left.)
             let mut dropped = false;
             for k in (0..ws.r.len()).rev() {
-                if ws.r[k] >= 0.0 {
+                // A relaxed row's multiplier above its cap is out of the box
+                // as a negative one is.
+                if ws.r[k] >= 0.0 && self.cap(ws.active[k]).is_none_or(|c| ws.r[k] <= c) {
                     continue;
                 }
                 dropped = true;
@@ -592,6 +659,7 @@ impl GiProblem<'_> {
             ws.gn.extend_from_slice(&ws.hn);
         }
         ws.mult.clone_from(&ws.r);
+        ws.sign.resize(ws.active.len(), 1.0);
     }
 
     /// The most violated row that is not active, if one is violated beyond
@@ -616,7 +684,14 @@ impl GiProblem<'_> {
     /// The most violated of the rows `among` that are not active, if one is
     /// violated beyond the tolerance; `cum` holds the prefix sums of `u`.
     #[inline(always)]
-    fn most_violated_of(&self, among: &[usize], u: &[f64], cum: &[f64], is_active: &[bool]) -> Option<usize> {
+    fn most_violated_of(
+        &self,
+        among: &[usize],
+        u: &[f64],
+        cum: &[f64],
+        is_active: &[bool],
+        capped: &[bool],
+    ) -> Option<usize> {
         let mut p = None;
         let mut worst = 0.0;
         for &j in among {
@@ -624,6 +699,7 @@ impl GiProblem<'_> {
                 continue;
             }
             let s = self.slack(j, u, cum);
+            let s = if capped[j] { -s } else { s };
             if s < worst && s < -violation_tolerance(self.b[j]) {
                 worst = s;
                 p = Some(j);
@@ -671,6 +747,32 @@ fn dual_step(mult: &[f64], r: &[f64]) -> (f64, usize) {
         }
     }
     (t1, drop)
+}
+
+impl GiProblem<'_> {
+    /// [`dual_step`] with the relaxed rows' caps: the first active
+    /// multiplier to reach zero, or a relaxed one its cap, along `-r`; its
+    /// index, and whether it reached the cap.
+    #[inline]
+    fn bounded_dual_step(&self, mult: &[f64], r: &[f64], active: &[usize]) -> (f64, usize, bool) {
+        let (mut t1, mut drop, mut to_cap) = (f64::INFINITY, usize::MAX, false);
+        for (k, rk) in r.iter().enumerate() {
+            let (t, cap) = if *rk > 1e-12 {
+                (mult[k] / rk, false)
+            } else if *rk < -1e-12 {
+                match self.cap(active[k]) {
+                    Some(c) => (((c - mult[k]) / -rk).max(0.0), true),
+                    None => continue,
+                }
+            } else {
+                continue;
+            };
+            if t < t1 {
+                (t1, drop, to_cap) = (t, k, cap);
+            }
+        }
+        (t1, drop, to_cap)
+    }
 }
 
 /// `x' y` in four interleaved partial sums (entry `4j + k` into the
@@ -868,6 +970,15 @@ impl IncrementalCholesky {
 mod tests {
     use super::*;
 
+    /// Numbers uniform in `[-0.5, 0.5)` from `seed` (a 64-bit LCG).
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut rng = seed;
+        move || {
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        }
+    }
+
     #[test]
     fn factor_inverts_the_condensed_hessian() {
         let f = Factor::new(8, 0.1, 1.0, 0.1);
@@ -934,11 +1045,7 @@ mod tests {
         // longer than the solves' four partial sums); drop each index in
         // turn; the factor's rows and its solves (through the kept inverse
         // pivots) are those of a fresh factor.
-        let mut rng = 12345u64;
-        let mut next = || {
-            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = uniform(12345);
         for q in [7, 13] {
             removing_equals_refactoring(q, &mut next);
         }
@@ -1004,11 +1111,7 @@ mod tests {
         // Random QPs of two sizes through one workspace, each solved plainly
         // and with hints (rows tight at the plain solution, the same with
         // inactive rows mixed in, and inactive rows only): one minimum.
-        let mut rng = 99u64;
-        let mut next = || {
-            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = uniform(99);
         let mut ws = GiWorkspace::default();
         let mut hinted_active = 0;
         let (mut plain_iterations, mut warm_iterations) = (0, 0);
@@ -1071,11 +1174,7 @@ mod tests {
     #[test]
     fn the_avx2_and_the_portable_solves_agree_bit_for_bit() {
         let f = Factor::new(16, 0.1, 1.0, 0.1);
-        let mut rng = 7u64;
-        let mut next = || {
-            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = uniform(7);
         let a: Vec<f64> = (0..32).map(|_| 30.0 * next()).collect();
         let mut rows = Vec::new();
         let mut b = Vec::new();
@@ -1140,107 +1239,194 @@ mod tests {
         assert_eq!(r.status, GiStatus::Infeasible);
     }
 
-    /// Relaxed rows: position half-spaces that contradict each other and a
-    /// hard control box, solved with the slacks' quadratic penalty. The
-    /// solution satisfies the relaxed problem's optimality conditions,
-    /// `G u + a = sum_hard lambda_j n_j + sum_relaxed w s_j n_j` with
-    /// `s_j = max(0, b_j - n_j' u)`, `lambda >= 0` on tight hard rows only
-    /// (here no box row binds: checked), and its violations shrink as the
-    /// weight grows.
+    /// The gradient `G u + a`, with `G = wp dt^2 L'L + wu I` per axis.
+    fn gradient(h: usize, dim: usize, dt: f64, wp: f64, wu: f64, a: &[f64], u: &[f64]) -> Vec<f64> {
+        let mut grad = a.to_vec();
+        for ax in 0..dim {
+            for i in 0..h {
+                for j in 0..h {
+                    let g = wp * dt * dt * (h - i.max(j)) as f64 + if i == j { wu } else { 0.0 };
+                    grad[i * dim + ax] += g * u[j * dim + ax];
+                }
+            }
+        }
+        grad
+    }
+
+    /// The optimality conditions of the L1 least-violation QP at `u`, to
+    /// `tol`: every hard row holds; with each row's value `v_j = n_j' u - b_j`,
+    /// `G u + a = sum_j lambda_j n_j` for multipliers `lambda_j = 0` where
+    /// `v_j > 0`, `= penalty` on a violated relaxed row, and on the rows
+    /// that hold with equality `>= 0` (and `<= penalty` if relaxed), those
+    /// found by least squares. The largest residual.
+    fn l1_optimality_residual(qp: &GiProblem, u: &[f64], penalty: f64, tol: f64) -> f64 {
+        let (h, dim, dt) = (qp.factor.horizon, qp.dim, qp.factor.dt);
+        let n = h * dim;
+        let from = qp.relax.map_or(qp.rows.len(), |r| r.from);
+        let image = |row: &GiRow| {
+            // n_j as a vector over the controls.
+            let mut v = vec![0.0; n];
+            for (k, x) in v.iter_mut().enumerate() {
+                let mut e = vec![0.0; n];
+                e[k] = 1.0;
+                *x = qp.dot_row(row, &e);
+            }
+            v
+        };
+        let mut residual = gradient(h, dim, dt, qp.factor.wp, qp.factor.wu, qp.a, u);
+        let mut tight = Vec::new();
+        for (j, row) in qp.rows.iter().enumerate() {
+            let v = qp.dot_row(row, u) - qp.b[j];
+            if v.abs() <= tol {
+                tight.push((j, image(row)));
+            } else if v < 0.0 {
+                assert!(j >= from, "hard row {j} broken by {v}");
+                for (r, x) in residual.iter_mut().zip(image(row)) {
+                    *r -= penalty * x;
+                }
+            }
+        }
+        // The tight rows' multipliers: min |residual - N lambda|, by the
+        // normal equations.
+        let q = tight.len();
+        let mut m = vec![0.0; q * q];
+        let mut rhs = vec![0.0; q];
+        for (a, (_, na)) in tight.iter().enumerate() {
+            rhs[a] = dot(na, &residual);
+            for (b, (_, nb)) in tight.iter().enumerate() {
+                m[a * q + b] = dot(na, nb);
+            }
+        }
+        let lambda = if q > 0 {
+            let l = cholesky(&m, q).expect("independent tight rows");
+            chol_solve(&l, q, &mut rhs);
+            rhs
+        } else {
+            Vec::new()
+        };
+        let mut worst = 0.0f64;
+        for ((j, nj), l) in tight.iter().zip(&lambda) {
+            worst = worst.max(-l);
+            if *j >= from {
+                worst = worst.max(l - penalty);
+            }
+            for (r, x) in residual.iter_mut().zip(nj) {
+                *r -= l * x;
+            }
+        }
+        residual.iter().fold(worst, |w, r| w.max(r.abs()))
+    }
+
+    fn dot(x: &[f64], y: &[f64]) -> f64 {
+        x.iter().zip(y).map(|(a, b)| a * b).sum()
+    }
+
+    /// Random least-violation QPs: a control box that sometimes binds,
+    /// position rows of which some contradict each other, penalties from
+    /// one that rarely holds a row to one that holds all it can; solved
+    /// cold and from hints (rows tight at the solution, others, both):
+    /// always solved, and the optimality conditions of the L1 problem hold
+    /// (multipliers in `[0, penalty]`; this fails when a row at its cap is
+    /// not taken back once `u` has passed it, or a cap is stepped over).
     #[test]
-    fn relaxed_rows_reach_the_least_squares_violation() {
-        let (h, dt, dim) = (8usize, 0.1, 2usize);
-        let f = Factor::new(h, dt, 1.0, 0.1);
-        let a: Vec<f64> = (0..h * dim).map(|i| 0.05 * (i as f64 - 7.0)).collect();
-        let mut rows = Vec::new();
-        let mut b = Vec::new();
-        for i in 0..h * dim {
-            rows.push(GiRow::Control { index: i, sign: 1.0 });
-            b.push(-5.0);
-            rows.push(GiRow::Control { index: i, sign: -1.0 });
-            b.push(-5.0);
-        }
-        let from = rows.len();
-        // p_4 . x >= 0.3 and p_4 . x <= 0.1: contradictory; p_6 . y >= 0.2.
-        for (step, normal, rhs) in [
-            (4, [1.0, 0.0, 0.0], 0.3),
-            (4, [-1.0, 0.0, 0.0], -0.1),
-            (6, [0.0, 1.0, 0.0], 0.2),
-        ] {
-            rows.push(GiRow::Position { step, normal });
-            b.push(rhs);
-        }
-        let hard = GiProblem {
-            factor: &f,
-            dim,
-            a: &a,
-            rows: &rows,
-            b: &b,
-            relax: None,
-        }
-        .solve(1000);
-        assert_eq!(hard.status, GiStatus::Infeasible);
-        let mut worst = Vec::new();
-        for weight in [1e2, 1e4, 1e6] {
-            let qp = GiProblem {
+    fn relaxed_rows_reach_the_least_violation_minimum() {
+        let mut next = uniform(2024);
+        let mut ws = GiWorkspace::default();
+        let (mut capped, mut at_box, mut hard_infeasible) = (0, 0, 0);
+        for trial in 0..60 {
+            let (h, dim) = if trial % 2 == 0 { (10, 2) } else { (6, 3) };
+            let (dt, wp, wu) = (0.1, 1.0, 0.1);
+            let f = Factor::new(h, dt, wp, wu);
+            let a: Vec<f64> = (0..h * dim).map(|_| 2.0 * next()).collect();
+            let u_max = if trial % 3 == 0 { 1.0 } else { 5.0 };
+            let mut rows = Vec::new();
+            let mut b = Vec::new();
+            for i in 0..h * dim {
+                for sign in [1.0, -1.0] {
+                    rows.push(GiRow::Control { index: i, sign });
+                    b.push(-u_max);
+                }
+            }
+            let from = rows.len();
+            for _ in 0..12 {
+                let mut normal = [0.0; 3];
+                for x in normal.iter_mut().take(dim) {
+                    *x = next();
+                }
+                let len = normal.iter().map(|x| x * x).sum::<f64>().sqrt();
+                normal.iter_mut().for_each(|x| *x /= len);
+                let step = 1 + ((next() + 0.5) * h as f64) as usize % h;
+                let rhs = 0.4 * next() + 0.1;
+                rows.push(GiRow::Position { step, normal });
+                b.push(rhs);
+                if next() > 0.1 {
+                    // Its opposite, a little way off: contradictory.
+                    rows.push(GiRow::Position {
+                        step,
+                        normal: normal.map(|x| -x),
+                    });
+                    b.push(-rhs + 0.05 + 0.2 * (next() + 0.5));
+                }
+            }
+            let hard = GiProblem {
                 factor: &f,
                 dim,
                 a: &a,
                 rows: &rows,
                 b: &b,
-                relax: Some(Relax { from, weight }),
-            };
-            let r = qp.solve(1000);
-            assert_eq!(r.status, GiStatus::Solved, "weight {weight}");
-            // G u + a, with G = wp dt^2 L'L + wu I per axis.
-            let mut grad = a.clone();
-            for ax in 0..dim {
-                for i in 0..h {
-                    for j in 0..h {
-                        let g = dt * dt * (h - i.max(j)) as f64 + if i == j { 0.1 } else { 0.0 };
-                        grad[i * dim + ax] += g * r.u[j * dim + ax];
-                    }
-                }
+                relax: None,
             }
-            let mut pull = vec![0.0; h * dim];
-            let mut most = 0.0f64;
-            for j in 0..rows.len() {
-                let value = qp.dot_row(&rows[j], &r.u);
-                if j < from {
-                    assert!(value - b[j] > 1e-6, "the box binds at row {j}");
-                    continue;
-                }
-                let s = (b[j] - value).max(0.0);
-                most = most.max(s);
-                let GiRow::Position { step, normal } = rows[j] else {
-                    unreachable!()
+            .solve(10_000);
+            hard_infeasible += (hard.status == GiStatus::Infeasible) as usize;
+            for penalty in [0.05, 1.0, 1e3] {
+                let qp = GiProblem {
+                    factor: &f,
+                    dim,
+                    a: &a,
+                    rows: &rows,
+                    b: &b,
+                    relax: Some(Relax { from, penalty }),
                 };
-                for i in 0..step {
-                    for ax in 0..dim {
-                        pull[i * dim + ax] += weight * s * dt * normal[ax];
-                    }
+                let cold = qp.solve_in(&mut ws, &[], 10_000);
+                assert_eq!(cold.status, GiStatus::Solved, "trial {trial}, penalty {penalty}");
+                let res = l1_optimality_residual(&qp, &cold.u, penalty, 1e-9);
+                assert!(res < 1e-7, "trial {trial}, penalty {penalty}: residual {res}");
+                let values: Vec<f64> = (0..rows.len()).map(|j| qp.dot_row(&rows[j], &cold.u) - b[j]).collect();
+                capped += values[from..].iter().filter(|v| **v < -1e-9).count();
+                at_box += values[..from].iter().filter(|v| v.abs() < 1e-9).count();
+                let tight: Vec<usize> = (0..rows.len()).filter(|&j| values[j].abs() < 1e-9).collect();
+                let others: Vec<usize> = (from..rows.len()).filter(|j| j % 3 == 0).collect();
+                let both: Vec<usize> = tight.iter().chain(&others).copied().collect();
+                for hint in [&tight, &others, &both] {
+                    let warm = qp.solve_in(&mut ws, hint, 10_000);
+                    assert_eq!(warm.status, GiStatus::Solved);
+                    let d = warm
+                        .u
+                        .iter()
+                        .zip(&cold.u)
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0, f64::max);
+                    assert!(d < 1e-7, "trial {trial}, penalty {penalty}: hinted {d} away");
                 }
             }
-            for (g, p) in grad.iter().zip(&pull) {
-                assert!(
-                    (g - p).abs() < 1e-6 * (1.0 + p.abs()),
-                    "weight {weight}: {g} against {p}"
-                );
-            }
-            worst.push(most);
         }
-        // The contradiction is 0.2 m wide: it is split between its two rows.
-        assert!(worst.iter().all(|w| (w - 0.1).abs() < 0.02), "{worst:?}");
+        // The cases the test is for did come up.
+        assert!(hard_infeasible >= 20, "only {hard_infeasible} contradictory QPs");
+        assert!(capped >= 50, "only {capped} violated relaxed rows");
+        assert!(at_box >= 20, "only {at_box} binding box rows");
     }
 
-    /// A relaxed row added against an active hard row: the dual step is
-    /// partial (the hard row leaves), and the relaxed row's slack, grown
-    /// with its multiplier meanwhile, counts in the rest of the step. One
-    /// control, `u0 = 2`, the hard row `u <= 1`, the relaxed row
-    /// `-dt u >= 0`: the minimum of `g/2 u^2 - 2 g u + w/2 (dt u)^2` is
-    /// `u = 2 g / (g + w dt^2)`, inside the box when `w dt^2 > g`.
+    /// Hand-solved cases of one control `u`, `g = wp dt^2 + wu`, `u0 = 2`:
+    /// the relaxed row `-dt u >= 0` (penalty `c`) against the hard box
+    /// `u <= 1`: the minimum of `g/2 u^2 - 2 g u + c dt max(0, u)` is
+    /// `u = 2 - c dt / g` (clipped to 1; 0 once `c dt >= 2 g`): the relaxed
+    /// row's multiplier reaches its cap with the box row active (which then
+    /// leaves), or holds below it. Then the row capped first and taken back:
+    /// `-50 dt u >= 0` (most violated, joins first and reaches its cap at a
+    /// small penalty) and the hard `u <= -0.5`, which pulls `u` past it:
+    /// `u = -0.5` with the relaxed row's multiplier back at zero.
     #[test]
-    fn a_relaxed_row_that_drops_a_hard_one_reaches_the_minimum() {
+    fn relaxed_rows_reach_hand_solved_minima() {
         let (dt, wp, wu) = (0.1, 1.0, 0.1);
         let f = Factor::new(1, dt, wp, wu);
         let g = wp * dt * dt + wu;
@@ -1253,26 +1439,45 @@ mod tests {
             },
         ];
         let b = vec![-1.0, 0.0];
-        for weight in [20.0, 100.0, 1e4] {
+        for penalty in [0.5, 1.5, 2.0, 10.0, 1e3] {
             let qp = GiProblem {
                 factor: &f,
                 dim: 1,
                 a: &a,
                 rows: &rows,
                 b: &b,
-                relax: Some(Relax { from: 1, weight }),
+                relax: Some(Relax { from: 1, penalty }),
             };
-            let expected = 2.0 * g / (g + weight * dt * dt);
-            assert!(expected < 1.0);
-            for hint in [vec![], vec![0]] {
+            let expected = (2.0 - penalty * dt / g).clamp(0.0, 1.0);
+            for hint in [vec![], vec![0], vec![1], vec![0, 1]] {
                 let r = qp.solve_in(&mut GiWorkspace::default(), &hint, 100);
                 assert_eq!(r.status, GiStatus::Solved);
                 assert!(
                     (r.u[0] - expected).abs() < 1e-9,
-                    "weight {weight}, hint {hint:?}: {} against {expected}",
+                    "penalty {penalty}, hint {hint:?}: {} against {expected}",
                     r.u[0]
                 );
             }
         }
+        let rows = vec![
+            GiRow::Control { index: 0, sign: -1.0 },
+            GiRow::Position {
+                step: 1,
+                normal: [-50.0, 0.0, 0.0],
+            },
+        ];
+        let b = vec![0.5, 0.0];
+        let qp = GiProblem {
+            factor: &f,
+            dim: 1,
+            a: &a,
+            rows: &rows,
+            b: &b,
+            relax: Some(Relax { from: 1, penalty: 0.01 }),
+        };
+        let r = qp.solve_in(&mut GiWorkspace::default(), &[], 100);
+        assert_eq!(r.status, GiStatus::Solved);
+        assert!((r.u[0] + 0.5).abs() < 1e-9, "{} against -0.5", r.u[0]);
+        assert!(l1_optimality_residual(&qp, &r.u, 0.01, 1e-9) < 1e-9);
     }
 }

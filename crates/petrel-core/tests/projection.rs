@@ -366,17 +366,22 @@ fn perturbed_targets(p: &PlanningProblem, t0: &Trajectory) -> Vec<Trajectory> {
 #[test]
 fn the_structured_least_violation_qp_finds_what_clarabels_does() {
     // Targets pushed across the obstacles of random problems, cold and
-    // warm at another target (as in the batch test below): where the
-    // structured projector needed its least-violation QP (the obstacle
-    // rows' slacks penalised quadratically, solved by the dual active-set
-    // method), it ends safe as often as the Clarabel projector with its L1
-    // least-violation QP, and Clarabel is not called.
+    // warm at another target (as in the batch test below), projected by the
+    // structured projector twice: with its own least-violation QP (the
+    // obstacle rows' slacks penalised in L1, solved by the dual active-set
+    // method with the multipliers capped) and with Clarabel's, the same QP.
+    // Where the first needed it, Clarabel is not called, the two end equally
+    // safe, and their trajectories agree to Clarabel's tolerance (this fails
+    // when the capped multipliers are stepped over or a capped row is not
+    // taken back: the minimum then differs by centimetres).
     let mut runner = proptest::test_runner::TestRunner::deterministic();
-    let s = ProjectionSettings {
-        least_violation: LeastViolation::Structured,
+    let s = ProjectionSettings::default();
+    assert_eq!(s.least_violation, LeastViolation::Structured);
+    let reference = ProjectionSettings {
+        least_violation: LeastViolation::Clarabel,
         ..ProjectionSettings::default()
     };
-    let (mut cases, mut fast_safe, mut reference_safe) = (0, 0, 0);
+    let (mut cases, mut safe, mut worst) = (0, 0, 0.0f64);
     for _ in 0..24 {
         let (p, t0) = arb_problem().new_tree(&mut runner).unwrap().current();
         let targets = perturbed_targets(&p, &t0);
@@ -388,21 +393,30 @@ fn the_structured_least_violation_qp_finds_what_clarabels_does() {
                 continue;
             }
             assert_eq!(fast.clarabel.qp_solves, 0, "Clarabel called");
-            let b = ClarabelProjector::new().project(&p, &s, target, warm);
+            let mut slow = StructuredProjector::new();
+            let b = slow.project(&p, &reference, target, warm);
+            assert!(slow.clarabel.qp_solves > 0, "the reference did not use Clarabel");
             cases += 1;
-            fast_safe += a.safe as usize;
-            reference_safe += b.safe as usize;
+            safe += a.safe as usize;
+            assert_eq!(a.safe, b.safe, "safe {} against Clarabel's {}", a.safe, b.safe);
             if a.safe {
                 assert_feasible(&p, &a.trajectory);
             }
+            let d = a
+                .trajectory
+                .positions
+                .iter()
+                .zip(&b.trajectory.positions)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max);
+            worst = worst.max(d);
         }
     }
-    eprintln!("{cases} projections through the least-violation QP: {fast_safe} safe, Clarabel's {reference_safe}");
-    assert!(cases >= 5, "only {cases} projections needed the least-violation QP");
-    assert!(
-        fast_safe >= reference_safe,
-        "{fast_safe} safe against Clarabel's {reference_safe}"
+    eprintln!(
+        "{cases} projections through the least-violation QP, {safe} safe; positions within {worst:.2e} m of Clarabel's"
     );
+    assert!(cases >= 5, "only {cases} projections needed the least-violation QP");
+    assert!(worst < 1e-4, "positions {worst} m from Clarabel's");
 }
 
 #[test]
