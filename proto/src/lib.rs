@@ -886,11 +886,11 @@ mod reverse {
     use petrel_core::diffusion::shard::{GuideBuild, ReverseJob, ShardOutcome};
     use petrel_core::planner::StageTimes;
 
-    /// The settings as a request carries them: TOML, resolved (a field
-    /// left out would read as the default, not as none). A sender that
-    /// sends the same settings every call makes this once.
+    /// The settings as a request carries them: TOML (an unset optional
+    /// setting written `"unset"`, see `petrel_core::settings::unset`). A
+    /// sender that sends the same settings every call makes this once.
     pub fn settings_toml(settings: &DiffusionSettings) -> String {
-        toml::to_string(&settings.resolved()).expect("the settings are plain data")
+        toml::to_string(settings).expect("the settings are plain data")
     }
 
     /// Settings off the wire ([`settings_toml`]), validated as the core
@@ -1164,8 +1164,8 @@ mod reverse {
                 settings.lanes = 2;
                 settings.intermediate_scp_iterations = Some(1);
                 if unset {
-                    // Unset: the projection's own, which a TOML copy must
-                    // say (left out, a field reads as D-SafeMPC's default).
+                    // Unset: the projection's own; a TOML copy that left
+                    // them out would read back as D-SafeMPC's default.
                     settings.intermediate_scp_iterations = None;
                     settings.intermediate_convergence_tolerance = None;
                 }
@@ -1178,8 +1178,7 @@ mod reverse {
                     &settings_toml(&j.settings),
                 ));
                 let back = ReverseJob::try_from(&decode::<pb::ReverseRequest>(&bytes).unwrap()).unwrap();
-                assert_eq!(back.settings, j.settings.resolved(), "{name}");
-                assert_eq!(back.settings.resolved(), back.settings, "{name}");
+                assert_eq!(back.settings, j.settings, "{name}");
                 assert_eq!(back.problem.keepouts, j.problem.keepouts);
                 assert_eq!((back.x, back.noise), (j.x.clone(), j.noise.clone()));
                 assert_eq!((back.first, back.rows, back.dt), (4, 2, 0.1));

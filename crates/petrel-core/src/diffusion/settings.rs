@@ -229,19 +229,6 @@ impl Default for DiffusionSettings {
 }
 
 impl DiffusionSettings {
-    /// The same settings with each optional one that falls back on another
-    /// set to the value it falls back on (`intermediate_*` unset: the
-    /// projection's own): they plan the same. A copy written as TOML needs
-    /// it, since TOML has no "none" and a field left out reads as the
-    /// default (D-SafeMPC's, `Some(STOP_WHEN_FEASIBLE)`, not none).
-    pub fn resolved(&self) -> DiffusionSettings {
-        let mut s = self.clone();
-        s.intermediate_scp_iterations.get_or_insert(s.projection.scp_iterations);
-        s.intermediate_convergence_tolerance
-            .get_or_insert(s.projection.convergence_tolerance);
-        s
-    }
-
     /// The step `round(theta K)` at and below which thresholded guidance and
     /// projection act.
     pub fn threshold_step(&self) -> usize {
