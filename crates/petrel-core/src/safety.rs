@@ -34,6 +34,8 @@ struct Scratch {
     dist: Vec<f64>,
     /// The keep-out nearest at the last knot.
     nearest: Option<usize>,
+    /// The keep-outs the knot's sum may take, in their order.
+    near: Vec<usize>,
 }
 
 impl Scratch {
@@ -41,6 +43,7 @@ impl Scratch {
         Scratch {
             dist: vec![f64::NAN; n],
             nearest: None,
+            near: Vec::with_capacity(n),
         }
     }
 }
@@ -158,14 +161,41 @@ fn log_sum_exp_into<'a, const D: usize>(
     scratch: &mut Scratch,
 ) -> f64 {
     let dists = &mut scratch.dist[..n];
+    let near = &mut scratch.near;
+    near.clear();
     let mut m = f64::INFINITY;
+    // The last knot's nearest first, its clearance the first `m`.
     let first = scratch.nearest.filter(|&j| j < n);
     scratch.nearest = None;
-    for j in first.into_iter().chain((0..n).filter(|&j| Some(j) != first)) {
-        if bound(j) >= m {
-            dists[j] = f64::NAN;
+    if let Some(j) = first {
+        let (c, required) = keepout(j);
+        dists[j] = dist_to(p, c);
+        let d = dists[j] - required;
+        if d < m {
+            m = d;
+            scratch.nearest = Some(j);
+        }
+    }
+    // The others in order: a keep-out whose bound is `m` or more cannot
+    // lower it, and one whose bound is past the sum's reach of `m` (a
+    // reach that only shrinks as `m` does) adds no term: neither is kept
+    // for the sum.
+    // (With a margin for rounding: the sum's own test decides.)
+    let reach = NEGLIGIBLE_EXPONENT / kappa * (1.0 + 1e-9);
+    for j in 0..n {
+        if Some(j) == first {
+            near.push(j);
             continue;
         }
+        let b = bound(j);
+        if b >= m {
+            if !(b - m > reach) {
+                dists[j] = f64::NAN;
+                near.push(j);
+            }
+            continue;
+        }
+        near.push(j);
         let (c, required) = keepout(j);
         dists[j] = dist_to(p, c);
         // As `min` does, a NaN clearance leaves `m` as it is.
@@ -178,7 +208,7 @@ fn log_sum_exp_into<'a, const D: usize>(
     // Stable log-sum-exp around the smallest clearance.
     let mut total = 0.0;
     let mut g = [0.0; D];
-    for j in 0..n {
+    for &j in near.iter() {
         if kappa * (bound(j) - m) > NEGLIGIBLE_EXPONENT {
             continue;
         }
