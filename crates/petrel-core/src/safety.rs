@@ -189,7 +189,8 @@ fn log_sum_exp_into<'a, const D: usize>(
         }
         let b = bound(j);
         if b >= m {
-            if !(b - m > reach) {
+            // (A NaN keeps it: the sum's test decides.)
+            if (b - m).partial_cmp(&reach) != Some(std::cmp::Ordering::Greater) {
                 dists[j] = f64::NAN;
                 near.push(j);
             }
