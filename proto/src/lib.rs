@@ -883,7 +883,7 @@ mod tests {
 mod reverse {
     use super::*;
     use petrel_core::diffusion::settings::DiffusionSettings;
-    use petrel_core::diffusion::shard::{GuideBuild, ReverseJob, ShardOutcome};
+    use petrel_core::diffusion::shard::{GuideBuild, NoiseDraw, ReverseJob, ShardOutcome};
     use petrel_core::planner::StageTimes;
 
     /// The settings as a request carries them: TOML (an unset optional
@@ -907,6 +907,19 @@ mod reverse {
     /// A request for the share `job`, its settings as `settings_toml` wrote
     /// them.
     pub fn reverse_request(header: pb::Header, job: &ReverseJob, settings_toml: &str) -> pb::ReverseRequest {
+        reverse_request_of(header, job, 0..job.rows, settings_toml)
+    }
+
+    /// A request for the share of `job`'s candidates `rows` (relative to
+    /// its first): [`reverse_request`] of `job.share(rows)`, without the
+    /// share's copy of the job.
+    pub fn reverse_request_of(
+        header: pb::Header,
+        job: &ReverseJob,
+        rows: std::ops::Range<usize>,
+        settings_toml: &str,
+    ) -> pb::ReverseRequest {
+        let d = job.len();
         pb::ReverseRequest {
             header: Some(header),
             problem: Some((&job.problem).into()),
@@ -914,10 +927,20 @@ mod reverse {
             position: job.position.clone(),
             target: job.target.clone(),
             dt: job.dt,
-            first: job.first as u32,
-            rows: job.rows as u32,
-            x: job.x.clone(),
-            noise: job.noise.clone(),
+            first: (job.first + rows.start) as u32,
+            rows: rows.len() as u32,
+            x: job.x[rows.start * d..rows.end * d].to_vec(),
+            noise: match job.noise_draw {
+                Some(_) => Vec::new(),
+                None => job.noise_of(rows),
+            },
+            noise_draw: job.noise_draw.as_ref().map(|n| pb::NoiseDraw {
+                seed: n.seed.to_vec(),
+                stream: n.stream,
+                word_pos_low: n.word_pos as u64,
+                word_pos_high: (n.word_pos >> 64) as u64,
+                batch: n.batch as u32,
+            }),
             budget_us: budget_us(job.deadline),
             model_sha256: job.model_sha256.clone(),
             guide: job.guide.as_ref().map(|g| pb::GuideBuild {
@@ -985,19 +1008,75 @@ mod reverse {
         vector("reverse request position", &r.position, problem.dim)?;
         vector("reverse request target", &r.target, problem.dim)?;
         finite("reverse request dt", &[r.dt])?;
+        let (first, rows) = (r.first as usize, r.rows as usize);
+        let (noise, noise_draw) = match &r.noise_draw {
+            None => (r.noise.clone(), None),
+            Some(n) => {
+                let draw = noise_draw(n, &r.noise, &r.x, first, rows, settings.steps)?;
+                (draw.rows(&settings, r.x.len() / rows, first..first + rows), Some(draw))
+            }
+        };
         Ok(ReverseJob {
             settings,
             problem,
             position: r.position.clone(),
             target: r.target.clone(),
             dt: r.dt,
-            first: r.first as usize,
-            rows: r.rows as usize,
+            first,
+            rows,
             x: r.x.clone(),
-            noise: r.noise.clone(),
+            noise,
+            noise_draw,
             deadline: deadline_in(r.budget_us),
             model_sha256: r.model_sha256.clone(),
             guide,
+        })
+    }
+
+    /// The most noise values a request may have drawn again (for all of
+    /// its call's candidates): 16 MiB of them.
+    pub const MAX_NOISE_DRAWN: usize = 1 << 22;
+
+    /// A request's noise draw, checked against the share it comes with:
+    /// no noise values beside it, a seed of 32 bytes, a batch holding the
+    /// share's rows, whole sample vectors, and no more to draw than
+    /// [`MAX_NOISE_DRAWN`].
+    fn noise_draw(
+        n: &pb::NoiseDraw,
+        noise: &[f32],
+        x: &[f32],
+        first: usize,
+        rows: usize,
+        steps: usize,
+    ) -> Result<NoiseDraw, MessageError> {
+        let bad = |why: String| Err(MessageError::Invalid(format!("reverse request noise draw: {why}")));
+        if !noise.is_empty() {
+            return bad(format!("{} noise values beside it: one or the other", noise.len()));
+        }
+        let Ok(seed) = <[u8; 32]>::try_from(n.seed.as_slice()) else {
+            return bad(format!("a seed of {} bytes, not 32", n.seed.len()));
+        };
+        let batch = n.batch as usize;
+        if rows == 0 || first + rows > batch {
+            return bad(format!(
+                "rows {first}..{} of a call of {batch} candidates",
+                first + rows
+            ));
+        }
+        if !x.len().is_multiple_of(rows) {
+            return bad(format!("{} values of x_K for {rows} candidates", x.len()));
+        }
+        let drawn = (steps.saturating_mul(batch)).saturating_mul(x.len() / rows);
+        if drawn > MAX_NOISE_DRAWN {
+            return bad(format!(
+                "{drawn} values to draw ({steps} steps of {batch} candidates), more than {MAX_NOISE_DRAWN}"
+            ));
+        }
+        Ok(NoiseDraw {
+            seed,
+            stream: n.stream,
+            word_pos: (n.word_pos_high as u128) << 64 | n.word_pos_low as u128,
+            batch,
         })
     }
 
@@ -1144,6 +1223,7 @@ mod reverse {
                 rows: 2,
                 x: (0..2 * d).map(|k| k as f32 * 0.01).collect(),
                 noise: (0..settings.steps * 2 * d).map(|k| (k % 7) as f32 * -0.1).collect(),
+                noise_draw: None,
                 deadline: None,
                 model_sha256: "ab12".into(),
                 guide: Some(GuideBuild {
@@ -1185,6 +1265,70 @@ mod reverse {
                 assert_eq!(back.model_sha256, "ab12");
                 assert_eq!(back.guide, j.guide);
                 assert!(back.deadline.is_none());
+            }
+        }
+
+        /// A share that carries its call's noise draw crosses without its
+        /// noise values, and the replica's side draws them again.
+        #[test]
+        fn a_share_with_its_noise_draw_crosses_without_the_noise() {
+            let s = preset("dsafempc").unwrap();
+            let mut j = job(s.clone());
+            let d = j.len();
+            let draw = NoiseDraw {
+                seed: [7; 32],
+                stream: 3,
+                word_pos: (1 << 65) + 17,
+                batch: 8,
+            };
+            j.noise = draw.rows(&s, d, 4..6);
+            j.noise_draw = Some(draw.clone());
+            let toml = settings_toml(&j.settings);
+            let with = reverse_request(crate::header("d1", 3, 0.0), &j, &toml);
+            assert!(with.noise.is_empty());
+            let back = ReverseJob::try_from(&with).unwrap();
+            assert_eq!((&back.noise, back.noise_draw.as_ref()), (&j.noise, Some(&draw)));
+            let values = reverse_request(
+                crate::header("d1", 3, 0.0),
+                &ReverseJob {
+                    noise_draw: None,
+                    ..j.clone()
+                },
+                &toml,
+            );
+            // A share's request made from the whole job is the share's own.
+            for (job, rows) in [
+                (&j, 1..2),
+                (
+                    &ReverseJob {
+                        noise_draw: None,
+                        ..j.clone()
+                    },
+                    0..1,
+                ),
+            ] {
+                let h = crate::header("d1", 3, 0.0);
+                assert_eq!(
+                    reverse_request_of(h.clone(), job, rows.clone(), &toml),
+                    reverse_request(h, &job.share(rows), &toml)
+                );
+            }
+            let (a, b) = (encode(&with).len(), encode(&values).len());
+            assert!(a * 3 < b, "{a} bytes with the draw, {b} with the values");
+            // A draw beside values, a short seed, rows past the batch, too
+            // much to draw: refused by name.
+            type Edit = fn(&mut pb::ReverseRequest);
+            let cases: [(Edit, &str); 4] = [
+                (|m| m.noise = vec![0.0; 4], "one or the other"),
+                (|m| m.noise_draw.as_mut().unwrap().seed.truncate(31), "31 bytes"),
+                (|m| m.noise_draw.as_mut().unwrap().batch = 5, "rows 4..6 of a call of 5"),
+                (|m| m.noise_draw.as_mut().unwrap().batch = u32::MAX, "more than"),
+            ];
+            for (edit, why) in cases {
+                let mut m = with.clone();
+                edit(&mut m);
+                let e = ReverseJob::try_from(&m).err().unwrap().to_string();
+                assert!(e.contains(why) && e.contains("noise draw"), "{e}");
             }
         }
 
@@ -1237,4 +1381,6 @@ mod reverse {
     }
 }
 #[cfg(feature = "reverse")]
-pub use reverse::{reverse_job, reverse_outcome, reverse_reply, reverse_request, settings_from_toml, settings_toml};
+pub use reverse::{
+    reverse_job, reverse_outcome, reverse_reply, reverse_request, reverse_request_of, settings_from_toml, settings_toml,
+};

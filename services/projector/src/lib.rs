@@ -8,8 +8,9 @@
 //! (ReverseRequest -> ReverseReply): a share of a planning call's whole
 //! reverse process — the candidates denoised (it holds the shipped models),
 //! guided and projected at every step — one round trip a planning call
-//! instead of one a denoising step. The sampler draws the noise, so the
-//! share's numbers are the ones its own run would give.
+//! instead of one a denoising step. The noise is the sampler's (the share
+//! carries the state of the generator that drew it, and the replica draws
+//! it again), so the share's numbers are the ones its own run would give.
 
 use anyhow::{Context, Result};
 use petrel_core::diffusion::model::DiffusionModel;
@@ -392,6 +393,7 @@ mod tests {
             rows: 2,
             x: (0..2 * d).map(|i| ((i % 7) as f32 - 3.0) / 3.0).collect(),
             noise: vec![0.0; settings.steps * 2 * d],
+            noise_draw: None,
             deadline: None,
             model_sha256: model.manifest.weights_sha256.clone(),
             guide: None,

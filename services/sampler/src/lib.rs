@@ -509,12 +509,14 @@ impl RemoteReverse {
         }
     }
 
-    /// Waits for one share's reply and checks it.
+    /// Waits for the reply of one share of `job` (`rows` of its candidates)
+    /// and checks it.
     fn receive(
         &self,
         replies: &zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>,
         until: Instant,
-        share: &ReverseJob,
+        job: &ReverseJob,
+        rows: usize,
     ) -> Result<ShardOutcome, ShardError> {
         let payload = reply_payload(replies, until)?;
         let received = Instant::now();
@@ -525,12 +527,12 @@ impl RemoteReverse {
         if m.compute_ms.is_finite() && m.compute_ms >= 0.0 {
             self.stats.add("reverse_replica_ms", m.compute_ms);
         }
-        let mut outcome = petrel_msgs::reverse_outcome(&m, &share.problem, share.rows, share.len())?;
-        let tolerance = share.settings.projection.feasibility_tolerance;
+        let mut outcome = petrel_msgs::reverse_outcome(&m, &job.problem, rows, job.len())?;
+        let tolerance = job.settings.projection.feasibility_tolerance;
         for (safe, last) in outcome.safe.iter_mut().zip(&outcome.last) {
             let verified = last
                 .as_ref()
-                .is_some_and(|t| true_violation(&share.problem, t, true) <= tolerance);
+                .is_some_and(|t| true_violation(&job.problem, t, true) <= tolerance);
             if *safe && !verified {
                 self.stats.add("remote_unverified", 1.0);
                 *safe = false;
@@ -562,17 +564,23 @@ impl ReverseExecutor for RemoteReverse {
         let settings = self.settings_toml(&job.settings);
         let mut pending = Vec::with_capacity(n);
         for (k, id) in replicas.iter().take(n).enumerate() {
-            let share = job.share(k * job.rows / n..(k + 1) * job.rows / n);
+            let rows = k * job.rows / n..(k + 1) * job.rows / n;
             self.seq += 1;
-            let request =
-                petrel_msgs::reverse_request(petrel_msgs::header(&self.drone, self.seq, 0.0), &share, &settings);
+            let request = petrel_msgs::reverse_request_of(
+                petrel_msgs::header(&self.drone, self.seq, 0.0),
+                job,
+                rows.clone(),
+                &settings,
+            );
+            let bytes = petrel_msgs::encode(&request);
+            self.stats.add("reverse_request_bytes", bytes.len() as f64);
             let sent = ask(
                 &self.session,
                 keys::reverse(id),
-                petrel_msgs::encode(&request),
+                bytes,
                 until.saturating_duration_since(started),
             );
-            pending.push((id.clone(), share, sent));
+            pending.push((id.clone(), rows, sent));
         }
         let sent_at = Instant::now();
         self.stats.add("reverse_calls", 1.0);
@@ -583,9 +591,9 @@ impl ReverseExecutor for RemoteReverse {
         // free, so the fallback's own projections (the planner's projector,
         // one batch a step) go to them or, with none left, are made here.
         let mut parts: Vec<Result<ShardOutcome, ReverseJob>> = Vec::with_capacity(n);
-        for (id, share, sent) in pending {
+        for (id, rows, sent) in pending {
             let got = match &sent {
-                Ok(replies) => self.receive(replies, until, &share),
+                Ok(replies) => self.receive(replies, until, job, rows.len()),
                 Err(e) => Err(ShardError::NotSent(e.clone())),
             };
             match got {
@@ -597,11 +605,11 @@ impl ReverseExecutor for RemoteReverse {
                     tracing::warn!(
                         "projector {id}: {:#}; running its {} candidates here",
                         anyhow::Error::from(why),
-                        share.rows
+                        rows.len()
                     );
                     self.stats.add("fallback_shares", 1.0);
                     self.replicas.suspend(id);
-                    parts.push(Err(share));
+                    parts.push(Err(job.share(rows)));
                 }
             }
         }
@@ -628,8 +636,9 @@ pub fn reverse_breakdown(c: &std::collections::BTreeMap<String, f64>) -> Option<
         per("reverse_replica_ms"),
     );
     Some(format!(
-        "remote reverse process, per call ({n:.0} calls, {:.1} shares a call): {:.2} ms to build and send the shares, {:.2} ms from then until the replies were taken (the replicas ran {replica:.2} ms, summed; {:.2} ms on the way or in the queues with one share), {check:.2} ms to decode and check them",
+        "remote reverse process, per call ({n:.0} calls, {:.1} shares a call, {:.1} KB of requests): {:.2} ms to build and send the shares, {:.2} ms from then until the replies were taken (the replicas ran {replica:.2} ms, summed; {:.2} ms on the way or in the queues with one share), {check:.2} ms to decode and check them",
         per("reverse_shares") + per("fallback_shares"),
+        per("reverse_request_bytes") / 1e3,
         per("reverse_send_ms"),
         call - check,
         (call - check - replica).max(0.0),

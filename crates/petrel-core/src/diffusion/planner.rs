@@ -16,7 +16,7 @@ use super::model::DiffusionModel;
 use super::schedule::{CosineSchedule, ReverseStep};
 use super::select::{select, Candidates};
 use super::settings::{DiffusionSettings, ProjectionMode, Selection};
-use super::shard::{draw_noise, GuideBuild, ReverseExecutor, ReverseJob, ShardOutcome};
+use super::shard::{draw_noise, GuideBuild, NoiseDraw, ReverseExecutor, ReverseJob, ShardOutcome};
 use crate::anytime;
 use crate::global_guide::{reach, subgoal, GeodesicGuide};
 use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
@@ -821,6 +821,7 @@ impl DiffusionPlanner {
         codec.inpaint_batch(&mut x);
         let deadline = s.anytime.deadline(started, mission.dt);
         // The noise counts as guidance time, as it did drawn step by step.
+        let noise_draw = NoiseDraw::of(&self.rng, b);
         let noise = times.time(Stage::Guidance, || draw_noise(&mut self.rng, s, &self.schedule, b, d));
         let job = ReverseJob {
             settings: s.clone(),
@@ -831,6 +832,7 @@ impl DiffusionPlanner {
             rows: b,
             x,
             noise,
+            noise_draw: Some(noise_draw),
             deadline,
             model_sha256: model.manifest.weights_sha256.clone(),
             guide: problem

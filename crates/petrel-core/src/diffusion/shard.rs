@@ -42,6 +42,10 @@ pub struct ReverseJob {
     /// The re-noising `sigma_i z` of each step `i = K..1`, a block of
     /// `rows` sample vectors per step (zeros where `sigma_i = 0`).
     pub noise: Vec<f32>,
+    /// How the call's noise was drawn, when it is known: a share sent to
+    /// another machine carries it instead of `noise`, which the worker
+    /// draws again ([`NoiseDraw::rows`]).
+    pub noise_draw: Option<NoiseDraw>,
     /// The call's anytime deadline.
     pub deadline: Option<Instant>,
     /// The weights' hash of the model the samples were drawn for.
@@ -193,12 +197,7 @@ impl ReverseJob {
     /// The share of candidates `rows` (relative to this job's first).
     pub fn share(&self, rows: Range<usize>) -> ReverseJob {
         let d = self.len();
-        let block = self.rows * d;
-        let noise = self
-            .noise
-            .chunks(block.max(1))
-            .flat_map(|step| step[rows.start * d..rows.end * d].iter().copied())
-            .collect();
+        let noise = self.noise_of(rows.clone());
         ReverseJob {
             first: self.first + rows.start,
             rows: rows.len(),
@@ -206,6 +205,12 @@ impl ReverseJob {
             noise,
             ..self.clone()
         }
+    }
+
+    /// The noise of the share of candidates `rows` (relative to this job's
+    /// first), as [`ReverseJob::share`] lays it out.
+    pub fn noise_of(&self, rows: Range<usize>) -> Vec<f32> {
+        rows_of(&self.noise, self.rows, self.len(), rows)
     }
 
     /// The job's shape against the model's layout (sample length `d`,
@@ -254,6 +259,52 @@ impl ReverseJob {
     }
 }
 
+/// The noise of `rows` of a job's `b` rows of length `d` (`noise`, a
+/// block of `b` rows per step), a block of `rows.len()` rows per step.
+fn rows_of(noise: &[f32], b: usize, d: usize, rows: Range<usize>) -> Vec<f32> {
+    noise
+        .chunks((b * d).max(1))
+        .flat_map(|step| step[rows.start * d..rows.end * d].iter().copied())
+        .collect()
+}
+
+/// Where a planning call's noise came from: the planner's generator as it
+/// was before [`draw_noise`] drew the call's noise for its `batch`
+/// candidates. Enough to draw the same noise again, to the bit: a share
+/// sent with it instead of its noise is a tenth of the message.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NoiseDraw {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    pub word_pos: u128,
+    pub batch: usize,
+}
+
+impl NoiseDraw {
+    /// The draw that `rng` is about to make for `batch` candidates.
+    pub fn of(rng: &ChaCha8Rng, batch: usize) -> Self {
+        NoiseDraw {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos(),
+            batch,
+        }
+    }
+
+    /// The noise of the call's candidates `rows` (of its `batch`), sample
+    /// vectors of length `d`, as [`ReverseJob::share`] lays out a share's:
+    /// the whole call's drawn again (a call's noise is drawn step by step,
+    /// candidate by candidate), the rows taken out.
+    pub fn rows(&self, s: &DiffusionSettings, d: usize, rows: Range<usize>) -> Vec<f32> {
+        use rand::SeedableRng;
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos);
+        let all = draw_noise(&mut rng, s, &CosineSchedule::new(s.steps), self.batch, d);
+        rows_of(&all, self.batch, d, rows)
+    }
+}
+
 /// Every step's re-noising for `b` sample vectors of length `d`, drawn in
 /// the order the reverse process adds it (step by step from `K`, candidate
 /// by candidate): the same numbers as drawing each step's when it is taken.
@@ -289,4 +340,61 @@ pub trait ReverseExecutor: Send {
         job: &ReverseJob,
         local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
     ) -> Result<ShardOutcome, PlannerError>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngCore, SeedableRng};
+
+    /// A draw made again from its generator's state is the planner's draw
+    /// to the bit, for the whole call and for any share of its rows, from
+    /// a generator anywhere in its stream (here mid-block).
+    #[test]
+    fn a_noise_draw_gives_the_noise_again() {
+        let s = crate::diffusion::presets::preset("dsafempc").unwrap();
+        let (b, d) = (8, 66);
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        rng.set_stream(5);
+        for _ in 0..7 {
+            rng.next_u32();
+        }
+        let draw = NoiseDraw::of(&rng, b);
+        let noise = draw_noise(&mut rng, &s, &CosineSchedule::new(s.steps), b, d);
+        assert_eq!(noise.len(), s.steps * b * d);
+        assert!(noise.iter().any(|v| *v != 0.0));
+        assert_eq!(draw.rows(&s, d, 0..b), noise);
+        let whole = ReverseJob {
+            settings: s.clone(),
+            problem: crate::problem::PlanningProblem {
+                dim: 2,
+                horizon: s.horizon,
+                dt: 0.1,
+                u_max: 1.0,
+                p0: vec![0.0; 2],
+                goal: vec![1.0; 2],
+                bounds_min: vec![-1.0; 2],
+                bounds_max: vec![2.0; 2],
+                keepouts: Vec::new(),
+                cost_to_go: None,
+                start: Default::default(),
+            },
+            position: vec![0.0; 2],
+            target: vec![1.0; 2],
+            dt: 0.1,
+            first: 0,
+            rows: b,
+            x: vec![0.5; b * d],
+            noise,
+            noise_draw: Some(draw.clone()),
+            deadline: None,
+            model_sha256: String::new(),
+            guide: None,
+        };
+        for rows in [0..1, 3..5, 4..8] {
+            let share = whole.share(rows.clone());
+            assert_eq!(share.noise, draw.rows(&s, d, rows), "rows {}..", share.first);
+            assert_eq!(share.noise_draw.as_ref(), Some(&draw));
+        }
+    }
 }
