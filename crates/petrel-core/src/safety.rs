@@ -164,17 +164,22 @@ fn log_sum_exp_into<'a, const D: usize>(
     let near = &mut scratch.near;
     near.clear();
     let mut m = f64::INFINITY;
+    // Keep-out `j`'s distance, kept, and `m` lowered to its clearance (as
+    // `min` does, a NaN clearance leaves `m` as it is).
+    let measure = |j: usize, dists: &mut [f64], m: &mut f64, nearest: &mut Option<usize>| {
+        let (c, required) = keepout(j);
+        dists[j] = dist_to(p, c);
+        let d = dists[j] - required;
+        if d < *m {
+            *m = d;
+            *nearest = Some(j);
+        }
+    };
     // The last knot's nearest first, its clearance the first `m`.
     let first = scratch.nearest.filter(|&j| j < n);
     scratch.nearest = None;
     if let Some(j) = first {
-        let (c, required) = keepout(j);
-        dists[j] = dist_to(p, c);
-        let d = dists[j] - required;
-        if d < m {
-            m = d;
-            scratch.nearest = Some(j);
-        }
+        measure(j, dists, &mut m, &mut scratch.nearest);
     }
     // The others in order: a keep-out whose bound is `m` or more cannot
     // lower it, and one whose bound is past the sum's reach of `m` (a
@@ -197,14 +202,7 @@ fn log_sum_exp_into<'a, const D: usize>(
             continue;
         }
         near.push(j);
-        let (c, required) = keepout(j);
-        dists[j] = dist_to(p, c);
-        // As `min` does, a NaN clearance leaves `m` as it is.
-        let d = dists[j] - required;
-        if d < m {
-            m = d;
-            scratch.nearest = Some(j);
-        }
+        measure(j, dists, &mut m, &mut scratch.nearest);
     }
     // Stable log-sum-exp around the smallest clearance.
     let mut total = 0.0;
