@@ -569,11 +569,17 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
         if !near {
             continue;
         }
-        d.clear();
-        d.extend((0..=horizon).map(|k| dist(lin.position(k), o.center(k)) - o.required[k]));
-        // The offsets from the centre, `(H+1) x dim` in one buffer.
-        offsets.clear();
-        offsets.extend((0..=horizon).flat_map(|k| lin.position(k).iter().zip(o.center(k)).map(|(p, c)| p - c)));
+        // The clearances and the offsets from the centre (`(H+1) x dim` in
+        // one buffer), written in place: no per-element bookkeeping.
+        d.resize(horizon + 1, 0.0);
+        offsets.resize((horizon + 1) * dim, 0.0);
+        for k in 0..=horizon {
+            let (p, c) = (lin.position(k), o.center(k));
+            d[k] = dist(p, c) - o.required[k];
+            for a in 0..dim {
+                offsets[k * dim + a] = p[a] - c[a];
+            }
+        }
         let offset = |k: usize| &offsets[k * dim..(k + 1) * dim];
         let mut k = 1;
         while k <= horizon {

@@ -36,6 +36,10 @@ struct Scratch {
     nearest: Option<usize>,
     /// The keep-outs the knot's sum may take, in their order.
     near: Vec<usize>,
+    /// The sum's terms: their keep-outs, in order, and their exponents,
+    /// then their weights.
+    terms: Vec<usize>,
+    weights: Vec<f64>,
 }
 
 impl Scratch {
@@ -44,6 +48,8 @@ impl Scratch {
             dist: vec![f64::NAN; n],
             nearest: None,
             near: Vec::with_capacity(n),
+            terms: vec![0; n],
+            weights: vec![0.0; n],
         }
     }
 }
@@ -204,9 +210,12 @@ fn log_sum_exp_into<'a, const D: usize>(
         near.push(j);
         measure(j, dists, &mut m, &mut scratch.nearest);
     }
-    // Stable log-sum-exp around the smallest clearance.
-    let mut total = 0.0;
-    let mut g = [0.0; D];
+    // Stable log-sum-exp around the smallest clearance, in three passes
+    // over the terms: their exponents, their exponentials (one call after
+    // the other, with nothing else held across the calls), then the sums
+    // in the keep-outs' order — the numbers of one pass doing all three.
+    let (terms, weights) = (&mut scratch.terms[..near.len()], &mut scratch.weights[..near.len()]);
+    let mut t = 0;
     for &j in near.iter() {
         if kappa * (bound(j) - m) > NEGLIGIBLE_EXPONENT {
             continue;
@@ -215,14 +224,24 @@ fn log_sum_exp_into<'a, const D: usize>(
         if dists[j].is_nan() {
             dists[j] = dist_to(p, c);
         }
-        let r = dists[j];
-        let x = kappa * (r - required - m);
+        let x = kappa * (dists[j] - required - m);
         if x > NEGLIGIBLE_EXPONENT {
             continue;
         }
-        let w = (-x).exp();
+        terms[t] = j;
+        weights[t] = -x;
+        t += 1;
+    }
+    let (terms, weights) = (&terms[..t], &mut weights[..t]);
+    for w in weights.iter_mut() {
+        *w = w.exp();
+    }
+    let mut total = 0.0;
+    let mut g = [0.0; D];
+    for (&j, &w) in terms.iter().zip(weights.iter()) {
+        let (c, _) = keepout(j);
         total += w;
-        let s = w / r.max(1e-12);
+        let s = w / dists[j].max(1e-12);
         for a in 0..D {
             g[a] += s * (p[a] - c[a]);
         }
