@@ -562,14 +562,46 @@ async fn a_replica_runs_a_share_of_the_reverse_process_as_the_sampler_would() {
         });
         (got.unwrap(), refused.unwrap())
     });
+    // The same, the noise not drawn yet: the shares go with the draw, the
+    // noise is not drawn here, and a refused share runs here with its rows
+    // drawn again from the draw. (The replica that refused is left out for
+    // a second.)
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    let (mut undrawn, mut undrawn_other) = (job.clone(), other.clone());
+    undrawn.noise.clear();
+    undrawn_other.noise.clear();
+    let mut draws = 0;
+    let (got_drawing, refused_drawing) = tokio::task::block_in_place(|| {
+        let mut draw = || {
+            draws += 1;
+            job.noise.clone()
+        };
+        let got = remote.run_drawing(&mut undrawn, &mut draw, &mut |_| {
+            locals += 1;
+            Ok(expected.clone())
+        });
+        let refused = remote.run_drawing(&mut undrawn_other, &mut draw, &mut |j| {
+            locals += 1;
+            assert_eq!(j.noise, job.noise, "the refused share runs with its noise drawn again");
+            Ok(expected.clone())
+        });
+        (got.unwrap(), refused.unwrap())
+    });
+    assert_eq!(draws, 0, "the noise was drawn here");
+    assert!(undrawn.noise.is_empty());
+    assert!(
+        same(&got_drawing, &expected),
+        "the replica's share, sent before the draw, differs"
+    );
+    assert!(same(&refused_drawing, &expected));
     assert!(
         same(&got, &expected),
         "the replica's share differs from the sampler's own run"
     );
     assert!(got.safe.iter().any(|s| *s));
     assert!(same(&refused, &expected));
-    assert_eq!(locals, 1, "{:?}", stats.counters());
-    assert_eq!(stats.get("reverse_shares"), 1.0, "{:?}", stats.counters());
-    assert_eq!(stats.get("fallback_shares"), 1.0, "{:?}", stats.counters());
+    assert_eq!(locals, 2, "{:?}", stats.counters());
+    assert_eq!(stats.get("reverse_shares"), 2.0, "{:?}", stats.counters());
+    assert_eq!(stats.get("fallback_shares"), 2.0, "{:?}", stats.counters());
     within(30, "stopping", services.shutdown()).await.unwrap();
 }

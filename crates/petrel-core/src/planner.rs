@@ -137,6 +137,11 @@ pub trait Planner: Send {
     /// Starts a new mission; `seed` seeds the planner's own sampling.
     fn reset(&mut self, seed: u64);
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError>;
+    /// Work left from the last call that the next needs done first, done
+    /// now: the services call it once a plan is published, between calls,
+    /// off the control loop's path (`plan` does it too, if it is still to
+    /// do). Nothing by default.
+    fn catch_up(&mut self) {}
 }
 
 /// Checks an observation before planning on it: finite numbers, the right

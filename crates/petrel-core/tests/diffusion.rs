@@ -698,6 +698,9 @@ struct Shares {
     jobs: Arc<std::sync::Mutex<Vec<ReverseJob>>>,
     /// The global guide's cost-to-go, built again from each job's inputs.
     guides: GuideCache,
+    /// Whether each share draws its noise again from the job's draw, as a
+    /// replica does, the planner's noise never drawn.
+    redraw: bool,
 }
 
 impl ReverseExecutor for Shares {
@@ -709,7 +712,12 @@ impl ReverseExecutor for Shares {
         self.jobs.lock().unwrap().push(job.clone());
         let mut parts = Vec::new();
         for start in (0..job.rows).step_by(self.size) {
-            let mut share = job.share(start..(start + self.size).min(job.rows));
+            let rows = start..(start + self.size).min(job.rows);
+            let mut share = job.share(rows.clone());
+            if self.redraw {
+                let draw = job.noise_draw.as_ref().expect("the planner says how it draws");
+                share.noise = draw.rows(&job.settings, job.len(), rows);
+            }
             // The grid does not travel: a worker builds it from the inputs.
             share.problem.cost_to_go = None;
             self.guides.attach(&mut share)?;
@@ -717,6 +725,18 @@ impl ReverseExecutor for Shares {
             parts.push(run_job(&share, &self.model, &mut projector, None)?);
         }
         Ok(ShardOutcome::concat(parts))
+    }
+
+    fn run_drawing(
+        &mut self,
+        job: &mut ReverseJob,
+        draw: &mut dyn FnMut() -> Vec<f32>,
+        local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
+    ) -> Result<ShardOutcome, PlannerError> {
+        if !self.redraw {
+            job.noise = draw();
+        }
+        self.run(job, local)
     }
 }
 
@@ -739,7 +759,7 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
     ] {
         let model = Arc::new(load_model(dim, None).expect("the shipped model"));
         let jobs = Arc::new(std::sync::Mutex::new(Vec::new()));
-        let plans: Vec<Vec<_>> = [(1, false), (2, false), (2, true)]
+        let plans: Vec<Vec<_>> = [(1, None), (2, None), (2, Some(false)), (2, Some(true))]
             .into_iter()
             .map(|(threads, shared)| {
                 let mut settings = preset(name).unwrap();
@@ -747,12 +767,13 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
                 settings.anytime.deadline_fraction = f64::INFINITY;
                 let mut p = DiffusionPlanner::new(name, settings).unwrap();
                 p.set_model(model.clone());
-                if shared {
+                if let Some(redraw) = shared {
                     p.set_executor(Box::new(Shares {
                         size: 3,
                         model: model.clone(),
                         jobs: jobs.clone(),
                         guides: GuideCache::default(),
+                        redraw,
                     }));
                 }
                 p.reset(7);
@@ -764,7 +785,7 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
             .collect();
         assert_eq!(
             jobs.lock().unwrap().len(),
-            3,
+            6,
             "{name} {dim}D: every call went to the executor"
         );
         assert!(
@@ -772,6 +793,10 @@ fn shares_of_the_reverse_process_plan_as_the_whole_batch() {
             "{name} {dim}D: split over the pool's threads, the call plans otherwise"
         );
         assert!(plans[0] == plans[2], "{name} {dim}D: the shares plan otherwise");
+        assert!(
+            plans[0] == plans[3],
+            "{name} {dim}D: the shares drawing their noise again (the planner's drawn only between calls) plan otherwise"
+        );
     }
 }
 
@@ -788,6 +813,7 @@ fn a_reverse_job_that_does_not_fit_is_refused_by_name() {
         model: model.clone(),
         jobs: jobs.clone(),
         guides: GuideCache::default(),
+        redraw: false,
     }));
     p.reset(1);
     three_replans(&mut p, 2);
@@ -836,6 +862,7 @@ fn a_geodesic_guided_job_carries_what_its_cost_to_go_was_built_from() {
         model,
         jobs: jobs.clone(),
         guides: GuideCache::default(),
+        redraw: false,
     }));
     p.reset(1);
     assert_eq!(three_replans(&mut p, 2).len(), 3);

@@ -256,6 +256,8 @@ fn ask(
         // comes, not held for consolidation until the query's end is
         // routed back.
         .consolidation(zenoh::query::ConsolidationMode::None)
+        // Sent at once, not held back for a batch (see `petrel_service::put`).
+        .express(true)
         .timeout(timeout)
         .wait()
         .map_err(|e| e.to_string())
@@ -544,16 +546,59 @@ impl RemoteReverse {
     }
 }
 
+/// A call's shares on their way: each replica's, its rows and the channel
+/// its reply comes on; and until when they are waited for.
+struct Sent {
+    pending: Vec<(String, std::ops::Range<usize>, Result<Replies, String>)>,
+    until: Instant,
+    sent_at: Instant,
+}
+
+type Replies = zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>;
+
 impl ReverseExecutor for RemoteReverse {
     fn run(
         &mut self,
         job: &ReverseJob,
         local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
     ) -> Result<ShardOutcome, PlannerError> {
+        match self.send(job) {
+            Some(sent) => self.collect(job, sent, local),
+            None => local(job),
+        }
+    }
+
+    /// The shares carry the draw, not the noise: it is drawn here only for
+    /// a call run here (a share that fails draws its own rows again from
+    /// the draw).
+    fn run_drawing(
+        &mut self,
+        job: &mut ReverseJob,
+        draw: &mut dyn FnMut() -> Vec<f32>,
+        local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
+    ) -> Result<ShardOutcome, PlannerError> {
+        let sent = match job.noise_draw {
+            Some(_) => self.send(job),
+            None => None,
+        };
+        match sent {
+            Some(sent) => self.collect(job, sent, local),
+            None => {
+                job.noise = draw();
+                self.run(job, local)
+            }
+        }
+    }
+}
+
+impl RemoteReverse {
+    /// `job`'s shares sent to the usable replicas, or none to send to
+    /// (the job is then run here).
+    fn send(&mut self, job: &ReverseJob) -> Option<Sent> {
         let replicas = self.replicas.usable();
         if replicas.is_empty() || job.is_empty() {
             self.stats.add("local_calls", 1.0);
-            return local(job);
+            return None;
         }
         let started = Instant::now();
         let until = match job.deadline {
@@ -586,6 +631,27 @@ impl ReverseExecutor for RemoteReverse {
         self.stats.add("reverse_calls", 1.0);
         self.stats
             .add("reverse_send_ms", (sent_at - started).as_secs_f64() * 1e3);
+        Some(Sent {
+            pending,
+            until,
+            sent_at,
+        })
+    }
+
+    /// The replies of the shares `sent` of `job`, a failed share run here
+    /// (its noise drawn again from the job's draw if the job has none).
+    fn collect(
+        &mut self,
+        job: &ReverseJob,
+        sent: Sent,
+        local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
+    ) -> Result<ShardOutcome, PlannerError> {
+        let Sent {
+            pending,
+            until,
+            sent_at,
+        } = sent;
+        let n = pending.len();
         // Every reply first (the shares run at once), then what failed:
         // the replica that failed is left out, and by then the others are
         // free, so the fallback's own projections (the planner's projector,
@@ -609,7 +675,11 @@ impl ReverseExecutor for RemoteReverse {
                     );
                     self.stats.add("fallback_shares", 1.0);
                     self.replicas.suspend(id);
-                    parts.push(Err(job.share(rows)));
+                    let mut share = job.share(rows.clone());
+                    if let (true, Some(draw)) = (job.noise.is_empty(), &job.noise_draw) {
+                        share.noise = draw.rows(&job.settings, job.len(), rows);
+                    }
+                    parts.push(Err(share));
                 }
             }
         }
@@ -797,7 +867,7 @@ fn plan_loop(
                     selection_ms: plan.times.selection,
                     candidates: plan.candidates.iter().map(Into::into).collect(),
                 };
-                if let Err(e) = session.put(&plan_key, petrel_msgs::encode(&m)).wait() {
+                if let Err(e) = session.put(&plan_key, petrel_msgs::encode(&m)).express(true).wait() {
                     tracing::warn!("could not publish the plan: {e}");
                 }
                 stats.add("plans", 1.0);
@@ -808,6 +878,9 @@ fn plan_loop(
                 stats.set("mean_plan_ms", durations.iter().sum::<f64>() / durations.len() as f64);
                 stats.set("last_seq", s.stamp.seq as f64);
                 stats.set_state("planning", format!("goal {g:?}"));
+                // What the next call needs done first, done while the
+                // plan is on its way and the next state not come yet.
+                planner.catch_up();
             }
             Err(e) => {
                 tracing::warn!("planning failed for state {}: {e}", s.stamp.seq);

@@ -106,6 +106,11 @@ pub struct DiffusionPlanner {
     /// over and sleep until it is done (two thread wake-ups each).
     home: Option<Arc<rayon::ThreadPool>>,
     rng: ChaCha8Rng,
+    /// The last call's noise not drawn yet (`B`, `d`): its shares ran on
+    /// the replicas, which drew it from the generator's state they were
+    /// sent, so it was not needed here. `rng` is moved past it between
+    /// calls ([`Planner::catch_up`]) or at the next call's start.
+    undrawn: Option<(usize, usize)>,
     previous: Option<Trajectory>,
     /// Where the reverse process runs (none: here; the services' remote
     /// executor sends it to the projection replicas).
@@ -155,6 +160,7 @@ impl DiffusionPlanner {
             pool,
             home,
             rng: ChaCha8Rng::seed_from_u64(0),
+            undrawn: None,
             previous: None,
             executor: None,
             geodesic: GeodesicGuide::default(),
@@ -770,14 +776,25 @@ impl Planner for DiffusionPlanner {
 
     fn reset(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.undrawn = None;
         self.previous = None;
         self.geodesic.reset();
     }
 
     fn plan(&mut self, mission: &MissionSpec, obs: &Observation) -> Result<Plan, PlannerError> {
+        self.catch_up();
         match self.home.clone() {
             Some(home) => home.install(|| self.plan_on_pool(mission, obs)),
             None => self.plan_on_pool(mission, obs),
+        }
+    }
+
+    /// The generator moved past the last call's noise, if the call did not
+    /// draw it: the same state as if it had (the next call's numbers do not
+    /// depend on where this runs).
+    fn catch_up(&mut self) {
+        if let Some((b, d)) = self.undrawn.take() {
+            draw_noise(&mut self.rng, &self.settings, &self.schedule, b, d);
         }
     }
 }
@@ -820,10 +837,17 @@ impl DiffusionPlanner {
             .collect();
         codec.inpaint_batch(&mut x);
         let deadline = s.anytime.deadline(started, mission.dt);
-        // The noise counts as guidance time, as it did drawn step by step.
+        // The noise is drawn here (where it counts as guidance time, as it
+        // did drawn step by step), or by the executor if it needs it; if
+        // not, the generator is moved past it later.
         let noise_draw = NoiseDraw::of(&self.rng, b);
-        let noise = times.time(Stage::Guidance, || draw_noise(&mut self.rng, s, &self.schedule, b, d));
-        let job = ReverseJob {
+        let (rng, schedule) = (&mut self.rng, &self.schedule);
+        let mut drawn = false;
+        let mut draw = || {
+            drawn = true;
+            draw_noise(rng, s, schedule, b, d)
+        };
+        let mut job = ReverseJob {
             settings: s.clone(),
             position: obs.position.to_vec(),
             target,
@@ -831,7 +855,7 @@ impl DiffusionPlanner {
             first: 0,
             rows: b,
             x,
-            noise,
+            noise: Vec::new(),
             noise_draw: Some(noise_draw),
             deadline,
             model_sha256: model.manifest.weights_sha256.clone(),
@@ -843,12 +867,20 @@ impl DiffusionPlanner {
         };
         let (projector, pool) = (self.projector.as_mut(), self.pool.as_deref());
         let mut local = |job: &ReverseJob| run_job(job, &model, &mut *projector, pool);
-        let mut outcome = match self.executor.as_mut() {
+        let outcome = match self.executor.as_mut() {
             // A geodesic-guided job carries its field's inputs (`guide`,
             // set above whenever there is a field): any job can go.
-            Some(e) => e.run(&job, &mut local)?,
-            None => local(&job)?,
+            Some(e) => e.run_drawing(&mut job, &mut draw, &mut local),
+            None => {
+                job.noise = times.time(Stage::Guidance, &mut draw);
+                local(&job)
+            }
         };
+        // (Failed or not, the call's noise is the generator's past.)
+        if !drawn {
+            self.undrawn = Some((b, d));
+        }
+        let mut outcome = outcome?;
         let lengths = [
             outcome.x.len() / d.max(1),
             outcome.distance.len(),

@@ -340,6 +340,22 @@ pub trait ReverseExecutor: Send {
         job: &ReverseJob,
         local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
     ) -> Result<ShardOutcome, PlannerError>;
+
+    /// [`ReverseExecutor::run`] of a `job` whose noise is not drawn yet
+    /// (its [`ReverseJob::noise_draw`] says how it will be): `draw` draws
+    /// it, called at most once, when the noise is needed here. By default
+    /// it is drawn first; an executor whose shares carry the draw instead
+    /// of the noise draws it only for a share that fails and runs
+    /// `local`ly (the planner moves its generator past it otherwise).
+    fn run_drawing(
+        &mut self,
+        job: &mut ReverseJob,
+        draw: &mut dyn FnMut() -> Vec<f32>,
+        local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
+    ) -> Result<ShardOutcome, PlannerError> {
+        job.noise = draw();
+        self.run(job, local)
+    }
 }
 
 #[cfg(test)]
