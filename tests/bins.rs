@@ -153,3 +153,48 @@ fn a_service_stops_cleanly_on_sigterm() {
     assert!(status.success(), "exit {status} after SIGTERM: {err}");
     assert!(err.contains("shutting down"), "{err}");
 }
+
+#[test]
+fn the_cli_flies_a_mission_over_three_replicas_with_every_share_answered() {
+    // `petrel run` runs zenoh's runtimes on one thread of their own (see
+    // the CLI's `ZENOH_RUNTIME` default): three replicas' shares and their
+    // replies each call must pass on it without a share timing out (every
+    // message sent express once filled zenoh's queues there and blocked it,
+    // each call's shares then waiting out their deadline).
+    let sc = root().join("scenarios/static.toml");
+    let report = std::env::temp_dir().join(format!("petrel-three-replicas-{}", std::process::id()));
+    let mut child = Command::new(bin("petrel"))
+        .args([
+            "run",
+            "-s",
+            sc.to_str().expect("a UTF-8 path"),
+            "--projectors",
+            "3",
+            "--report",
+        ])
+        .arg(&report)
+        .env("RAYON_NUM_THREADS", "2")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("running petrel run");
+    let started = std::time::Instant::now();
+    while child.try_wait().expect("waiting for petrel run").is_none() {
+        if started.elapsed() > std::time::Duration::from_secs(240) {
+            let _ = child.kill();
+            panic!("petrel run over three replicas did not finish in 240 s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().expect("the output of petrel run");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&report);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("goal reached"), "{text}");
+    assert!(text.contains("3.0 shares a call"), "{text}");
+    assert!(!text.contains("no reply before the deadline"), "{text}");
+}

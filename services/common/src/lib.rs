@@ -410,13 +410,9 @@ pub async fn announce(
     Ok(Presence { _token: token, task })
 }
 
-/// Publishes a message on `key` (logging, not failing, when it cannot),
-/// express: sent at once, not held back for a batch. (zenoh's transmission
-/// queue, when a second message comes while it takes the first, backs off
-/// to batch them, on a timer of 1 ms granularity: every message of the
-/// control loop is one the next hop waits for.)
+/// Publishes a message on `key` (logging, not failing, when it cannot).
 pub async fn put(session: &Session, key: &str, m: &impl prost::Message) {
-    if let Err(e) = session.put(key, petrel_msgs::encode(m)).express(true).await {
+    if let Err(e) = session.put(key, petrel_msgs::encode(m)).await {
         tracing::warn!("could not publish on {key}: {e}");
     }
 }

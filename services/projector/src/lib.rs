@@ -290,9 +290,7 @@ fn serve_requests(requests: mpsc::Receiver<Request>, config: &ProjectorConfig, s
         }
     }
     let reply = |query: &Query, key: String, bytes: Vec<u8>| {
-        // Express: sent at once, not held back for a batch (the sampler
-        // waits on it).
-        if let Err(e) = query.reply(key, bytes).express(true).wait() {
+        if let Err(e) = query.reply(key, bytes).wait() {
             tracing::warn!("could not send a reply: {e}");
         }
     };

@@ -256,8 +256,6 @@ fn ask(
         // comes, not held for consolidation until the query's end is
         // routed back.
         .consolidation(zenoh::query::ConsolidationMode::None)
-        // Sent at once, not held back for a batch (see `petrel_service::put`).
-        .express(true)
         .timeout(timeout)
         .wait()
         .map_err(|e| e.to_string())
@@ -867,7 +865,7 @@ fn plan_loop(
                     selection_ms: plan.times.selection,
                     candidates: plan.candidates.iter().map(Into::into).collect(),
                 };
-                if let Err(e) = session.put(&plan_key, petrel_msgs::encode(&m)).express(true).wait() {
+                if let Err(e) = session.put(&plan_key, petrel_msgs::encode(&m)).wait() {
                     tracing::warn!("could not publish the plan: {e}");
                 }
                 stats.add("plans", 1.0);
