@@ -583,7 +583,11 @@ impl ReverseExecutor for RemoteReverse {
             Some(sent) => self.collect(job, sent, local),
             None => {
                 job.noise = draw();
-                self.run(job, local)
+                match job.noise_draw {
+                    // No replica to send to (counted once, by `send`).
+                    Some(_) => local(job),
+                    None => self.run(job, local),
+                }
             }
         }
     }
