@@ -551,8 +551,10 @@ fn u_index(dim: usize, horizon: usize, k: usize, a: usize) -> usize {
 fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Trajectory) -> Vec<Row> {
     let (dim, horizon) = (problem.dim, problem.horizon);
     let mut rows = Vec::new();
-    let mut d = Vec::with_capacity(horizon + 1);
-    let mut offsets: Vec<f64> = Vec::with_capacity((horizon + 1) * dim);
+    // Each near obstacle's clearances and offsets from its centre at every
+    // knot (`(H+1) x dim` in one buffer), written over in place.
+    let mut d = vec![0.0; horizon + 1];
+    let mut offsets = vec![0.0; (horizon + 1) * dim];
     let reach = problem.reach_of(lin);
     for (j, o) in problem.keepouts.iter().enumerate() {
         // The clearances first: an obstacle beyond the neighbourhood at
@@ -569,10 +571,6 @@ fn linearise(problem: &PlanningProblem, settings: &ProjectionSettings, lin: &Tra
         if !near {
             continue;
         }
-        // The clearances and the offsets from the centre (`(H+1) x dim` in
-        // one buffer), written in place: no per-element bookkeeping.
-        d.resize(horizon + 1, 0.0);
-        offsets.resize((horizon + 1) * dim, 0.0);
         for k in 0..=horizon {
             let (p, c) = (lin.position(k), o.center(k));
             d[k] = dist(p, c) - o.required[k];
