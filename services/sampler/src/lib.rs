@@ -575,19 +575,16 @@ impl ReverseExecutor for RemoteReverse {
         draw: &mut dyn FnMut() -> Vec<f32>,
         local: &mut dyn FnMut(&ReverseJob) -> Result<ShardOutcome, PlannerError>,
     ) -> Result<ShardOutcome, PlannerError> {
-        let sent = match job.noise_draw {
-            Some(_) => self.send(job),
-            None => None,
-        };
-        match sent {
+        if job.noise_draw.is_none() {
+            job.noise = draw();
+            return self.run(job, local);
+        }
+        match self.send(job) {
             Some(sent) => self.collect(job, sent, local),
+            // No replica to send to (counted once, by `send`).
             None => {
                 job.noise = draw();
-                match job.noise_draw {
-                    // No replica to send to (counted once, by `send`).
-                    Some(_) => local(job),
-                    None => self.run(job, local),
-                }
+                local(job)
             }
         }
     }
