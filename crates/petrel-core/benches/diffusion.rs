@@ -4,7 +4,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use petrel_core::diffusion::planner::load_model;
 use petrel_core::problem::{Keepout, PlanningProblem};
-use petrel_core::safety::guidance_terms;
+use petrel_core::safety::{guidance_terms_into, GuidanceScratch};
 
 fn bench(c: &mut Criterion) {
     std::env::set_var("RAYON_NUM_THREADS", "1");
@@ -64,10 +64,13 @@ fn bench(c: &mut Criterion) {
         }
         .with_start_bounds();
         c.bench_function(&format!("guided_step/cbf_clf_8_candidates{name}"), |bn| {
+            // One scratch across the candidates and the iterations, as each
+            // of the planner's threads keeps one.
+            let mut scratch = GuidanceScratch::default();
             bn.iter(|| {
                 controls
                     .iter()
-                    .map(|u| guidance_terms(&problem, u, 0.2, 0.05, 10.0).cbf_violation)
+                    .map(|u| guidance_terms_into(&problem, u, 0.2, 0.05, 10.0, &mut scratch).0)
                     .sum::<f64>()
             })
         });
@@ -114,10 +117,11 @@ fn bench(c: &mut Criterion) {
         })
         .collect();
     c.bench_function("guided_step/cbf_clf_8_candidates_deck100_3d", |bn| {
+        let mut scratch = GuidanceScratch::default();
         bn.iter(|| {
             controls
                 .iter()
-                .map(|u| guidance_terms(&problem, u, 0.2, 0.05, 10.0).cbf_violation)
+                .map(|u| guidance_terms_into(&problem, u, 0.2, 0.05, 10.0, &mut scratch).0)
                 .sum::<f64>()
         })
     });

@@ -27,7 +27,8 @@ pub fn clearance(p: &[f64], center: &[f64], required: f64) -> f64 {
 const NEGLIGIBLE_EXPONENT: f64 = 20.0;
 
 /// Scratch of the obstacle loops of [`safety_into`], kept across the knots of
-/// one trajectory.
+/// one trajectory (and, through [`GuidanceScratch`], across trajectories).
+#[derive(Default)]
 struct Scratch {
     /// Each keep-out's distance from the knot's point where a loop computed
     /// it (NaN where a bound let it skip the distance).
@@ -44,13 +45,22 @@ struct Scratch {
 
 impl Scratch {
     fn new(n: usize) -> Self {
-        Scratch {
-            dist: vec![f64::NAN; n],
-            nearest: None,
-            near: Vec::with_capacity(n),
-            terms: vec![0; n],
-            weights: vec![0.0; n],
-        }
+        let mut s = Scratch::default();
+        s.reset(n);
+        s
+    }
+
+    /// Ready for a trajectory among `n` keep-outs: no nearest one yet, room
+    /// for every keep-out. The entries left from an earlier trajectory are
+    /// never read (every distance the sum reads was written, or set NaN, at
+    /// its own knot), so reusing the scratch gives the same numbers.
+    fn reset(&mut self, n: usize) {
+        self.nearest = None;
+        self.dist.resize(n, f64::NAN);
+        self.near.clear();
+        self.near.reserve(n);
+        self.terms.resize(n, 0);
+        self.weights.resize(n, 0.0);
     }
 }
 
@@ -269,6 +279,7 @@ pub fn safety_function(problem: &PlanningProblem, p: &[f64], k: usize, kappa: f6
 
 /// The knots of a rolled-out horizon: positions, then one value and one
 /// position gradient per knot, in one allocation.
+#[derive(Default)]
 struct Knots {
     dim: usize,
     horizon: usize,
@@ -277,17 +288,23 @@ struct Knots {
 
 impl Knots {
     fn rolled_out(problem: &PlanningProblem, controls: &[f64]) -> Self {
+        let mut k = Knots::default();
+        k.roll_out(problem, controls);
+        k
+    }
+
+    /// The knots of `controls` rolled out, in this buffer (grown, never
+    /// shrunk). Every position is written here, and every value and
+    /// gradient by [`Knots::safety`] or [`Knots::clf`] before it is read.
+    fn roll_out(&mut self, problem: &PlanningProblem, controls: &[f64]) {
         let (dim, horizon) = (problem.dim, controls.len() / problem.dim);
         let n = (horizon + 1) * dim;
-        let mut k = Knots {
-            dim,
-            horizon,
-            buf: vec![0.0; 2 * n + horizon + 1],
-        };
+        self.dim = dim;
+        self.horizon = horizon;
+        self.buf.resize(2 * n + horizon + 1, 0.0);
         // The guidance acts on the controls: the sample's own positions are
         // ignored, the knots rolled out from `p_0`.
-        crate::trajectory::rollout_into(&problem.p0, controls, problem.dt, &mut k.buf[..n]);
-        k
+        crate::trajectory::rollout_into(&problem.p0, controls, problem.dt, &mut self.buf[..n]);
     }
 
     /// The positions, and the values and gradients to fill.
@@ -300,12 +317,12 @@ impl Knots {
 
     /// `h` at every knot and its position gradients, in one pass over the
     /// obstacles per knot.
-    fn safety(&mut self, problem: &PlanningProblem, kappa: f64) {
+    fn safety(&mut self, problem: &PlanningProblem, kappa: f64, scratch: &mut Scratch) {
         let dim = self.dim;
-        let mut scratch = Scratch::new(problem.keepouts.len());
+        scratch.reset(problem.keepouts.len());
         let (pos, h, grads) = self.parts();
         for (k, (hk, g)) in h.iter_mut().zip(grads.chunks_exact_mut(dim)).enumerate() {
-            *hk = safety_into(problem, &pos[k * dim..(k + 1) * dim], k, kappa, g, &mut scratch);
+            *hk = safety_into(problem, &pos[k * dim..(k + 1) * dim], k, kappa, g, scratch);
         }
     }
 
@@ -335,9 +352,16 @@ impl Knots {
     /// `dF/dp_m = w(m-1) df_m - w(m) (1 - rate) df_m`. Steps of weight 0
     /// add nothing (not even a NaN of their knots').
     fn condition_gradient(&self, dt: f64, rate: f64, weight: impl Fn(usize) -> f64) -> Vec<f64> {
+        let mut out = Vec::new();
+        self.condition_gradient_into(dt, rate, weight, &mut out);
+        out
+    }
+
+    /// [`Knots::condition_gradient`] into `out` (every entry written).
+    fn condition_gradient_into(&self, dt: f64, rate: f64, weight: impl Fn(usize) -> f64, out: &mut Vec<f64>) {
         let (dim, horizon) = (self.dim, self.horizon);
         let grads = &self.buf[(horizon + 1) * dim..2 * (horizon + 1) * dim];
-        let mut out = vec![0.0; horizon * dim];
+        out.resize(horizon * dim, 0.0);
         let mut acc = [0.0; 3];
         for i in (0..horizon).rev() {
             let m = i + 1;
@@ -355,7 +379,6 @@ impl Knots {
                 out[i * dim + a] = dt * acc[a];
             }
         }
-        out
     }
 }
 
@@ -365,7 +388,7 @@ pub fn cbf_condition(problem: &PlanningProblem, controls: &[f64], gamma: f64, ka
     if problem.keepouts.is_empty() {
         return vec![0.0; knots.horizon];
     }
-    knots.safety(problem, kappa);
+    knots.safety(problem, kappa, &mut Scratch::default());
     (0..knots.horizon).map(|k| knots.condition(gamma, k)).collect()
 }
 
@@ -411,7 +434,7 @@ pub fn cbf_gradient(problem: &PlanningProblem, controls: &[f64], gamma: f64, kap
     if problem.keepouts.is_empty() {
         return vec![0.0; knots.horizon * problem.dim];
     }
-    knots.safety(problem, kappa);
+    knots.safety(problem, kappa, &mut Scratch::default());
     knots.condition_gradient(problem.dt, gamma, |k| weights[k])
 }
 
@@ -443,25 +466,72 @@ pub fn guidance_terms(
     alpha: f64,
     kappa: f64,
 ) -> GuidanceTerms {
-    let mut knots = Knots::rolled_out(problem, controls);
-    let (horizon, dt) = (knots.horizon, problem.dt);
-    let (cbf_violation, cbf_grad) = if problem.keepouts.is_empty() {
-        (0.0, vec![0.0; horizon * problem.dim])
-    } else {
-        knots.safety(problem, kappa);
-        let violation = (0..horizon).map(|k| knots.condition(gamma, k).min(0.0)).sum();
-        let grad = knots.condition_gradient(dt, gamma, |k| if knots.condition(gamma, k) < 0.0 { 1.0 } else { 0.0 });
-        (violation, grad)
-    };
-    knots.clf(problem);
-    let clf_violation = (0..horizon).map(|k| knots.condition(alpha, k).max(0.0)).sum();
-    let clf_grad = knots.condition_gradient(dt, alpha, |k| if knots.condition(alpha, k) > 0.0 { 1.0 } else { 0.0 });
+    let mut scratch = GuidanceScratch::default();
+    let (cbf_violation, clf_violation) = guidance_terms_into(problem, controls, gamma, alpha, kappa, &mut scratch);
     GuidanceTerms {
         cbf_violation,
         clf_violation,
+        cbf_grad: scratch.cbf_grad,
+        clf_grad: scratch.clf_grad,
+    }
+}
+
+/// What [`guidance_terms_into`] keeps from one call to the next: the
+/// knots, the obstacle loops' scratch and the two gradients. Reused, a call
+/// allocates nothing once the buffers have grown to the problem's size.
+#[derive(Default)]
+pub struct GuidanceScratch {
+    knots: Knots,
+    scratch: Scratch,
+    /// `d/du sum_k min(0, psi_h(k))`'s violated steps, as [`GuidanceTerms::cbf_grad`].
+    pub cbf_grad: Vec<f64>,
+    /// As [`GuidanceTerms::clf_grad`].
+    pub clf_grad: Vec<f64>,
+}
+
+/// [`guidance_terms`] in `scratch`: returns the CBF and CLF violations and
+/// leaves the gradients in `scratch.cbf_grad` and `scratch.clf_grad` (the
+/// same numbers as [`guidance_terms`]'s, whatever the scratch held before).
+pub fn guidance_terms_into(
+    problem: &PlanningProblem,
+    controls: &[f64],
+    gamma: f64,
+    alpha: f64,
+    kappa: f64,
+    scratch: &mut GuidanceScratch,
+) -> (f64, f64) {
+    let GuidanceScratch {
+        knots,
+        scratch,
         cbf_grad,
         clf_grad,
-    }
+    } = scratch;
+    knots.roll_out(problem, controls);
+    let (horizon, dt) = (knots.horizon, problem.dt);
+    let cbf_violation = if problem.keepouts.is_empty() {
+        cbf_grad.clear();
+        cbf_grad.resize(horizon * problem.dim, 0.0);
+        0.0
+    } else {
+        knots.safety(problem, kappa, scratch);
+        let violation = (0..horizon).map(|k| knots.condition(gamma, k).min(0.0)).sum();
+        knots.condition_gradient_into(
+            dt,
+            gamma,
+            |k| if knots.condition(gamma, k) < 0.0 { 1.0 } else { 0.0 },
+            cbf_grad,
+        );
+        violation
+    };
+    knots.clf(problem);
+    let clf_violation = (0..horizon).map(|k| knots.condition(alpha, k).max(0.0)).sum();
+    knots.condition_gradient_into(
+        dt,
+        alpha,
+        |k| if knots.condition(alpha, k) > 0.0 { 1.0 } else { 0.0 },
+        clf_grad,
+    );
+    (cbf_violation, clf_violation)
 }
 
 #[cfg(test)]
@@ -635,6 +705,31 @@ mod tests {
             }
         }
         assert!(mixed >= 3, "too few draws violate some steps and not others: {mixed}");
+    }
+
+    #[test]
+    fn a_reused_guidance_scratch_gives_the_numbers_of_a_fresh_one() {
+        // One scratch across problems of both dimensions, with and without
+        // obstacles, larger and smaller than the last: every call's terms
+        // are those of a call on its own.
+        let mut scratch = GuidanceScratch::default();
+        let mut calls = 0;
+        for seed in 0..60 {
+            for dim in [3, 2] {
+                let (mut p, u, _) = fixture(dim, seed);
+                p.keepouts.truncate(seed as usize % 5);
+                if seed % 3 == 1 {
+                    p = p.with_start_bounds();
+                }
+                let fresh = guidance_terms(&p, &u, 0.3, 0.1, 5.0);
+                let (cbf, clf) = guidance_terms_into(&p, &u, 0.3, 0.1, 5.0, &mut scratch);
+                assert_eq!((cbf, clf), (fresh.cbf_violation, fresh.clf_violation));
+                assert_eq!(scratch.cbf_grad, fresh.cbf_grad);
+                assert_eq!(scratch.clf_grad, fresh.clf_grad);
+                calls += usize::from(fresh.cbf_grad.iter().any(|g| *g != 0.0));
+            }
+        }
+        assert!(calls >= 6, "too few calls with a CBF gradient to compare: {calls}");
     }
 
     #[test]

@@ -8,8 +8,9 @@ use super::schedule::ReverseStep;
 use super::settings::{DiffusionSettings, Guidance};
 use crate::geometry::dist;
 use crate::problem::PlanningProblem;
-use crate::safety::guidance_terms;
+use crate::safety::{guidance_terms_into, GuidanceScratch};
 use crate::trajectory::Trajectory;
+use std::cell::RefCell;
 
 /// What a guidance acts on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -59,15 +60,31 @@ pub fn from_settings(s: &DiffusionSettings) -> Option<Box<dyn Guide>> {
 /// Adds `delta` to the controls and shifts the positions consistently
 /// (`p_k += dt sum_{i<k} delta_i`).
 fn shift_controls(t: &mut Trajectory, delta: &[f64]) {
+    shift_controls_by(t, |i| delta[i]);
+}
+
+/// [`shift_controls`] by `delta(i)` for the controls' entry `i`.
+fn shift_controls_by(t: &mut Trajectory, delta: impl Fn(usize) -> f64) {
     let d = t.dim;
-    let mut acc = vec![0.0; d];
+    assert!(
+        d <= 3,
+        "a trajectory of {d} dimensions: the guidance is defined in 1 to 3"
+    );
+    let mut acc = [0.0; 3];
     for k in 0..t.horizon {
         for a in 0..d {
-            t.controls[k * d + a] += delta[k * d + a];
-            acc[a] += t.dt * delta[k * d + a];
+            let x = delta(k * d + a);
+            t.controls[k * d + a] += x;
+            acc[a] += t.dt * x;
             t.positions[(k + 1) * d + a] += acc[a];
         }
     }
+}
+
+thread_local! {
+    /// Each thread's buffers for [`CbfClf`]: guiding a candidate allocates
+    /// nothing once they have grown to the problem's size.
+    static CBF_CLF_SCRATCH: RefCell<GuidanceScratch> = RefCell::new(GuidanceScratch::default());
 }
 
 /// Paper eq. (1) on one candidate: `u + lambda_c grad psi - lambda_l grad Phi`
@@ -93,20 +110,17 @@ impl Guide for CbfClf {
     }
 
     fn guide(&self, problem: &PlanningProblem, t: &mut Trajectory, step: &ReverseStep) {
-        let g = guidance_terms(problem, &t.controls, self.gamma, self.alpha, self.kappa);
-        let lambda_c = if self.adaptive_lambda_c {
-            (self.lambda_c0 * (1.0 + g.cbf_violation.abs() / self.violation_scale) * step.alpha_bar_prev.sqrt())
-                .min(self.lambda_c_max)
-        } else {
-            self.lambda_c0
-        };
-        let delta: Vec<f64> = g
-            .cbf_grad
-            .iter()
-            .zip(&g.clf_grad)
-            .map(|(c, l)| lambda_c * c - self.lambda_l * l)
-            .collect();
-        shift_controls(t, &delta);
+        CBF_CLF_SCRATCH.with_borrow_mut(|g| {
+            let (cbf_violation, _) = guidance_terms_into(problem, &t.controls, self.gamma, self.alpha, self.kappa, g);
+            let lambda_c = if self.adaptive_lambda_c {
+                (self.lambda_c0 * (1.0 + cbf_violation.abs() / self.violation_scale) * step.alpha_bar_prev.sqrt())
+                    .min(self.lambda_c_max)
+            } else {
+                self.lambda_c0
+            };
+            assert_eq!(g.cbf_grad.len(), t.controls.len(), "one gradient entry per control");
+            shift_controls_by(t, |i| lambda_c * g.cbf_grad[i] - self.lambda_l * g.clf_grad[i]);
+        });
     }
 }
 
