@@ -14,17 +14,20 @@ pub fn clearance(p: &[f64], center: &[f64], required: f64) -> f64 {
 }
 
 /// Keep-outs whose clearance exceeds the smallest by more than this many
-/// `1/kappa` weigh less than `exp(-20) < 2.1e-9` of the nearest one in the
+/// `1/kappa` weigh less than `exp(-10) < 4.6e-5` of the nearest one in the
 /// log-sum-exp, and are left out of `h` and its gradient. Leaving `n` of
-/// them out raises `h` by less than `n 2.1e-9 / kappa` (2e-8 m for 100
-/// keep-outs at `kappa = 10`) and moves its gradient by less than
-/// `n 2.1e-9` of its length: below what the guided sample, stored in f32
-/// (6e-8), keeps of a guidance step. `h` stays a lower bound on the
-/// smallest clearance. Under a structure this is most of its primitives:
-/// on the 100 spheres of a platform deck, half of those within the old
-/// `exp(-40)` (measured: `guided_step/cbf_clf_8_candidates_deck100_3d`
-/// 346-436 -> 208-354 µs).
-const NEGLIGIBLE_EXPONENT: f64 = 20.0;
+/// them out raises `h` by less than `n 4.6e-5 / kappa` (0.46 mm for 100
+/// keep-outs at `kappa = 10`, 28 µm for six) and moves its gradient by less
+/// than `n 4.6e-5` of its length; `h` stays a lower bound on the smallest
+/// clearance (the nearest keep-out's term is always in the sum). The
+/// guidance only steers: the projection and the judge use the true
+/// clearances, not `h`. Under a structure this is most of its primitives
+/// (measured: `guided_step/cbf_clf_8_candidates_deck100_3d` 346-436 µs at
+/// `exp(-40)`, 208-354 at `exp(-20)` on an older machine; 92 -> 60-63 µs
+/// from `exp(-20)` to `exp(-10)` on a later one, the six discs 14.9 ->
+/// 11.1-11.4 µs), and the 10 x 4 outcomes were no worse at each step
+/// (`docs/results/perf-15/negligible/`, `docs/results/perf-15/cut-off-10/`).
+const NEGLIGIBLE_EXPONENT: f64 = 10.0;
 
 /// Scratch of the obstacle loops of [`safety_into`], kept across the knots of
 /// one trajectory (and, through [`GuidanceScratch`], across trajectories).
