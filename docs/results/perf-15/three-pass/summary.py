@@ -1,7 +1,8 @@
 """Medians of run.sh's files: the services' ratio run / eval per round and
 binary, where a remote call's time went, and the benches."""
-import glob, json, os, re, statistics as st
-os.chdir(os.path.dirname(os.path.abspath(__file__)))
+import glob, json, os, re, statistics as st, sys
+# The folder of run.sh's files: this one, or the argument.
+os.chdir(sys.argv[1] if len(sys.argv) > 1 else os.path.dirname(os.path.abspath(__file__)))
 rounds = sorted({int(f.rsplit('-', 1)[1].split('.')[0]) for f in glob.glob('services/run-*.log')})
 med = st.median
 def run_line(f):
