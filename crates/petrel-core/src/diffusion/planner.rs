@@ -288,8 +288,9 @@ struct ReverseProcess<'a> {
     guidance: Option<&'a dyn Guide>,
     projector: &'a mut dyn Projector,
     pool: Option<&'a rayon::ThreadPool>,
-    /// Every step's re-noising of the job's rows ([`draw_noise`]).
-    noise: &'a [f32],
+    /// Every step's re-noising ([`draw_noise`]): of the job's rows, or of a
+    /// larger job this one is a share of, read in place.
+    noise: NoiseRows<'a>,
     model: &'a DiffusionModel,
     problem: &'a PlanningProblem,
     codec: Codec<'a>,
@@ -601,8 +602,9 @@ impl ReverseProcess<'_> {
     /// before the call ([`draw_noise`]).
     fn renoise(&mut self, step: &ReverseStep, values: Range<usize>) {
         let sigma = self.s.sampler.noise_std(step, self.s.noise_scale);
-        let block = (self.s.steps - step.i) * self.x.len();
-        let noise = &self.noise[block + values.start..block + values.end];
+        let d = self.model.layout().len();
+        let block = (self.s.steps - step.i) * self.noise.rows * d + self.noise.first * d;
+        let noise = &self.noise.values[block + values.start..block + values.end];
         self.times.time(Stage::Guidance, || {
             if sigma > 0.0 {
                 for (v, z) in self.x[values.clone()].iter_mut().zip(noise) {
@@ -674,20 +676,44 @@ pub fn run_job(
 ) -> Result<ShardOutcome, PlannerError> {
     check_job(job, model)?;
     let threads = pool.map_or(1, |p| p.current_num_threads()).min(job.rows);
+    let all = NoiseRows {
+        values: &job.noise,
+        rows: job.rows,
+        first: 0,
+    };
     if let Some(parallel) = projector
         .as_parallel()
         .filter(|p| threads > 1 && p.threads() >= threads)
     {
-        let shares: Vec<ReverseJob> = lanes(job.rows, threads).into_iter().map(|r| job.share(r)).collect();
-        let parts = parallel.on_workers(shares.len(), |i, worker| run_share(&shares[i], model, worker, None));
+        // Each share reads its rows of the job's noise in place.
+        let rows = lanes(job.rows, threads);
+        let shares: Vec<ReverseJob> = rows.iter().map(|r| job.share_without_noise(r.clone())).collect();
+        let parts = parallel.on_workers(shares.len(), |i, worker| {
+            let noise = NoiseRows {
+                first: rows[i].start,
+                ..all
+            };
+            run_share(&shares[i], noise, model, worker, None)
+        });
         return Ok(ShardOutcome::concat(parts.into_iter().collect::<Result<_, _>>()?));
     }
-    run_share(job, model, projector, pool)
+    run_share(job, all, model, projector, pool)
 }
 
-/// [`run_job`] of a checked job, all its candidates through `projector`.
+/// Every step's noise of a job (`values`, a block of `rows` sample vectors
+/// a step), of which a share's candidates are the rows from `first` on.
+#[derive(Clone, Copy)]
+struct NoiseRows<'a> {
+    values: &'a [f32],
+    rows: usize,
+    first: usize,
+}
+
+/// [`run_job`] of a checked job, all its candidates through `projector`,
+/// their noise read from `noise`.
 fn run_share(
     job: &ReverseJob,
+    noise: NoiseRows<'_>,
     model: &DiffusionModel,
     projector: &mut dyn Projector,
     pool: Option<&rayon::ThreadPool>,
@@ -703,7 +729,7 @@ fn run_share(
         guidance: guidance.as_deref(),
         projector,
         pool,
-        noise: &job.noise,
+        noise,
         model,
         problem: &job.problem,
         cond: codec.condition(&job.target, b),

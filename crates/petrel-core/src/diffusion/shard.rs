@@ -196,14 +196,30 @@ impl ReverseJob {
 
     /// The share of candidates `rows` (relative to this job's first).
     pub fn share(&self, rows: Range<usize>) -> ReverseJob {
+        let mut share = self.share_without_noise(rows.clone());
+        share.noise = self.noise_of(rows);
+        share
+    }
+
+    /// [`ReverseJob::share`] but for its noise, left empty (not copied): for
+    /// a share run where this job's noise can be read in place
+    /// (`planner::run_job`).
+    pub fn share_without_noise(&self, rows: Range<usize>) -> ReverseJob {
         let d = self.len();
-        let noise = self.noise_of(rows.clone());
         ReverseJob {
+            settings: self.settings.clone(),
+            problem: self.problem.clone(),
+            position: self.position.clone(),
+            target: self.target.clone(),
+            dt: self.dt,
             first: self.first + rows.start,
             rows: rows.len(),
             x: self.x[rows.start * d..rows.end * d].to_vec(),
-            noise,
-            ..self.clone()
+            noise: Vec::new(),
+            noise_draw: self.noise_draw.clone(),
+            deadline: self.deadline,
+            model_sha256: self.model_sha256.clone(),
+            guide: self.guide.clone(),
         }
     }
 
@@ -262,10 +278,12 @@ impl ReverseJob {
 /// The noise of `rows` of a job's `b` rows of length `d` (`noise`, a
 /// block of `b` rows per step), a block of `rows.len()` rows per step.
 fn rows_of(noise: &[f32], b: usize, d: usize, rows: Range<usize>) -> Vec<f32> {
-    noise
-        .chunks((b * d).max(1))
-        .flat_map(|step| step[rows.start * d..rows.end * d].iter().copied())
-        .collect()
+    let block = (b * d).max(1);
+    let mut out = Vec::with_capacity(noise.len().div_ceil(block) * rows.len() * d);
+    for step in noise.chunks(block) {
+        out.extend_from_slice(&step[rows.start * d..rows.end * d]);
+    }
+    out
 }
 
 /// Where a planning call's noise came from: the planner's generator as it
@@ -301,6 +319,10 @@ impl NoiseDraw {
         rng.set_stream(self.stream);
         rng.set_word_pos(self.word_pos);
         let all = draw_noise(&mut rng, s, &CosineSchedule::new(s.steps), self.batch, d);
+        if rows == (0..self.batch) {
+            // The whole call's (one replica's share): as drawn.
+            return all;
+        }
         rows_of(&all, self.batch, d, rows)
     }
 }
