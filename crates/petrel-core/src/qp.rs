@@ -392,8 +392,27 @@ impl GiProblem<'_> {
         let mut u = vec![0.0; n];
         ws.neg_a.extend(self.a.iter().map(|x| -x));
         self.ginv_mul(&ws.neg_a, &mut ws.col, &mut u);
-        if !hint.is_empty() {
-            self.warm_start(ws, hint, &mut u);
+        if RELAXED {
+            if !hint.is_empty() {
+                self.warm_start(ws, hint, &mut u);
+            }
+        } else if !hint.is_empty() {
+            // Of a hard QP's hint, only the rows that the unconstrained
+            // minimum violates start held: the others are satisfied without
+            // a push, and the warm start dropped nearly all of them again
+            // for their negative multipliers, each paying its join to the
+            // factor and its removal (measured on `static`, `dsafempc`: of
+            // 9.0 hinted rows a projection, 3.9 stayed; 3.8 stay of the 3.9
+            // the filter keeps, at the same iteration count). A row left out
+            // is still scanned first ([`GiWorkspace::focus`]).
+            self.prefix_sums(&u, &mut ws.cum);
+            let mut start = std::mem::take(&mut ws.start);
+            start.clear();
+            start.extend(hint.iter().copied().filter(|&j| self.slack(j, &u, &ws.cum) < 0.0));
+            if !start.is_empty() {
+                self.warm_start(ws, &start, &mut u);
+            }
+            ws.start = start;
         }
         let mut iterations = 0u32;
         // The rows scanned before the full scan: the hint, then the rows the
@@ -548,6 +567,8 @@ pub struct GiWorkspace {
     slacks: Vec<f64>,
     /// The rows scanned first (see `solve_body`).
     focus: Vec<usize>,
+    /// The hint's rows a hard QP starts with held (see `solve_body`).
+    start: Vec<usize>,
     /// One axis of `G^-1 v` (see `ginv_mul`).
     col: Vec<f64>,
     cum: Vec<f64>,

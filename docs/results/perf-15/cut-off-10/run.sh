@@ -4,8 +4,11 @@
 # by side, one projection thread each, the default deadline, on the five
 # public scenarios and four of our own (structures and a swarm).
 # Then: python3 docs/results/perf-15/cut-off-10/summary.py
+# OUT (this folder by default) is where the files go; summary.py takes the
+# same folder and the two columns' labels as its arguments.
 cd "$(dirname "$0")/../../../.."
-dir=docs/results/perf-15/cut-off-10
+dir=${OUT:-docs/results/perf-15/cut-off-10}
+mkdir -p $dir/before $dir/after
 cfg=docs/results/perf-15/feasible-stop/planners.toml
 for s in static dynamic-1 dynamic-2 dynamic-3 turbine-3d own/deck-3d own/jacket-rotor-3d own/swarm-2d own/tower-3d; do
   n=$(basename $s)
