@@ -392,27 +392,27 @@ impl GiProblem<'_> {
         let mut u = vec![0.0; n];
         ws.neg_a.extend(self.a.iter().map(|x| -x));
         self.ginv_mul(&ws.neg_a, &mut ws.col, &mut u);
-        if RELAXED {
-            if !hint.is_empty() {
-                self.warm_start(ws, hint, &mut u);
-            }
-        } else if !hint.is_empty() {
-            // Of a hard QP's hint, only the rows that the unconstrained
-            // minimum violates start held: the others are satisfied without
-            // a push, and the warm start dropped nearly all of them again
-            // for their negative multipliers, each paying its join to the
-            // factor and its removal (measured on `static`, `dsafempc`: of
-            // 9.0 hinted rows a projection, 3.9 stayed; 3.8 stay of the 3.9
-            // the filter keeps, at the same iteration count). A row left out
-            // is still scanned first ([`GiWorkspace::focus`]).
+        if !hint.is_empty() {
+            // `u0`'s prefix sums, read by the filter and the warm start.
             self.prefix_sums(&u, &mut ws.cum);
-            let mut start = std::mem::take(&mut ws.start);
-            start.clear();
-            start.extend(hint.iter().copied().filter(|&j| self.slack(j, &u, &ws.cum) < 0.0));
-            if !start.is_empty() {
+            if RELAXED {
+                self.warm_start(ws, hint, &mut u);
+            } else {
+                // Of a hard QP's hint, only the rows that the unconstrained
+                // minimum violates start held: the others are satisfied
+                // without a push, and the warm start dropped nearly all of
+                // them again for their negative multipliers, each paying its
+                // join to the factor and its removal (measured on `static`,
+                // `dsafempc`: of 9.0 hinted rows a projection, 3.9 stayed;
+                // 3.8 stay of the 3.9 the filter keeps, at the same
+                // iteration count). A row left out is still scanned first
+                // ([`GiWorkspace::focus`]).
+                let mut start = std::mem::take(&mut ws.start);
+                start.clear();
+                start.extend(hint.iter().copied().filter(|&j| self.slack(j, &u, &ws.cum) < 0.0));
                 self.warm_start(ws, &start, &mut u);
+                ws.start = start;
             }
-            ws.start = start;
         }
         let mut iterations = 0u32;
         // The rows scanned before the full scan: the hint, then the rows the
@@ -615,7 +615,8 @@ impl GiProblem<'_> {
     /// would make `M = N' G^-1 N` singular); `lambda = M^-1 (b - N' u0)`;
     /// while a multiplier is negative, the rows of the negative ones leave
     /// and `lambda` is solved again (at worst down to the empty set); then
-    /// `u = u0 + G^-1 N lambda`.
+    /// `u = u0 + G^-1 N lambda`. `ws.cum` holds the prefix sums of `u0` on
+    /// entry.
     #[inline(always)]
     fn warm_start(&self, ws: &mut GiWorkspace, hint: &[usize], u: &mut [f64]) {
         let n = self.n();
@@ -635,7 +636,6 @@ impl GiProblem<'_> {
         if ws.active.is_empty() {
             return;
         }
-        self.prefix_sums(u, &mut ws.cum);
         loop {
             // b_A - N_A' u0, then M^-1 of it.
             ws.r.clear();
