@@ -5,8 +5,8 @@
 use anyhow::Result;
 use petrel_core::relay::{RelayFilter, RelayOutcome, RelaySettings};
 use petrel_msgs::{keys, pb};
-use petrel_service::{accept_bytes, announce, put, Shutdown, Stats, ZContext};
-use zenoh::Session;
+use petrel_service::{accept_bytes, announce, Shutdown, Stats, ZContext};
+use zenoh::{Session, Wait};
 
 #[derive(Clone, Debug)]
 pub struct RelayConfig {
@@ -73,8 +73,28 @@ pub async fn run(session: Session, config: RelayConfig, shutdown: Shutdown) -> R
     let stats = Stats::default();
     stats.set_state("waiting", "no raw state yet");
     let d = config.drone.clone();
-    let sub = session
+    let out = keys::state(&d);
+    // Each raw state is filtered and its estimate published on zenoh's
+    // thread, in the subscriber's callback: no hop through the async
+    // runtime between the state's arrival and the estimate's departure
+    // (each hop a wake-up on a plan's critical path).
+    let relay = std::sync::Mutex::new(Relay::new(config.clone(), stats.clone()));
+    let publisher = session.clone();
+    let _sub = session
         .declare_subscriber(keys::state_raw(&d))
+        .callback(move |sample| {
+            let payload = sample.payload().to_bytes();
+            let m = relay.lock().unwrap_or_else(|e| e.into_inner()).on_raw_state(
+                sample.key_expr().as_str(),
+                &payload,
+                petrel_msgs::now_us(),
+            );
+            if let Some(m) = m {
+                if let Err(e) = publisher.put(&out, petrel_msgs::encode(&m)).wait() {
+                    tracing::warn!("could not publish on {out}: {e}");
+                }
+            }
+        })
         .await
         .zctx(|| "subscribing to the raw state".into())?;
     let _presence = announce(
@@ -86,19 +106,7 @@ pub async fn run(session: Session, config: RelayConfig, shutdown: Shutdown) -> R
         stats.clone(),
     )
     .await?;
-    let mut relay = Relay::new(config, stats);
-    let out = keys::state(&d);
-    loop {
-        let sample = tokio::select! {
-            _ = shutdown.wait() => break,
-            s = sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
-        };
-        let payload = sample.payload().to_bytes();
-        if let Some(m) = relay.on_raw_state(sample.key_expr().as_str(), &payload, petrel_msgs::now_us()) {
-            put(&session, &out, &m).await;
-        }
-    }
-    drop(sub);
+    shutdown.wait().await;
     Ok(())
 }
 

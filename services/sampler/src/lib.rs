@@ -946,6 +946,26 @@ async fn active_goal(session: &Session, config: &SamplerConfig) -> Option<Vec<f6
     None
 }
 
+/// A subscriber on `key` whose samples `decode` reads on zenoh's own
+/// thread, each input it gives sent to the planning thread at once.
+async fn forward_inputs(
+    session: &Session,
+    key: String,
+    tx: mpsc::Sender<Input>,
+    decode: impl Fn(&zenoh::sample::Sample) -> Option<Input> + Send + Sync + 'static,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |s| {
+            if let Some(i) = decode(&s) {
+                // (Gone only when the sampler is stopping.)
+                let _ = tx.send(i);
+            }
+        })
+        .await
+        .zctx(|| format!("subscribing to {key}"))
+}
+
 /// [`run`], keeping its statistics in `stats`.
 pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdown, stats: Stats) -> Result<()> {
     stats.set_state("waiting", "no goal yet");
@@ -983,14 +1003,35 @@ pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdow
                 .zctx(|| format!("subscribing to {key}"))
         }
     };
-    let states = subscribe(keys::state(&d)).await?;
-    let forecasts = subscribe(keys::obstacles(&d)).await?;
+    let (tx, rx) = mpsc::channel();
+    // The state estimates and the forecasts, which every plan waits for,
+    // go from zenoh's thread straight to the planning thread: no hop
+    // through the async runtime on the way (each hop a wake-up).
+    let _states = {
+        let (stats, d) = (stats.clone(), d.clone());
+        forward_inputs(&session, keys::state(&d), tx.clone(), move |s| {
+            accept(s, &stats, "StateEstimate", |m: pb::StateEstimate| {
+                petrel_msgs::state_estimate(&m, &d, dim)
+            })
+            .map(Input::State)
+        })
+        .await?
+    };
+    let _forecasts = {
+        let (stats, d) = (stats.clone(), d.clone());
+        forward_inputs(&session, keys::obstacles(&d), tx.clone(), move |s| {
+            accept(s, &stats, "ObstacleForecast", |m: pb::ObstacleForecast| {
+                petrel_msgs::forecast(&m, &d, dim)
+            })
+            .map(|(st, f)| Input::Forecast(st, f))
+        })
+        .await?
+    };
     let goals = subscribe(keys::goal(&d)).await?;
     let goal_queries = session
         .declare_queryable(keys::goal_set(&d))
         .await
         .zctx(|| "declaring the goal queryable".into())?;
-    let (tx, rx) = mpsc::channel();
     // A sampler that starts mid-mission (restarted) takes the goal its
     // predecessor planned to from the edge, which keeps it.
     if let Some(g) = active_goal(&session, &config).await {
@@ -1017,15 +1058,6 @@ pub async fn run_with(session: Session, config: SamplerConfig, shutdown: Shutdow
     loop {
         let input = tokio::select! {
             _ = shutdown.wait() => break,
-            s = states.recv_async() => {
-                let Ok(s) = s else { break };
-                accept(&s, &stats, "StateEstimate", |m: pb::StateEstimate| petrel_msgs::state_estimate(&m, &d, dim)).map(Input::State)
-            }
-            s = forecasts.recv_async() => {
-                let Ok(s) = s else { break };
-                accept(&s, &stats, "ObstacleForecast", |m: pb::ObstacleForecast| petrel_msgs::forecast(&m, &d, dim))
-                    .map(|(st, f)| Input::Forecast(st, f))
-            }
             s = goals.recv_async() => {
                 let Ok(s) = s else { break };
                 accept(&s, &stats, "Goal", |m: pb::Goal| petrel_msgs::goal(&m, &d, dim)).map(|(_, g)| Input::Goal(g))

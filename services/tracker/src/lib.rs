@@ -15,8 +15,8 @@ use petrel_core::peers::{PeerSettings, PeerTracks};
 use petrel_core::prediction::{KalmanTracker, ObstaclePredictor, TrackerSettings};
 use petrel_core::tracker::{AssociatingTracker, AssociationSettings};
 use petrel_msgs::{keys, pb};
-use petrel_service::{accept_bytes, announce, put, Shutdown, Stats, ZContext};
-use zenoh::Session;
+use petrel_service::{accept_bytes, announce, Shutdown, Stats, ZContext};
+use zenoh::{Session, Wait};
 
 /// Which predictor the tracker runs.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -154,23 +154,45 @@ impl Tracker {
     }
 }
 
+/// The tracker behind `t`'s lock (a callback that panicked leaves it usable).
+fn lock(t: &std::sync::Mutex<Tracker>) -> std::sync::MutexGuard<'_, Tracker> {
+    t.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) -> Result<()> {
     let stats = Stats::default();
     stats.set_state("waiting", "no detections yet");
     let d = config.drone.clone();
-    let sub = session
+    let has_peers = config.peers.is_some();
+    // The tracker runs on zenoh's thread, in its subscribers' callbacks:
+    // a forecast leaves as soon as its detections are in, with no hop
+    // through the async runtime (a wake-up on every plan's critical path).
+    let tracker = std::sync::Arc::new(std::sync::Mutex::new(Tracker::new(config.clone(), stats.clone())));
+    let (out, publisher, on_detections) = (keys::obstacles(&d), session.clone(), tracker.clone());
+    let _sub = session
         .declare_subscriber(keys::detections(&d))
+        .callback(move |sample| {
+            let m = lock(&on_detections).on_detections(sample.key_expr().as_str(), &sample.payload().to_bytes());
+            if let Some(m) = m {
+                if let Err(e) = publisher.put(&out, petrel_msgs::encode(&m)).wait() {
+                    tracing::warn!("could not publish on {out}: {e}");
+                }
+            }
+        })
         .await
         .zctx(|| "subscribing to the detections".into())?;
     // The fleet's estimates, when it has peers.
-    let fleet = match config.peers {
-        Some(_) => Some(
+    let _fleet = match has_peers {
+        true => Some(
             session
                 .declare_subscriber(keys::ALL_STATES)
+                .callback(move |s| {
+                    lock(&tracker).on_peer_state(s.key_expr().as_str(), &s.payload().to_bytes());
+                })
                 .await
                 .zctx(|| "subscribing to the fleet's state estimates".into())?,
         ),
-        None => None,
+        false => None,
     };
     let _presence = announce(
         &session,
@@ -181,27 +203,7 @@ pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) ->
         stats.clone(),
     )
     .await?;
-    let mut tracker = Tracker::new(config, stats);
-    let out = keys::obstacles(&d);
-    loop {
-        let sample = tokio::select! {
-            _ = shutdown.wait() => break,
-            s = async {
-                match &fleet {
-                    Some(f) => f.recv_async().await.ok(),
-                    None => std::future::pending().await,
-                }
-            } => {
-                let Some(s) = s else { break };
-                tracker.on_peer_state(s.key_expr().as_str(), &s.payload().to_bytes());
-                continue;
-            }
-            s = sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
-        };
-        if let Some(m) = tracker.on_detections(sample.key_expr().as_str(), &sample.payload().to_bytes()) {
-            put(&session, &out, &m).await;
-        }
-    }
+    shutdown.wait().await;
     Ok(())
 }
 
