@@ -29,7 +29,7 @@ static GATE: Mutex<Gate> = Mutex::new(Gate {
 });
 
 fn gate() -> std::sync::MutexGuard<'static, Gate> {
-    GATE.lock().unwrap_or_else(|e| e.into_inner())
+    crate::lock(&GATE)
 }
 
 fn arm(g: &Gate) {

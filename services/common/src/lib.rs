@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use tokio::sync::watch;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::sample::Sample;
-use zenoh::{Config, Session};
+use zenoh::{Config, Session, Wait};
 
 /// The zenoh session mode.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -415,6 +415,21 @@ pub async fn put(session: &Session, key: &str, m: &impl prost::Message) {
     if let Err(e) = session.put(key, petrel_msgs::encode(m)).await {
         tracing::warn!("could not publish on {key}: {e}");
     }
+}
+
+/// [`put`] without awaiting, for a subscriber's callback (zenoh's own
+/// thread, where a service answers a message without a hop through the
+/// async runtime).
+pub fn put_now(session: &Session, key: &str, m: &impl prost::Message) {
+    if let Err(e) = session.put(key, petrel_msgs::encode(m)).wait() {
+        tracing::warn!("could not publish on {key}: {e}");
+    }
+}
+
+/// `m` locked; a holder that panicked leaves the value usable (a service's
+/// state between messages, each handled whole).
+pub fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Reads a TOML settings file into `T`, or `T::default()` without one.

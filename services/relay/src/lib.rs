@@ -5,8 +5,8 @@
 use anyhow::Result;
 use petrel_core::relay::{RelayFilter, RelayOutcome, RelaySettings};
 use petrel_msgs::{keys, pb};
-use petrel_service::{accept_bytes, announce, Shutdown, Stats, ZContext};
-use zenoh::{Session, Wait};
+use petrel_service::{accept_bytes, announce, lock, put_now, Shutdown, Stats, ZContext};
+use zenoh::Session;
 
 #[derive(Clone, Debug)]
 pub struct RelayConfig {
@@ -84,15 +84,9 @@ pub async fn run(session: Session, config: RelayConfig, shutdown: Shutdown) -> R
         .declare_subscriber(keys::state_raw(&d))
         .callback(move |sample| {
             let payload = sample.payload().to_bytes();
-            let m = relay.lock().unwrap_or_else(|e| e.into_inner()).on_raw_state(
-                sample.key_expr().as_str(),
-                &payload,
-                petrel_msgs::now_us(),
-            );
+            let m = lock(&relay).on_raw_state(sample.key_expr().as_str(), &payload, petrel_msgs::now_us());
             if let Some(m) = m {
-                if let Err(e) = publisher.put(&out, petrel_msgs::encode(&m)).wait() {
-                    tracing::warn!("could not publish on {out}: {e}");
-                }
+                put_now(&publisher, &out, &m);
             }
         })
         .await

@@ -15,8 +15,8 @@ use petrel_core::peers::{PeerSettings, PeerTracks};
 use petrel_core::prediction::{KalmanTracker, ObstaclePredictor, TrackerSettings};
 use petrel_core::tracker::{AssociatingTracker, AssociationSettings};
 use petrel_msgs::{keys, pb};
-use petrel_service::{accept_bytes, announce, Shutdown, Stats, ZContext};
-use zenoh::{Session, Wait};
+use petrel_service::{accept_bytes, announce, lock, put_now, Shutdown, Stats, ZContext};
+use zenoh::Session;
 
 /// Which predictor the tracker runs.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -154,11 +154,6 @@ impl Tracker {
     }
 }
 
-/// The tracker behind `t`'s lock (a callback that panicked leaves it usable).
-fn lock(t: &std::sync::Mutex<Tracker>) -> std::sync::MutexGuard<'_, Tracker> {
-    t.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) -> Result<()> {
     let stats = Stats::default();
     stats.set_state("waiting", "no detections yet");
@@ -174,16 +169,14 @@ pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) ->
         .callback(move |sample| {
             let m = lock(&on_detections).on_detections(sample.key_expr().as_str(), &sample.payload().to_bytes());
             if let Some(m) = m {
-                if let Err(e) = publisher.put(&out, petrel_msgs::encode(&m)).wait() {
-                    tracing::warn!("could not publish on {out}: {e}");
-                }
+                put_now(&publisher, &out, &m);
             }
         })
         .await
         .zctx(|| "subscribing to the detections".into())?;
     // The fleet's estimates, when it has peers.
-    let _fleet = match has_peers {
-        true => Some(
+    let _fleet = if has_peers {
+        Some(
             session
                 .declare_subscriber(keys::ALL_STATES)
                 .callback(move |s| {
@@ -191,8 +184,9 @@ pub async fn run(session: Session, config: TrackerConfig, shutdown: Shutdown) ->
                 })
                 .await
                 .zctx(|| "subscribing to the fleet's state estimates".into())?,
-        ),
-        false => None,
+        )
+    } else {
+        None
     };
     let _presence = announce(
         &session,
