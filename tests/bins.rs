@@ -154,24 +154,18 @@ fn a_service_stops_cleanly_on_sigterm() {
     assert!(err.contains("shutting down"), "{err}");
 }
 
-#[test]
-fn the_cli_flies_a_mission_over_three_replicas_with_every_share_answered() {
-    // `petrel run` runs zenoh's runtimes on one thread of their own (see
-    // the CLI's `ZENOH_RUNTIME` default): three replicas' shares and their
-    // replies each call must pass on it without a share timing out (every
-    // message sent express once filled zenoh's queues there and blocked it,
-    // each call's shares then waiting out their deadline).
-    let sc = root().join("scenarios/static.toml");
-    let report = std::env::temp_dir().join(format!("petrel-three-replicas-{}", std::process::id()));
+/// `petrel run` with `args` (and a report folder of its own, removed after),
+/// killed after `limit_s`: whether it succeeded, and its output.
+fn petrel_run(args: &[&str], limit_s: u64) -> (bool, String) {
+    let report = std::env::temp_dir().join(format!(
+        "petrel-run-{}-{}",
+        std::process::id(),
+        args.join("-").replace('/', "_")
+    ));
     let mut child = Command::new(bin("petrel"))
-        .args([
-            "run",
-            "-s",
-            sc.to_str().expect("a UTF-8 path"),
-            "--projectors",
-            "3",
-            "--report",
-        ])
+        .arg("run")
+        .args(args)
+        .arg("--report")
         .arg(&report)
         .env("RAYON_NUM_THREADS", "2")
         .stdout(std::process::Stdio::piped())
@@ -180,21 +174,63 @@ fn the_cli_flies_a_mission_over_three_replicas_with_every_share_answered() {
         .expect("running petrel run");
     let started = std::time::Instant::now();
     while child.try_wait().expect("waiting for petrel run").is_none() {
-        if started.elapsed() > std::time::Duration::from_secs(240) {
+        if started.elapsed() > std::time::Duration::from_secs(limit_s) {
             let _ = child.kill();
-            panic!("petrel run over three replicas did not finish in 240 s");
+            let out = child.wait_with_output().expect("the output of petrel run");
+            panic!(
+                "petrel run {args:?} did not finish in {limit_s} s: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
         }
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
     let out = child.wait_with_output().expect("the output of petrel run");
+    let _ = std::fs::remove_dir_all(&report);
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    let _ = std::fs::remove_dir_all(&report);
-    assert!(out.status.success(), "{text}");
+    (out.status.success(), text)
+}
+
+#[test]
+fn the_cli_flies_a_mission_over_three_replicas_with_every_share_answered() {
+    // `petrel run` runs zenoh's runtimes on one thread of their own (see
+    // the CLI's `ZENOH_RUNTIME` default): three replicas' shares and their
+    // replies each call must pass on it without a share timing out (every
+    // message sent express once filled zenoh's queues there and blocked it,
+    // each call's shares then waiting out their deadline).
+    let sc = root().join("scenarios/static.toml");
+    let (ok, text) = petrel_run(&["-s", sc.to_str().expect("a UTF-8 path"), "--projectors", "3"], 240);
+    assert!(ok, "{text}");
     assert!(text.contains("goal reached"), "{text}");
     assert!(text.contains("3.0 shares a call"), "{text}");
     assert!(!text.contains("no reply before the deadline"), "{text}");
+}
+
+#[test]
+fn the_cli_flies_a_structure_of_a_hundred_primitives_through_the_services() {
+    // The platform deck's forecast (100 spheres, 107 KB) is fragmented by
+    // zenoh. With zenoh's default queues (2 batches) and the CLI's
+    // one-thread layout, the tracker's callback could not get its third
+    // fragment out: every forecast was dropped, no plan was ever made, and
+    // the simulator stepped once per step timeout.
+    let sc = root().join("scenarios/own/deck-3d.toml");
+    let (ok, text) = petrel_run(
+        &[
+            "-s",
+            sc.to_str().expect("a UTF-8 path"),
+            "-p",
+            "dsafempc",
+            "--projectors",
+            "1",
+            "--step-timeout",
+            "2",
+        ],
+        240,
+    );
+    assert!(ok, "{text}");
+    assert!(text.contains("goal reached"), "{text}");
+    assert!(!text.contains("may be dropped"), "{text}");
 }

@@ -16,6 +16,14 @@ use zenoh::liveliness::LivelinessToken;
 use zenoh::sample::Sample;
 use zenoh::{Config, Session, Wait};
 
+/// Batches each data queue of a zenoh link holds (zenoh's largest; its
+/// default is 2), allocated only when used.
+pub const QUEUE_BATCHES: usize = 16;
+
+/// The largest message a service can publish from a zenoh callback with
+/// the one-thread layout: what the queue holds, less a batch's headers.
+pub const LARGEST_QUEUED: usize = QUEUE_BATCHES * 65_000;
+
 /// The zenoh session mode.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mode {
@@ -113,6 +121,19 @@ impl ZenohArgs {
             set("listen/endpoints", serde_json::to_string(&self.listen)?)?;
         }
         set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        // Room for a large message (a forecast of a hundred primitives is
+        // 107 KB) in each data queue before the link's sender task has sent
+        // any of it: zenoh's 2 batches of 64 KB made a third fragment wait
+        // for that task, which cannot run while a subscriber's callback (the
+        // tracker's) publishes from zenoh's own thread, or the in-process
+        // router forwards on it (`petrel run`'s one-thread layout); after
+        // its deadline the message was dropped, every time, with no error.
+        for priority in ["data_high", "data", "data_low"] {
+            set(
+                &format!("transport/link/tx/queue/size/{priority}"),
+                QUEUE_BATCHES.to_string(),
+            )?;
+        }
         if let (Some(ca), Some(cert), Some(key)) = (&self.tls_ca, &self.tls_cert, &self.tls_key) {
             let path = |p: &PathBuf| serde_json::to_string(&p.display().to_string());
             set("transport/link/tls/root_ca_certificate", path(ca)?)?;
@@ -421,7 +442,16 @@ pub async fn put(session: &Session, key: &str, m: &impl prost::Message) {
 /// thread, where a service answers a message without a hop through the
 /// async runtime).
 pub fn put_now(session: &Session, key: &str, m: &impl prost::Message) {
-    if let Err(e) = session.put(key, petrel_msgs::encode(m)).wait() {
+    let bytes = petrel_msgs::encode(m);
+    if bytes.len() > LARGEST_QUEUED {
+        // zenoh drops it (congestion control) without an error when its
+        // link's sender cannot run meanwhile: say so, as it may be lost.
+        tracing::warn!(
+            "{} bytes on {key}, more than the {LARGEST_QUEUED} a link's queue holds: it may be dropped",
+            bytes.len()
+        );
+    }
+    if let Err(e) = session.put(key, bytes).wait() {
         tracing::warn!("could not publish on {key}: {e}");
     }
 }
