@@ -475,6 +475,18 @@ fn first_reverse_job() -> (
     petrel_core::diffusion::shard::ReverseJob,
     std::sync::Arc<petrel_core::diffusion::DiffusionModel>,
 ) {
+    let (mut jobs, model) = reverse_jobs(1);
+    (jobs.remove(0), model)
+}
+
+/// The reverse jobs of D-SafeMPC's first `calls` calls on `static` from
+/// the same state (the deadline off), and the model they were drawn for.
+fn reverse_jobs(
+    calls: usize,
+) -> (
+    Vec<petrel_core::diffusion::shard::ReverseJob>,
+    std::sync::Arc<petrel_core::diffusion::DiffusionModel>,
+) {
     use petrel_core::diffusion::planner::{load_model, DiffusionPlanner};
     use petrel_core::planner::{Observation, Planner};
     let s = scenario("static");
@@ -507,11 +519,31 @@ fn first_reverse_job() -> (
         goal: &s.task.goal,
         forecast: &forecast,
     };
-    planner
-        .plan(&petrel_core::problem::MissionSpec::from(&s), &obs)
-        .unwrap();
-    let job = kept.lock().unwrap().take().expect("the call went to the executor");
-    (job, model)
+    let jobs = (0..calls)
+        .map(|_| {
+            planner
+                .plan(&petrel_core::problem::MissionSpec::from(&s), &obs)
+                .unwrap();
+            planner.catch_up();
+            kept.lock().unwrap().take().expect("the call went to the executor")
+        })
+        .collect();
+    (jobs, model)
+}
+
+#[test]
+fn a_replica_expects_the_draw_the_planners_next_call_makes() {
+    // After a share, a replica draws the noise of the draw it expects next
+    // (petrel-projector's Predraw): the planner's next call must make that
+    // draw, or the replica's guess is never right and buys nothing.
+    let (jobs, model) = reverse_jobs(3);
+    let d = model.layout().len();
+    for pair in jobs.windows(2) {
+        let draw = pair[0].noise_draw.as_ref().expect("a call sent with its draw");
+        let (noise, next) = draw.rows_and_next(&pair[0].settings, d, 0..pair[0].rows);
+        assert_eq!(noise, pair[0].noise, "the call's own noise drawn again");
+        assert_eq!(Some(&next), pair[1].noise_draw.as_ref(), "the draw of the next call");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]

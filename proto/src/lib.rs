@@ -973,6 +973,17 @@ mod reverse {
     /// The share of `r` with its settings already read (`settings`, from
     /// `r.settings_toml`: a replica keeps the last ones it read).
     pub fn reverse_job(r: &pb::ReverseRequest, settings: DiffusionSettings) -> Result<ReverseJob, MessageError> {
+        reverse_job_drawing(r, settings, |draw, s, d, rows| draw.rows(s, d, rows))
+    }
+
+    /// [`reverse_job`], the noise of a share sent with its draw made by
+    /// `noise` (the draw, the settings, the sample length and the rows): a
+    /// replica takes it from what it drew ahead when it is that draw.
+    pub fn reverse_job_drawing(
+        r: &pb::ReverseRequest,
+        settings: DiffusionSettings,
+        noise: impl FnOnce(&NoiseDraw, &DiffusionSettings, usize, std::ops::Range<usize>) -> Vec<f32>,
+    ) -> Result<ReverseJob, MessageError> {
         let problem: PlanningProblem = r
             .problem
             .as_ref()
@@ -1013,7 +1024,10 @@ mod reverse {
             None => (r.noise.clone(), None),
             Some(n) => {
                 let draw = noise_draw(n, &r.noise, &r.x, first, rows, settings.steps)?;
-                (draw.rows(&settings, r.x.len() / rows, first..first + rows), Some(draw))
+                (
+                    noise(&draw, &settings, r.x.len() / rows, first..first + rows),
+                    Some(draw),
+                )
             }
         };
         Ok(ReverseJob {
@@ -1382,5 +1396,6 @@ mod reverse {
 }
 #[cfg(feature = "reverse")]
 pub use reverse::{
-    reverse_job, reverse_outcome, reverse_reply, reverse_request, reverse_request_of, settings_from_toml, settings_toml,
+    reverse_job, reverse_job_drawing, reverse_outcome, reverse_reply, reverse_request, reverse_request_of,
+    settings_from_toml, settings_toml,
 };

@@ -23,8 +23,9 @@ use anyhow::{anyhow, Result};
 use petrel_core::edge::{CommandReason, EdgeController, EdgeSettings};
 use petrel_core::prediction::ObstacleForecast;
 use petrel_msgs::{keys, pb};
-use petrel_service::{accept, accept_bytes, announce, put, Shutdown, Stats, ZContext};
+use petrel_service::{accept, accept_bytes, announce, lock, put_now, Shutdown, Stats, ZContext};
 use std::borrow::Cow;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, oneshot, watch};
 use zenoh::Session;
@@ -243,23 +244,172 @@ impl<T> Drop for AbortOnDrop<T> {
     }
 }
 
+/// On the mission clock (lockstep) a new plan waits, up to this long, for
+/// the state estimate and the forecast of its own step, so that the edge
+/// filters it with what `petrel eval` would: the messages come from
+/// different services and need not arrive in order. On the wall clock it
+/// is flown at once.
+const MISSION_WAIT: Duration = Duration::from_millis(200);
+
+/// A plan received, not flown yet: its stamp, trajectory, verdict, and
+/// until when it waits for its step.
+type Pending = (petrel_msgs::Stamp, petrel_core::trajectory::Trajectory, bool, Instant);
+
+/// What the edge's subscribers' callbacks (a plan, a state estimate, a
+/// forecast: each handled on zenoh's thread as it arrives, the plan's
+/// first command sent from there) and its loop (the ticks, the stale-plan
+/// wake-up, the end of a plan's wait) share, under one lock.
+struct Shared {
+    edge: Edge,
+    pending: Option<Pending>,
+    /// When the held plan goes stale (just past the limit): the loop
+    /// wakes then, so braking starts at the limit whatever the tick's phase.
+    stale_at: Option<Instant>,
+    /// Set on the way out: no command after the last hover.
+    stopped: bool,
+}
+
+/// The edge's logic behind its callbacks and its loop.
+struct Core {
+    shared: std::sync::Mutex<Shared>,
+    session: Session,
+    cmd_key: String,
+    /// With a vehicle: the link's slot for the latest command.
+    command_tx: Option<watch::Sender<Option<Vec<f64>>>>,
+    drone: String,
+    dim: usize,
+    stale_after: Duration,
+    stats: Stats,
+    /// The loop's timers changed (a plan pending or flown).
+    changed: tokio::sync::Notify,
+}
+
+impl Core {
+    /// Every command goes on the bus and, with a vehicle, into the link's slot.
+    fn emit(&self, m: &pb::VelocityCommand) {
+        if let Some(tx) = &self.command_tx {
+            tx.send_replace(Some(if m.hover {
+                vec![0.0; self.dim]
+            } else {
+                m.velocity.clone()
+            }));
+        }
+        put_now(&self.session, &self.cmd_key, m);
+    }
+
+    /// A command from what the edge holds now, sent.
+    fn command(&self, sh: &mut Shared) {
+        if sh.stopped {
+            return;
+        }
+        let m = sh.edge.command(&self.drone, &self.stats);
+        self.emit(&m);
+    }
+
+    /// The pending plan flown (set, and answered with its first command)
+    /// if its step's estimate and forecast are in, or `due` (its wait over).
+    fn fly_pending(&self, sh: &mut Shared, due: bool) {
+        let Some((stamp, _, _, until)) = &sh.pending else {
+            return;
+        };
+        let edge = &sh.edge;
+        let ready = edge.clock == EdgeClock::Wall || (edge.state_seq >= stamp.seq && edge.forecast_seq >= stamp.seq);
+        if !(ready || (due && Instant::now() >= *until)) {
+            return;
+        }
+        let (stamp, traj, safe, _) = sh.pending.take().expect("checked");
+        if !ready {
+            self.stats.add("plans_without_their_step", 1.0);
+        }
+        let edge = &mut sh.edge;
+        // On the mission clock the plan is as old as its state.
+        let received = match edge.clock {
+            EdgeClock::Wall => edge.now(),
+            EdgeClock::Mission => stamp.time_s,
+        };
+        edge.controller.set_plan(traj, safe, received);
+        sh.stale_at = Some(Instant::now() + self.stale_after);
+        edge.plan_seq = stamp.seq;
+        edge.plan_time_s = stamp.time_s;
+        self.command(sh);
+        self.changed.notify_one();
+    }
+
+    fn on_plan(&self, s: &zenoh::sample::Sample) {
+        let stats = &self.stats;
+        stats.add("plans", 1.0);
+        let Some((stamp, traj, safe)) = accept(s, stats, "Plan", |m: pb::Plan| {
+            petrel_msgs::plan(&m, &self.drone, self.dim)
+        }) else {
+            return;
+        };
+        let sh = &mut *lock(&self.shared);
+        if stamp.seq < sh.edge.plan_seq {
+            stats.add("out_of_order", 1.0);
+            return;
+        }
+        sh.edge.saw(stamp.time_s);
+        sh.pending = Some((stamp, traj, safe, Instant::now() + MISSION_WAIT));
+        self.fly_pending(sh, false);
+        // The loop wakes at the end of the wait if it is still pending.
+        self.changed.notify_one();
+    }
+
+    fn on_state(&self, s: &zenoh::sample::Sample) {
+        let Some(st) = accept(s, &self.stats, "StateEstimate", |m: pb::StateEstimate| {
+            petrel_msgs::state_estimate(&m, &self.drone, self.dim)
+        }) else {
+            return;
+        };
+        let sh = &mut *lock(&self.shared);
+        let edge = &mut sh.edge;
+        edge.saw(st.stamp.time_s);
+        if st.stamp.seq < edge.state_seq {
+            self.stats.add("out_of_order", 1.0);
+            return;
+        }
+        edge.state_seq = st.stamp.seq;
+        // The wind observer (when the mission declares wind), on the clock
+        // the commands are sent by.
+        let seen = match edge.clock {
+            EdgeClock::Mission => st.stamp.time_s,
+            EdgeClock::Wall => edge.now(),
+        };
+        edge.controller.measured(seen, &st.position);
+        edge.position = Some(st.position);
+        edge.position_time = st.stamp.time_s;
+        edge.reckoning.restart(Instant::now());
+        if edge.clock == EdgeClock::Wall {
+            // A command from the new estimate at once (it is the freshest
+            // view of the drone), whether or not a plan answers it: its
+            // plan may be lost.
+            self.command(sh);
+        }
+        self.fly_pending(sh, false);
+    }
+
+    fn on_forecast(&self, s: &zenoh::sample::Sample) {
+        let Some((st, f)) = accept(s, &self.stats, "ObstacleForecast", |m: pb::ObstacleForecast| {
+            petrel_msgs::forecast(&m, &self.drone, self.dim)
+        }) else {
+            return;
+        };
+        let sh = &mut *lock(&self.shared);
+        if st.seq < sh.edge.forecast_seq {
+            self.stats.add("out_of_order", 1.0);
+            return;
+        }
+        sh.edge.forecast_seq = st.seq;
+        sh.edge.forecast = Some((st.time_s, f));
+        self.fly_pending(sh, false);
+    }
+}
+
 pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Result<()> {
     let stats = Stats::default();
     stats.set_state("no_plan", "");
     let d = &config.drone;
-    let subscribe = |key: String| {
-        let s = session.clone();
-        async move {
-            s.declare_subscriber(key.clone())
-                .await
-                .zctx(|| format!("subscribing to {key}"))
-        }
-    };
-    let plans = subscribe(keys::plan(d)).await?;
-    let states = subscribe(keys::state(d)).await?;
-    let obstacles = subscribe(keys::obstacles(d)).await?;
     let _presence = announce(&session, "edge", &config.id, d, keys::status(d, "edge"), stats.clone()).await?;
-    let cmd_key = keys::cmd(d);
     // The vehicle link: the latest command in a slot it streams from, the
     // operator's resume queries through a channel.
     let (command_tx, command_rx) = watch::channel(None::<Vec<f64>>);
@@ -275,21 +425,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         }
         None => None,
     };
-    // The goal the sampler plans to, kept for a sampler that starts later.
-    let active_goals = session
-        .declare_subscriber(keys::goal_active(d))
-        .await
-        .zctx(|| "subscribing to the active goal".into())?;
-    let active_goal_queries = session
-        .declare_queryable(keys::goal_active(d))
-        .await
-        .zctx(|| "declaring the active goal queryable".into())?;
-    let mut active_goal: Option<Vec<u8>> = None;
-    let resume_queries = session
-        .declare_queryable(keys::edge_resume(d))
-        .await
-        .zctx(|| "declaring the resume queryable".into())?;
-    let mut edge = Edge {
+    let edge = Edge {
         controller: EdgeController::new(config.settings.clone(), config.dim),
         clock: config.clock,
         started: Instant::now(),
@@ -305,95 +441,90 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         last_reason: None,
         link: config.vehicle.is_some().then_some(phase_rx),
     };
-    // Every command goes on the bus and, with a vehicle, into the link's slot.
-    let emit = async |m: &pb::VelocityCommand| {
-        if config.vehicle.is_some() {
-            command_tx.send_replace(Some(if m.hover {
-                vec![0.0; config.dim]
-            } else {
-                m.velocity.clone()
-            }));
+    let core = Arc::new(Core {
+        shared: std::sync::Mutex::new(Shared {
+            edge,
+            pending: None,
+            stale_at: None,
+            stopped: false,
+        }),
+        session: session.clone(),
+        cmd_key: keys::cmd(d),
+        command_tx: config.vehicle.is_some().then_some(command_tx),
+        drone: d.clone(),
+        dim: config.dim,
+        stale_after: Duration::from_secs_f64(config.settings.stale_after) + Duration::from_millis(1),
+        stats: stats.clone(),
+        changed: tokio::sync::Notify::new(),
+    });
+    // A plan is flown from its subscriber's callback, on zenoh's thread
+    // (no hop through the async runtime between the plan and its command).
+    let subscribe = |key: String, on: fn(&Core, &zenoh::sample::Sample)| {
+        let (s, core) = (session.clone(), core.clone());
+        async move {
+            s.declare_subscriber(key.clone())
+                .callback(move |sample| on(&core, &sample))
+                .await
+                .zctx(|| format!("subscribing to {key}"))
         }
-        put(&session, &cmd_key, m).await;
     };
+    let plans = subscribe(keys::plan(d), Core::on_plan).await?;
+    let states = subscribe(keys::state(d), Core::on_state).await?;
+    let obstacles = subscribe(keys::obstacles(d), Core::on_forecast).await?;
+    // The goal the sampler plans to, kept for a sampler that starts later.
+    let active_goals = session
+        .declare_subscriber(keys::goal_active(d))
+        .await
+        .zctx(|| "subscribing to the active goal".into())?;
+    let active_goal_queries = session
+        .declare_queryable(keys::goal_active(d))
+        .await
+        .zctx(|| "declaring the active goal queryable".into())?;
+    let mut active_goal: Option<Vec<u8>> = None;
+    let resume_queries = session
+        .declare_queryable(keys::edge_resume(d))
+        .await
+        .zctx(|| "declaring the resume queryable".into())?;
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz.max(1.0)));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    // Besides the ticks, a wake-up just past the moment the held plan goes
-    // stale, so braking starts at the limit whatever the tick's phase.
-    let stale_after = Duration::from_secs_f64(config.settings.stale_after) + Duration::from_millis(1);
-    let mut stale_at: Option<tokio::time::Instant> = None;
-    // A new plan is flown at the loop's head. On the mission clock
-    // (lockstep) it waits there, up to `MISSION_WAIT`, for the state
-    // estimate and the forecast of its own step, so that the edge filters it
-    // with what `petrel eval` would: the messages come from different
-    // services and need not arrive in order. On the wall clock it is flown
-    // at once.
-    const MISSION_WAIT: Duration = Duration::from_millis(200);
-    let mut pending: Option<(
-        petrel_msgs::Stamp,
-        petrel_core::trajectory::Trajectory,
-        bool,
-        tokio::time::Instant,
-    )> = None;
-    loop {
-        if let Some((stamp, _, _, until)) = &pending {
-            let ready =
-                edge.clock == EdgeClock::Wall || (edge.state_seq >= stamp.seq && edge.forecast_seq >= stamp.seq);
-            if ready || tokio::time::Instant::now() >= *until {
-                let (stamp, traj, safe, _) = pending.take().expect("checked");
-                if !ready {
-                    stats.add("plans_without_their_step", 1.0);
-                }
-                // On the mission clock the plan is as old as its state.
-                let received = match edge.clock {
-                    EdgeClock::Wall => edge.now(),
-                    EdgeClock::Mission => stamp.time_s,
-                };
-                edge.controller.set_plan(traj, safe, received);
-                stale_at = Some(tokio::time::Instant::now() + stale_after);
-                edge.plan_seq = stamp.seq;
-                edge.plan_time_s = stamp.time_s;
-                let m = edge.command(d, &stats);
-                emit(&m).await;
-            }
+    let sleep_until = |t: Option<Instant>| async move {
+        match t {
+            Some(t) => tokio::time::sleep_until(tokio::time::Instant::from_std(t)).await,
+            None => std::future::pending().await,
         }
-        let pending_wakeup = async {
-            match &pending {
-                Some((_, _, _, until)) => tokio::time::sleep_until(*until).await,
-                None => std::future::pending().await,
-            }
-        };
-        let stale_wakeup = async {
-            match stale_at {
-                Some(t) => tokio::time::sleep_until(t).await,
-                None => std::future::pending().await,
-            }
+    };
+    let result = loop {
+        // The timers as the callbacks left them; a change wakes the loop
+        // to set them again (a change made meanwhile leaves its permit).
+        let (pending_until, stale_at) = {
+            let sh = lock(&core.shared);
+            (sh.pending.as_ref().map(|p| p.3), sh.stale_at)
         };
         tokio::select! {
-            _ = shutdown.wait() => break,
-            _ = tick.tick() => {
-                let m = edge.command(d, &stats);
-                emit(&m).await;
-            }
-            _ = pending_wakeup => {}
-            _ = stale_wakeup => {
-                stale_at = None;
-                let m = edge.command(d, &stats);
-                emit(&m).await;
+            _ = shutdown.wait() => break Ok(()),
+            _ = core.changed.notified() => {}
+            _ = tick.tick() => core.command(&mut lock(&core.shared)),
+            _ = sleep_until(pending_until) => core.fly_pending(&mut lock(&core.shared), true),
+            _ = sleep_until(stale_at) => {
+                let sh = &mut *lock(&core.shared);
+                if sh.stale_at.is_some_and(|t| Instant::now() >= t) {
+                    sh.stale_at = None;
+                    core.command(sh);
+                }
             }
             r = async { (&mut link_task.as_mut().expect("guarded").0).await }, if link_task.is_some() => {
                 link_task = None;
                 match r {
-                    Ok(Ok(())) => break,
+                    Ok(Ok(())) => break Ok(()),
                     Ok(Err(e)) => {
                         tracing::error!("vehicle link: {e:#}");
-                        return Err(e.context("the vehicle link failed"));
+                        break Err(e.context("the vehicle link failed"));
                     }
-                    Err(e) => return Err(anyhow!("the vehicle link panicked: {e}")),
+                    Err(e) => break Err(anyhow!("the vehicle link panicked: {e}")),
                 }
             }
             s = active_goals.recv_async() => {
-                let Ok(s) = s else { break };
+                let Ok(s) = s else { break Ok(()) };
                 let bytes = s.payload().to_bytes().into_owned();
                 if accept_bytes(s.key_expr().as_str(), &bytes, &stats, "Goal", |m: pb::Goal| petrel_msgs::goal(&m, d, config.dim)).is_some() {
                     active_goal = Some(bytes);
@@ -429,66 +560,23 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
                     tracing::warn!("answering a resume query: {e}");
                 }
             }
-            s = plans.recv_async() => {
-                let Ok(s) = s else { break };
-                stats.add("plans", 1.0);
-                if let Some((stamp, traj, safe)) = accept(&s, &stats, "Plan", |m: pb::Plan| petrel_msgs::plan(&m, d, config.dim)) {
-                    if stamp.seq < edge.plan_seq {
-                        stats.add("out_of_order", 1.0);
-                        continue;
-                    }
-                    edge.saw(stamp.time_s);
-                    // Flown (answered with its first control) at the loop's head.
-                    pending = Some((stamp, traj, safe, tokio::time::Instant::now() + MISSION_WAIT));
-                }
-            }
-            s = states.recv_async() => {
-                let Ok(s) = s else { break };
-                if let Some(st) = accept(&s, &stats, "StateEstimate", |m: pb::StateEstimate| petrel_msgs::state_estimate(&m, d, config.dim)) {
-                    edge.saw(st.stamp.time_s);
-                    if st.stamp.seq < edge.state_seq {
-                        stats.add("out_of_order", 1.0);
-                        continue;
-                    }
-                    edge.state_seq = st.stamp.seq;
-                    // The wind observer (when the mission declares wind),
-                    // on the clock the commands are sent by.
-                    let seen = match edge.clock {
-                        EdgeClock::Mission => st.stamp.time_s,
-                        EdgeClock::Wall => edge.now(),
-                    };
-                    edge.controller.measured(seen, &st.position);
-                    edge.position = Some(st.position);
-                    edge.position_time = st.stamp.time_s;
-                    edge.reckoning.restart(Instant::now());
-                    if edge.clock == EdgeClock::Wall {
-                        // A command from the new estimate at once (it is
-                        // the freshest view of the drone), whether or not
-                        // a plan answers it: its plan may be lost.
-                        let m = edge.command(d, &stats);
-                        emit(&m).await;
-                    }
-                }
-            }
-            s = obstacles.recv_async() => {
-                let Ok(s) = s else { break };
-                if let Some((st, f)) = accept(&s, &stats, "ObstacleForecast", |m: pb::ObstacleForecast| petrel_msgs::forecast(&m, d, config.dim)) {
-                    if st.seq < edge.forecast_seq {
-                        stats.add("out_of_order", 1.0);
-                        continue;
-                    }
-                    edge.forecast_seq = st.seq;
-                    edge.forecast = Some((st.time_s, f));
-                }
-            }
+        }
+    };
+    // No plan flown after this: the subscribers gone, the state stopped.
+    drop((plans, states, obstacles));
+    {
+        let sh = &mut *lock(&core.shared);
+        sh.stopped = true;
+        if result.is_ok() {
+            // A last hover command on the way out.
+            let mut stop = sh.edge.command(d, &stats);
+            stop.velocity = vec![0.0; config.dim];
+            stop.hover = true;
+            stop.reason = "shutdown".into();
+            core.emit(&stop);
         }
     }
-    // A last hover command on the way out.
-    let mut stop = edge.command(d, &stats);
-    stop.velocity = vec![0.0; config.dim];
-    stop.hover = true;
-    stop.reason = "shutdown".into();
-    emit(&stop).await;
+    result?;
     // The link leaves offboard (hold) on the shutdown it shares.
     if let Some(mut t) = link_task {
         match tokio::time::timeout(Duration::from_secs(5), &mut t.0).await {

@@ -15,7 +15,8 @@
 use anyhow::{Context, Result};
 use petrel_core::diffusion::model::DiffusionModel;
 use petrel_core::diffusion::planner::{check_job, load_model, run_job};
-use petrel_core::diffusion::shard::GuideCache;
+use petrel_core::diffusion::settings::DiffusionSettings;
+use petrel_core::diffusion::shard::{GuideCache, NoiseDraw};
 use petrel_core::projection::{thread_pool, ParallelProjector, Projector};
 use petrel_msgs::{keys, pb, ProjectJob};
 use petrel_service::{announce, Shutdown, Stats, ZContext};
@@ -45,11 +46,69 @@ pub struct Models {
     loaded: [Option<Result<Arc<DiffusionModel>, String>>; 2],
     /// The last settings read, and their TOML (a sampler sends the same
     /// every call).
-    settings: Option<(String, petrel_core::diffusion::settings::DiffusionSettings)>,
+    settings: Option<(String, DiffusionSettings)>,
     /// The last few global-guide fields built for geodesic-guided shares.
     guides: GuideCache,
     /// What one share may ask of this replica.
     pub limits: ShareLimits,
+    /// The noise of the share expected next, drawn while waiting for it.
+    predraw: Predraw,
+}
+
+/// The noise a replica draws ahead: after a share sent with its draw, the
+/// draw of the sampler's next call ([`NoiseDraw::rows_and_next`]), for the
+/// same rows, made between shares (the replica is idle while the sampler's
+/// plan flies a step) rather than before the next share's first denoising
+/// step. Used only for a share whose draw, settings, sample length and
+/// rows are exactly the ones expected: the same numbers either way.
+#[derive(Default)]
+struct Predraw {
+    expected: Option<Expected>,
+    /// The expected share's noise, and the draw after it.
+    drawn: Option<(Vec<f32>, NoiseDraw)>,
+}
+
+struct Expected {
+    draw: NoiseDraw,
+    settings: DiffusionSettings,
+    d: usize,
+    rows: std::ops::Range<usize>,
+}
+
+impl Predraw {
+    /// The noise of `draw`'s `rows` (sample length `d`), drawn ahead if it
+    /// was the one expected (and whether it was), the next one expected.
+    fn take(
+        &mut self,
+        draw: &NoiseDraw,
+        settings: &DiffusionSettings,
+        d: usize,
+        rows: std::ops::Range<usize>,
+    ) -> (Vec<f32>, bool) {
+        let expected = self.expected.take();
+        let drawn = self.drawn.take();
+        let hit = expected
+            .as_ref()
+            .is_some_and(|e| e.draw == *draw && e.d == d && e.rows == rows && e.settings == *settings);
+        let (noise, next) = match drawn {
+            Some(drawn) if hit => drawn,
+            _ => draw.rows_and_next(settings, d, rows.clone()),
+        };
+        self.expected = Some(Expected {
+            draw: next,
+            settings: settings.clone(),
+            d,
+            rows,
+        });
+        (noise, hit)
+    }
+
+    /// Draws the expected share's noise, if not drawn yet.
+    fn fill(&mut self) {
+        if let (Some(e), None) = (&self.expected, &self.drawn) {
+            self.drawn = Some(e.draw.rows_and_next(&e.settings, e.d, e.rows.clone()));
+        }
+    }
 }
 
 /// What a share may ask of a replica that serves every sampler on the bus:
@@ -85,7 +144,14 @@ impl Models {
             settings: None,
             guides: GuideCache::default(),
             limits: ShareLimits::default(),
+            predraw: Predraw::default(),
         }
+    }
+
+    /// Draws the noise of the share expected next (between shares: see
+    /// [`Predraw`]).
+    pub fn draw_ahead(&mut self) {
+        self.predraw.fill();
     }
 
     /// The model for `dim` (2 or 3), loaded the first time it is asked for
@@ -137,7 +203,21 @@ pub fn answer_reverse(
             models.settings = Some((req.settings_toml.clone(), s.clone()));
         }),
     };
-    let mut job = match settings.and_then(|s| petrel_msgs::reverse_job(&req, s)) {
+    let mut ahead = None;
+    let predraw = &mut models.predraw;
+    let job = settings.and_then(|s| {
+        petrel_msgs::reverse_job_drawing(&req, s, |draw, s, d, rows| {
+            let (noise, hit) = predraw.take(draw, s, d, rows);
+            ahead = Some(hit);
+            noise
+        })
+    });
+    match ahead {
+        Some(true) => stats.add("noise_drawn_ahead", 1.0),
+        Some(false) => stats.add("noise_drawn_on_arrival", 1.0),
+        None => {}
+    }
+    let mut job = match job {
         Ok(j) => j,
         Err(e) => return refuse(req.header, e.to_string()),
     };
@@ -297,8 +377,12 @@ fn serve_requests(requests: mpsc::Receiver<Request>, config: &ProjectorConfig, s
     let (key, reverse_key) = (keys::projector(&config.id), keys::reverse(&config.id));
     let on = pool.clone();
     pool.install(move || {
+        let mut waiting = None;
         while !stop.load(Ordering::Relaxed) {
-            let request = match requests.recv_timeout(Duration::from_millis(100)) {
+            let request = match waiting
+                .take()
+                .map_or_else(|| requests.recv_timeout(Duration::from_millis(100)), Ok)
+            {
                 Ok(r) => r,
                 Err(mpsc::RecvTimeoutError::Timeout) => continue,
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -319,6 +403,11 @@ fn serve_requests(requests: mpsc::Receiver<Request>, config: &ProjectorConfig, s
                         stats,
                     );
                     reply(&query, reverse_key.clone(), petrel_msgs::encode(&answer));
+                    // Unless another request waits already.
+                    match requests.try_recv() {
+                        Ok(r) => waiting = Some(r),
+                        Err(_) => models.draw_ahead(),
+                    }
                 }
             }
         }
@@ -406,6 +495,73 @@ mod tests {
             &job,
             &text,
         ))
+    }
+
+    /// A share of two candidates sent with its draw (not its noise), the
+    /// draw `rng` is about to make.
+    fn drawn_share(models: &mut Models, rng: &rand_chacha::ChaCha8Rng) -> Vec<u8> {
+        let request: pb::ReverseRequest = petrel_msgs::decode(&reverse_share(models, |_| {})).unwrap();
+        let mut job = petrel_msgs::reverse_job(
+            &request,
+            petrel_msgs::settings_from_toml(&request.settings_toml).unwrap(),
+        )
+        .unwrap();
+        job.noise = Vec::new();
+        job.noise_draw = Some(NoiseDraw::of(rng, 2));
+        petrel_msgs::encode(&petrel_msgs::reverse_request(
+            petrel_msgs::header("d1", 1, 0.0),
+            &job,
+            &request.settings_toml,
+        ))
+    }
+
+    #[test]
+    fn the_next_calls_noise_is_drawn_between_shares_and_gives_the_same_answer() {
+        use rand::SeedableRng;
+        let mut models = Models::new(None);
+        let pool = thread_pool(1);
+        let mut projector = ParallelProjector::on_pool(pool.clone());
+        let stats = Stats::default();
+        // The sampler's generator through two calls: each call's noise,
+        // then the next call's first sample.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let settings = petrel_core::diffusion::presets::preset("dsafempc").unwrap();
+        let d = models.get(2).unwrap().layout().len();
+        let first = drawn_share(&mut models, &rng);
+        petrel_core::diffusion::shard::draw_noise(
+            &mut rng,
+            &settings,
+            &petrel_core::diffusion::schedule::CosineSchedule::new(settings.steps),
+            2,
+            d,
+        );
+        petrel_core::diffusion::shard::draw_start(&mut rng, 2, d);
+        let second = drawn_share(&mut models, &rng);
+        let one = answer_reverse(&mut models, &mut projector, &pool, &first, &stats);
+        assert!(one.error.is_empty(), "{}", one.error);
+        assert_eq!(stats.get("noise_drawn_on_arrival"), 1.0);
+        models.draw_ahead();
+        let two = answer_reverse(&mut models, &mut projector, &pool, &second, &stats);
+        assert_eq!(
+            stats.get("noise_drawn_ahead"),
+            1.0,
+            "the second call's draw was the one expected"
+        );
+        // A replica that drew nothing ahead answers the same.
+        let fresh = answer_reverse(
+            &mut Models::new(None),
+            &mut projector,
+            &pool,
+            &second,
+            &Stats::default(),
+        );
+        assert_eq!(two.x, fresh.x);
+        assert_eq!(two.safe, fresh.safe);
+        // A share not expected (the first again) is drawn when it comes.
+        models.draw_ahead();
+        let again = answer_reverse(&mut models, &mut projector, &pool, &first, &stats);
+        assert_eq!(again.x, one.x);
+        assert_eq!(stats.get("noise_drawn_on_arrival"), 2.0);
     }
 
     #[test]

@@ -16,7 +16,7 @@ use super::model::DiffusionModel;
 use super::schedule::{CosineSchedule, ReverseStep};
 use super::select::{select, Candidates};
 use super::settings::{DiffusionSettings, ProjectionMode, Selection};
-use super::shard::{draw_noise, GuideBuild, NoiseDraw, ReverseExecutor, ReverseJob, ShardOutcome};
+use super::shard::{draw_noise, draw_start, GuideBuild, NoiseDraw, ReverseExecutor, ReverseJob, ShardOutcome};
 use crate::anytime;
 use crate::global_guide::{reach, subgoal, GeodesicGuide};
 use crate::planner::{prepare_problem, Observation, Plan, Planner, PlannerError, Stage, StageTimes};
@@ -28,7 +28,6 @@ use crate::projection::{
 use crate::trajectory::Trajectory;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 use std::ops::Range;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -855,12 +854,7 @@ impl DiffusionPlanner {
         let b = s.candidates;
         let codec = Codec::new(&model, Frame::new(obs.position, &target), mission.dt);
         let d = codec.layout.len();
-        let mut x: Vec<f32> = (0..b * d)
-            .map(|_| {
-                let z: f64 = StandardNormal.sample(&mut self.rng);
-                z as f32
-            })
-            .collect();
+        let mut x = draw_start(&mut self.rng, b, d);
         codec.inpaint_batch(&mut x);
         let deadline = s.anytime.deadline(started, mission.dt);
         // The noise is drawn here (where it counts as guidance time, as it

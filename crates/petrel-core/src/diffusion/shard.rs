@@ -314,6 +314,21 @@ impl NoiseDraw {
     /// the whole call's drawn again (a call's noise is drawn step by step,
     /// candidate by candidate), the rows taken out.
     pub fn rows(&self, s: &DiffusionSettings, d: usize, rows: Range<usize>) -> Vec<f32> {
+        self.drawn(s, d, rows).0
+    }
+
+    /// [`NoiseDraw::rows`], and the draw the planner's next call makes if
+    /// it draws as this one did: after this call's noise, the next call's
+    /// first sample ([`draw_start`], `batch` vectors of length `d`). A
+    /// replica draws that one while it waits for the next share.
+    pub fn rows_and_next(&self, s: &DiffusionSettings, d: usize, rows: Range<usize>) -> (Vec<f32>, NoiseDraw) {
+        let (noise, mut rng) = self.drawn(s, d, rows);
+        draw_start(&mut rng, self.batch, d);
+        (noise, NoiseDraw::of(&rng, self.batch))
+    }
+
+    /// The rows of this draw, and the generator after the whole call's noise.
+    fn drawn(&self, s: &DiffusionSettings, d: usize, rows: Range<usize>) -> (Vec<f32>, ChaCha8Rng) {
         use rand::SeedableRng;
         let mut rng = ChaCha8Rng::from_seed(self.seed);
         rng.set_stream(self.stream);
@@ -321,10 +336,21 @@ impl NoiseDraw {
         let all = draw_noise(&mut rng, s, &CosineSchedule::new(s.steps), self.batch, d);
         if rows == (0..self.batch) {
             // The whole call's (one replica's share): as drawn.
-            return all;
+            return (all, rng);
         }
-        rows_of(&all, self.batch, d, rows)
+        (rows_of(&all, self.batch, d, rows), rng)
     }
+}
+
+/// A call's first sample `x_K`: `b` vectors of length `d` of standard
+/// normals, drawn just before the call's noise ([`NoiseDraw::of`]).
+pub fn draw_start(rng: &mut ChaCha8Rng, b: usize, d: usize) -> Vec<f32> {
+    (0..b * d)
+        .map(|_| {
+            let z: f64 = StandardNormal.sample(rng);
+            z as f32
+        })
+        .collect()
 }
 
 /// Every step's re-noising for `b` sample vectors of length `d`, drawn in
