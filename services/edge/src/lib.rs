@@ -280,8 +280,10 @@ struct Core {
     dim: usize,
     stale_after: Duration,
     stats: Stats,
-    /// The loop's timers changed (a plan pending or flown).
+    /// The loop's timers changed (a plan pending or flown), or it must end.
     changed: tokio::sync::Notify,
+    /// A callback panicked: the edge stops.
+    failed: std::sync::atomic::AtomicBool,
 }
 
 impl Core {
@@ -405,11 +407,36 @@ impl Core {
     }
 }
 
+/// Answers an operator's resume query (`petrel-ctl resume`) with what the
+/// vehicle link says.
+async fn answer_resume(
+    q: zenoh::query::Query,
+    has_vehicle: bool,
+    resume_tx: mpsc::Sender<oneshot::Sender<Result<(), String>>>,
+) {
+    let (tx, rx) = oneshot::channel();
+    let answer = if !has_vehicle {
+        Err("this edge flies no vehicle (no --vehicle)".to_string())
+    } else if resume_tx.send(tx).await.is_err() {
+        Err("the vehicle link has ended".to_string())
+    } else {
+        rx.await
+            .unwrap_or_else(|_| Err("the vehicle link has ended".to_string()))
+    };
+    let key = q.key_expr().clone();
+    let r = match answer {
+        Ok(()) => q.reply(key, "resumed").await,
+        Err(why) => q.reply_err(why).await,
+    };
+    if let Err(e) = r {
+        tracing::warn!("answering a resume query: {e}");
+    }
+}
+
 pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Result<()> {
     let stats = Stats::default();
     stats.set_state("no_plan", "");
     let d = &config.drone;
-    let _presence = announce(&session, "edge", &config.id, d, keys::status(d, "edge"), stats.clone()).await?;
     // The vehicle link: the latest command in a slot it streams from, the
     // operator's resume queries through a channel.
     let (command_tx, command_rx) = watch::channel(None::<Vec<f64>>);
@@ -456,6 +483,7 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         stale_after: Duration::from_secs_f64(config.settings.stale_after) + Duration::from_millis(1),
         stats: stats.clone(),
         changed: tokio::sync::Notify::new(),
+        failed: std::sync::atomic::AtomicBool::new(false),
     });
     // A plan is flown from its subscriber's callback, on zenoh's thread
     // (no hop through the async runtime between the plan and its command).
@@ -463,7 +491,18 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         let (s, core) = (session.clone(), core.clone());
         async move {
             s.declare_subscriber(key.clone())
-                .callback(move |sample| on(&core, &sample))
+                .callback(move |sample| {
+                    // A panic here would otherwise end only the callback,
+                    // on zenoh's thread, and the loop fly on from a state
+                    // half changed: it ends the edge instead (its vehicle
+                    // link aborted, the autopilot's failsafe takes over).
+                    let handled = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| on(&core, &sample)));
+                    if handled.is_err() {
+                        lock(&core.shared).stopped = true;
+                        core.failed.store(true, std::sync::atomic::Ordering::SeqCst);
+                        core.changed.notify_one();
+                    }
+                })
                 .await
                 .zctx(|| format!("subscribing to {key}"))
         }
@@ -471,6 +510,9 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
     let plans = subscribe(keys::plan(d), Core::on_plan).await?;
     let states = subscribe(keys::state(d), Core::on_state).await?;
     let obstacles = subscribe(keys::obstacles(d), Core::on_forecast).await?;
+    // Alive only once it hears its plans, estimates and forecasts (the
+    // simulator starts stepping when it sees the edge).
+    let _presence = announce(&session, "edge", &config.id, d, keys::status(d, "edge"), stats.clone()).await?;
     // The goal the sampler plans to, kept for a sampler that starts later.
     let active_goals = session
         .declare_subscriber(keys::goal_active(d))
@@ -494,6 +536,11 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
         }
     };
     let result = loop {
+        if core.failed.load(std::sync::atomic::Ordering::SeqCst) {
+            break Err(anyhow!(
+                "handling a plan, state estimate or forecast panicked (logged above)"
+            ));
+        }
         // The timers as the callbacks left them; a change wakes the loop
         // to set them again (a change made meanwhile leaves its permit).
         let (pending_until, stale_at) = {
@@ -543,22 +590,10 @@ pub async fn run(session: Session, config: EdgeConfig, shutdown: Shutdown) -> Re
             }
             q = resume_queries.recv_async() => {
                 let Ok(q) = q else { continue };
-                let (tx, rx) = oneshot::channel();
-                let answer = if config.vehicle.is_none() {
-                    Err("this edge flies no vehicle (no --vehicle)".to_string())
-                } else if resume_tx.send(tx).await.is_err() {
-                    Err("the vehicle link has ended".to_string())
-                } else {
-                    rx.await.unwrap_or_else(|_| Err("the vehicle link has ended".to_string()))
-                };
-                let key = q.key_expr().clone();
-                let r = match answer {
-                    Ok(()) => q.reply(key, "resumed").await,
-                    Err(why) => q.reply_err(why).await,
-                };
-                if let Err(e) = r {
-                    tracing::warn!("answering a resume query: {e}");
-                }
+                // Answered in a task of its own: the link may take seconds
+                // (offboard, then arming), and the ticks and the stale-plan
+                // brake must not wait for it.
+                tokio::spawn(answer_resume(q, config.vehicle.is_some(), resume_tx.clone()));
             }
         }
     };

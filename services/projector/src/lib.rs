@@ -77,7 +77,8 @@ struct Expected {
 
 impl Predraw {
     /// The noise of `draw`'s `rows` (sample length `d`), drawn ahead if it
-    /// was the one expected (and whether it was), the next one expected.
+    /// was the one expected and drawn already (and whether it was), the
+    /// next one expected.
     fn take(
         &mut self,
         draw: &NoiseDraw,
@@ -90,9 +91,14 @@ impl Predraw {
         let hit = expected
             .as_ref()
             .is_some_and(|e| e.draw == *draw && e.d == d && e.rows == rows && e.settings == *settings);
-        let (noise, next) = match drawn {
-            Some(drawn) if hit => drawn,
-            _ => draw.rows_and_next(settings, d, rows.clone()),
+        let (noise, next, ahead) = match drawn {
+            Some((noise, next)) if hit => (noise, next, true),
+            // Not the draw expected, or expected but not drawn yet (the
+            // share came before the replica had a moment to draw it).
+            _ => {
+                let (noise, next) = draw.rows_and_next(settings, d, rows.clone());
+                (noise, next, false)
+            }
         };
         self.expected = Some(Expected {
             draw: next,
@@ -100,7 +106,7 @@ impl Predraw {
             d,
             rows,
         });
-        (noise, hit)
+        (noise, ahead)
     }
 
     /// Draws the expected share's noise, if not drawn yet.
